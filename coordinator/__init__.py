@@ -1,0 +1,1 @@
+"""Cloud coordinator: network service doing the encrypted arithmetic. Never imports pmpc.control."""

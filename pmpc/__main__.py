@@ -1,0 +1,5 @@
+import sys
+
+from pmpc.cli import main
+
+sys.exit(main())

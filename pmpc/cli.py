@@ -1,0 +1,76 @@
+"""The ``pmpc`` command line.
+
+Sub-commands are discovered in :mod:`pmpc.commands`: every module there that
+defines ``NAME``, ``HELP``, ``add_arguments(parser)`` and ``run(args) -> int``
+becomes ``pmpc NAME``. Modules are imported only to build the parser, and they
+keep their heavy imports inside ``run`` so that ``pmpc --help`` stays fast and
+the coordinator host never loads simulator or plotting code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import pkgutil
+import sys
+from types import ModuleType
+from typing import Sequence
+
+from pmpc import __version__
+from pmpc.errors import UserError
+
+
+def _command_modules() -> list[ModuleType]:
+    import pmpc.commands as pkg
+
+    mods = []
+    for info in sorted(pkgutil.iter_modules(pkg.__path__), key=lambda i: i.name):
+        if info.name.startswith("_"):
+            continue
+        mod = importlib.import_module(f"pmpc.commands.{info.name}")
+        if all(hasattr(mod, a) for a in ("NAME", "HELP", "add_arguments", "run")):
+            mods.append(mod)
+    return mods
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with exit code 2 and one line for usage errors (its default)."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="pmpc",
+        description=(
+            "Privacy-preserving MPC for ROSbot platoons: an untrusted coordinator "
+            "solves the platoon's MPC problem over Paillier-encrypted data."
+        ),
+    )
+    parser.add_argument("--version", action="version", version=f"pmpc {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for mod in _command_modules():
+        p = sub.add_parser(mod.NAME, help=mod.HELP, description=getattr(mod, "DESCRIPTION", mod.HELP),
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
+        mod.add_arguments(p)
+        p.set_defaults(_run=mod.run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "_run", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args._run(args) or 0)
+    except UserError as exc:
+        for line in exc.lines:
+            print(f"pmpc {args.command}: error: {line}", file=sys.stderr)
+        return exc.code
+    except KeyboardInterrupt:
+        print(f"pmpc {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Paillier helpers shared by fleet owner, robots and coordinator (no plaintext models)."""
