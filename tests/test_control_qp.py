@@ -108,3 +108,14 @@ def test_robot_scale_is_the_full_problem_divided_by_20():
 def test_params_reject_a_platoon_of_one():
     with pytest.raises(ValueError):
         PlatoonParams(1)
+
+
+def test_setpoint_override_equals_a_qp_built_with_that_setpoint():
+    """A leader whose scenario changes its speed shifts only its own share."""
+    nominal = build_qp(PlatoonParams(4))
+    braking = build_qp(PlatoonParams(4, v_lead=9.0))
+    s, s2 = nominal.robot_slice(0), braking.robot_slice(0)
+    state = np.array([12.0, 1.0])
+    assert np.max(np.abs(s.contribution(state, v_set=9.0) - s2.contribution(state))) < 1e-12
+    mu = np.random.default_rng(0).uniform(0, 1, nominal.n_mu)
+    assert np.max(np.abs(s.inputs(mu, 12.0, v_set=9.0) - s2.inputs(mu, 12.0))) < 1e-12

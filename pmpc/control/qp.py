@@ -146,13 +146,26 @@ class RobotSlice:
     F_vel: np.ndarray
     v_set: float
 
-    def inputs(self, mu: np.ndarray, speed: float) -> np.ndarray:
-        """The robot's planned accelerations over the horizon for dual ``mu``."""
-        return -self.H_inv @ (self.E_cols.T @ mu + self.F_vel * (speed - self.v_set))
+    @property
+    def setpoint_column(self) -> np.ndarray:
+        """``d c_mu / d v_set``: how this robot's share moves with its set-point."""
+        return self.E_cols @ (self.H_inv @ self.F_vel)
 
-    def contribution(self, s: np.ndarray) -> np.ndarray:
+    def inputs(self, mu: np.ndarray, speed: float, v_set: float | None = None) -> np.ndarray:
+        """The robot's planned accelerations over the horizon for dual ``mu``.
+
+        ``v_set`` overrides the provisioned set-point (a leader whose
+        scenario changes its speed, e.g. braking to a stop).
+        """
+        v_set = self.v_set if v_set is None else v_set
+        return -self.H_inv @ (self.E_cols.T @ mu + self.F_vel * (speed - v_set))
+
+    def contribution(self, s: np.ndarray, v_set: float | None = None) -> np.ndarray:
         """This robot's additive share of ``c_mu`` for its local state ``s``."""
-        return self.G @ s
+        share = self.G @ s
+        if v_set is not None and v_set != self.v_set:
+            share = share + self.setpoint_column * (v_set - self.v_set)
+        return share
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,260 @@
+"""Sensor fusion: the robot's travelled distance, speed and gap to the robot ahead.
+
+A small linear Kalman filter per robot, predicted with the commanded
+acceleration and corrected asynchronously by
+
+- the wheel encoders (``joint_states``): the mean wheel angle times the
+  wheel radius is a direct, quantised measurement of the travelled distance
+  ``p``; using it as a *position* measurement gives a far better speed than
+  differencing the angles (the filter differentiates optimally);
+- the two front range sensors (``range/fl``, ``range/fr``): each reading is
+  turned into a gap with the mount geometry (below) and fused separately.
+
+Follower state: ``[p, v, gap, v_ahead]``; the speed of the robot ahead is not
+known to this robot and is estimated from how the gap changes
+(``gap' = v_ahead - v``), with a random-walk model for its acceleration. The
+leader has no robot ahead: its state is ``[p, v]``.
+
+Geometry: a sensor at ``(x_s, y_s)`` with yaw ``psi`` and field of view
+``fov`` sees the flat rear of the robot ahead. A VL53L0X-like sensor reports
+the nearest return in its cone; the ray of its cone closest to straight ahead
+makes the angle ``theta = max(0, |psi| - fov/2)``, so the gap from our front
+bumper is ``r cos(theta) - (front_x - x_s)``. (For the ROSbot's +-12.5 deg
+mounts and 25 deg cone ``theta = 0``: the cone's edge points straight ahead.)
+
+Readings are rejected, never averaged in, when the sensor failed (-1), saw
+nothing (~8.19 m), is outside its declared range, or is an outlier (its
+innovation is beyond a chi-square gate). A sensor that keeps failing is
+reported through :meth:`Fusion.health`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["RangeMount", "FusionConfig", "Fusion", "Estimate", "SensorHealth", "range_to_gap"]
+
+
+@dataclass(frozen=True)
+class RangeMount:
+    """Where a range sensor sits and what it can measure."""
+
+    x_m: float
+    y_m: float
+    yaw_deg: float
+    fov_deg: float
+    min_m: float
+    max_m: float
+    noise_m: float
+
+
+def range_to_gap(r: float, mount: RangeMount, front_x_m: float) -> float:
+    """Gap from our front bumper to the robot ahead, from one sensor reading."""
+    theta = math.radians(max(0.0, abs(mount.yaw_deg) - mount.fov_deg / 2.0))
+    return r * math.cos(theta) - (front_x_m - mount.x_m)
+
+
+@dataclass(frozen=True)
+class FusionConfig:
+    """Noise model and thresholds of the filter (SI units)."""
+
+    wheel_radius_m: float
+    ticks_per_rev: float
+    front_x_m: float
+    mounts: dict[str, RangeMount]
+    leader: bool = False
+    accel_noise: float = 0.15         # std of unmodelled own acceleration [m/s^2] (tuned on plant_sim)
+    ahead_accel_noise: float = 1.0    # std of the robot ahead's acceleration [m/s^2]
+    gate_chi2: float = 9.0            # 3-sigma innovation gate
+    lost_after_s: float = 0.6         # no usable gap reading for this long: sensing lost
+    failing_after: int = 5            # consecutive rejected readings: sensor failing
+
+    @classmethod
+    def from_robot(cls, robot, leader: bool = False, **kw) -> "FusionConfig":
+        """Build from a :class:`hw_config.RobotConfig` (front sensors only)."""
+        mounts = {
+            name: RangeMount(s.x_m, s.y_m, s.yaw_deg, s.fov_deg, s.min_m, s.max_m, max(s.noise_m, 1e-3))
+            for name, s in robot.range_sensors.items()
+            if name in ("fl", "fr")
+        }
+        return cls(
+            wheel_radius_m=robot.wheel_diameter_m / 2.0,
+            ticks_per_rev=robot.encoder_ticks_per_rev,
+            front_x_m=robot.body_length_m / 2.0,
+            mounts=mounts,
+            leader=leader,
+            **kw,
+        )
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """The fused state at time ``t`` with 1-sigma uncertainties."""
+
+    t: float
+    p: float
+    v: float
+    gap: float | None
+    v_ahead: float | None
+    std_v: float
+    std_gap: float | None
+    sensing_ok: bool
+
+
+@dataclass
+class SensorHealth:
+    """Counters of one range sensor, for the supervisor and the status line."""
+
+    accepted: int = 0
+    rejected: int = 0
+    consecutive_rejected: int = 0
+    last_reason: str = ""
+
+
+class Fusion:
+    """Kalman filter over ``[p, v(, gap, v_ahead)]``; see the module docstring."""
+
+    def __init__(self, cfg: FusionConfig, t0: float, v0: float = 0.0, gap0: float | None = None) -> None:
+        self.cfg = cfg
+        n = 2 if cfg.leader else 4
+        self.x = np.zeros(n)
+        self.x[1] = v0
+        self.P = np.diag([1e-6, 0.05**2] + ([] if cfg.leader else [0.05**2, 0.2**2]))
+        if not cfg.leader:
+            self.x[2] = gap0 if gap0 is not None else 0.5
+            self.x[3] = v0
+            if gap0 is None:
+                self.P[2, 2] = 1.0
+        self.t = t0
+        self.a_cmd = 0.0
+        self.last_gap_t = t0 if gap0 is not None else -math.inf
+        self.health = {name: SensorHealth() for name in cfg.mounts}
+        self._odo_zero: float | None = None
+        self._odo_var = (2 * math.pi / cfg.ticks_per_rev * cfg.wheel_radius_m) ** 2 / 12.0 + 1e-8
+
+    # --- model --------------------------------------------------------------
+    def set_command(self, accel: float) -> None:
+        """The acceleration being commanded from now on (the filter's input)."""
+        self.a_cmd = float(accel)
+
+    def predict(self, t: float) -> None:
+        """Advance the state to time ``t`` (no-op for a time in the past)."""
+        dt = t - self.t
+        if dt <= 0:
+            return
+        c = self.cfg
+        n = len(self.x)
+        F = np.eye(n)
+        F[0, 1] = dt
+        if n == 4:
+            F[2, 1] = -dt
+            F[2, 3] = dt
+        u = np.zeros(n)
+        u[0] = 0.5 * dt * dt * self.a_cmd
+        u[1] = dt * self.a_cmd
+        if n == 4:
+            u[2] = -0.5 * dt * dt * self.a_cmd
+        self.x = F @ self.x + u
+        # discrete white-acceleration noise for own motion and the robot ahead's
+        g_own = np.zeros(n)
+        g_own[0], g_own[1] = 0.5 * dt * dt, dt
+        if n == 4:
+            g_own[2] = -0.5 * dt * dt
+        Q = np.outer(g_own, g_own) * c.accel_noise**2
+        if n == 4:
+            g_ahead = np.array([0.0, 0.0, 0.5 * dt * dt, dt])
+            Q += np.outer(g_ahead, g_ahead) * c.ahead_accel_noise**2
+        self.P = F @ self.P @ F.T + Q
+        self.t = t
+
+    def _update(self, H: np.ndarray, z: float, var: float, gate: bool) -> bool:
+        y = z - float(H @ self.x)
+        S = float(H @ self.P @ H) + var
+        if gate and y * y / S > self.cfg.gate_chi2:
+            return False
+        K = self.P @ H / S
+        self.x = self.x + K * y
+        I_KH = np.eye(len(self.x)) - np.outer(K, H)
+        self.P = I_KH @ self.P @ I_KH.T + np.outer(K, K) * var  # Joseph form: stays PSD
+        return True
+
+    # --- measurements ---------------------------------------------------------
+    def update_wheels(self, t: float, wheel_angles_rad: list[float] | np.ndarray) -> None:
+        """Correct with the wheel encoders (angles of the four wheels, rad)."""
+        angles = np.asarray(wheel_angles_rad, dtype=float)
+        if angles.size == 0 or not np.all(np.isfinite(angles)):
+            return
+        dist = float(np.mean(angles)) * self.cfg.wheel_radius_m
+        if self._odo_zero is None:
+            self._odo_zero = dist - self.x[0]
+        self.predict(t)
+        H = np.zeros(len(self.x))
+        H[0] = 1.0
+        self._update(H, dist - self._odo_zero, self._odo_var, gate=False)
+
+    def update_range(self, t: float, sensor: str, r: float) -> bool:
+        """Correct with one front range reading; returns whether it was used."""
+        if self.cfg.leader or sensor not in self.cfg.mounts:
+            return False
+        mount = self.cfg.mounts[sensor]
+        health = self.health[sensor]
+        reason = self._reject_reason(r, mount)
+        self.predict(t)
+        if reason is None:
+            H = np.array([0.0, 0.0, 1.0, 0.0])
+            gate = math.isfinite(self.last_gap_t) and (t - self.last_gap_t) < self.cfg.lost_after_s
+            if self._update(H, range_to_gap(r, mount, self.cfg.front_x_m), mount.noise_m**2, gate):
+                health.accepted += 1
+                health.consecutive_rejected = 0
+                health.last_reason = ""
+                self.last_gap_t = t
+                return True
+            reason = "outlier"
+        health.rejected += 1
+        health.consecutive_rejected += 1
+        health.last_reason = reason
+        return False
+
+    @staticmethod
+    def _reject_reason(r: float, mount: RangeMount) -> str | None:
+        if not math.isfinite(r):
+            return "not a number"
+        if r < 0:
+            return "failed read"
+        if r > 8.0:
+            return "no target"
+        if r < mount.min_m or r > mount.max_m:
+            return "out of range"
+        return None
+
+    # --- outputs ----------------------------------------------------------------
+    def failing_sensors(self) -> list[str]:
+        """Sensors whose last ``failing_after`` readings were all rejected."""
+        return [n for n, h in self.health.items() if h.consecutive_rejected >= self.cfg.failing_after]
+
+    def estimate(self, t: float | None = None) -> Estimate:
+        """The state predicted to ``t`` (now if omitted), without changing the filter."""
+        if t is not None and t > self.t:
+            saved = (self.x.copy(), self.P.copy(), self.t)
+            self.predict(t)
+            est = self._estimate()
+            self.x, self.P, self.t = saved
+            return est
+        return self._estimate()
+
+    def _estimate(self) -> Estimate:
+        leader = self.cfg.leader
+        sensing_ok = leader or (self.t - self.last_gap_t) < self.cfg.lost_after_s
+        return Estimate(
+            t=self.t,
+            p=float(self.x[0]),
+            v=float(self.x[1]),
+            gap=None if leader else float(self.x[2]),
+            v_ahead=None if leader else float(self.x[3]),
+            std_v=float(math.sqrt(self.P[1, 1])),
+            std_gap=None if leader else float(math.sqrt(self.P[2, 2])),
+            sensing_ok=bool(sensing_ok),
+        )

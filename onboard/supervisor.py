@@ -1,0 +1,123 @@
+"""Safety supervisor: decides, every control tick, who drives the motors.
+
+It is independent of the coordinator: it looks only at this robot's fused
+gap and its uncertainty, its sensors' health and how the encrypted rounds
+are going, and picks one of
+
+- ``pmpc``: the plan from the encrypted MPC drives;
+- ``fallback``: the AUTOTRAC decentralised controller drives (coordinator
+  degraded, unreachable or late too often);
+- ``brake``: command zero speed (gap below the hard minimum, or sensing
+  lost: a follower that cannot see the robot ahead must not drive on).
+
+Returns to ``pmpc`` need hysteresis (several good steps in a row; a gap
+comfortably above the hard minimum) so that a flapping link does not make
+the robot flap too. Every change is logged with its reason and counted.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+from collections import Counter
+from dataclasses import dataclass, field
+
+__all__ = ["Mode", "LinkStatus", "SupervisorConfig", "Supervisor", "Transition"]
+
+log = logging.getLogger("pmpc.onboard.supervisor")
+
+
+class Mode(str, enum.Enum):
+    PMPC = "pmpc"
+    FALLBACK = "fallback"
+    BRAKE = "brake"
+
+
+class LinkStatus(str, enum.Enum):
+    """How this step's encrypted solve went, as the PMPC client saw it."""
+
+    OK = "ok"                 # final mu arrived in time (converged or cut by the budget)
+    LATE = "late"             # no result by the deadline: the shifted plan covers this step
+    DEGRADED = "degraded"     # the coordinator says the step ran without every robot
+    UNREACHABLE = "unreachable"  # no connection to the coordinator
+
+
+@dataclass(frozen=True)
+class SupervisorConfig:
+    """Thresholds (robot scale by default; lengths in metres)."""
+
+    hard_min_gap_m: float = 0.30
+    release_margin_m: float = 0.05
+    max_gap_std_m: float = 0.08
+    max_consecutive_late: int = 2
+    ok_steps_to_return: int = 5
+
+
+@dataclass(frozen=True)
+class Transition:
+    t: float
+    old: Mode
+    new: Mode
+    reason: str
+
+
+@dataclass
+class Supervisor:
+    """The mode state machine; call :meth:`update` once per control tick."""
+
+    cfg: SupervisorConfig
+    leader: bool = False
+    mode: Mode = Mode.FALLBACK
+    consecutive_late: int = 0
+    consecutive_ok: int = 0
+    transitions: list[Transition] = field(default_factory=list)
+    counts: Counter = field(default_factory=Counter)
+    time_in_mode: Counter = field(default_factory=Counter)
+    _last_t: float | None = None
+
+    def update(self, t: float, gap: float | None, gap_std: float | None, sensing_ok: bool,
+               link: LinkStatus) -> Mode:
+        """Decide the mode for this tick from the estimate and the link status."""
+        if self._last_t is not None:
+            self.time_in_mode[self.mode.value] += max(0.0, t - self._last_t)
+        self._last_t = t
+        self._count_link(link)
+        new, reason = self._decide(gap, gap_std, sensing_ok, link)
+        if new != self.mode:
+            self.transitions.append(Transition(t, self.mode, new, reason))
+            self.counts[f"{self.mode.value}->{new.value}"] += 1
+            log.info("mode %s -> %s at t=%.2f: %s", self.mode.value, new.value, t, reason)
+            self.mode = new
+        return self.mode
+
+    def _count_link(self, link: LinkStatus) -> None:
+        if link is LinkStatus.OK:
+            self.consecutive_ok += 1
+            self.consecutive_late = 0
+        else:
+            self.consecutive_ok = 0
+            self.consecutive_late += 1
+
+    def _decide(self, gap, gap_std, sensing_ok, link) -> tuple[Mode, str]:
+        c = self.cfg
+        if not self.leader:
+            if not sensing_ok or gap is None:
+                return Mode.BRAKE, "sensing lost: no usable gap reading"
+            if gap_std is not None and gap_std > c.max_gap_std_m:
+                return Mode.BRAKE, f"gap too uncertain (std {gap_std:.3f} m)"
+            floor = c.hard_min_gap_m + (c.release_margin_m if self.mode is Mode.BRAKE else 0.0)
+            if gap < floor:
+                return Mode.BRAKE, f"gap {gap:.3f} m below hard minimum {c.hard_min_gap_m:.3f} m"
+        if link is LinkStatus.UNREACHABLE:
+            return Mode.FALLBACK, "coordinator unreachable"
+        if link is LinkStatus.DEGRADED:
+            return Mode.FALLBACK, "coordinator reports a degraded step"
+        if self.consecutive_late >= c.max_consecutive_late:
+            return Mode.FALLBACK, f"{self.consecutive_late} late steps in a row"
+        if self.mode is Mode.PMPC:
+            return Mode.PMPC, ""
+        if self.consecutive_ok >= c.ok_steps_to_return:
+            return Mode.PMPC, f"{self.consecutive_ok} good steps in a row"
+        if self.mode is Mode.BRAKE:
+            return Mode.FALLBACK, "brake condition cleared"
+        return self.mode, ""

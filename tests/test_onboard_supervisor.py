@@ -1,0 +1,102 @@
+"""Supervisor mode logic, command shaping and the AUTOTRAC fallback law."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from onboard.command import CommandShaper, Plan
+from onboard.fallback import AutotracController
+from onboard.supervisor import LinkStatus, Mode, Supervisor, SupervisorConfig
+
+OK, LATE, DEG, DOWN = LinkStatus.OK, LinkStatus.LATE, LinkStatus.DEGRADED, LinkStatus.UNREACHABLE
+
+
+def feed(sup, seq, gap=0.5, std=0.01, sensing=True, t0=0.0):
+    modes = []
+    for k, link in enumerate(seq):
+        modes.append(sup.update(t0 + 0.1 * k, gap, std, sensing, link))
+    return modes
+
+
+def test_starts_in_fallback_and_returns_to_pmpc_with_hysteresis():
+    sup = Supervisor(SupervisorConfig(ok_steps_to_return=5))
+    modes = feed(sup, [OK] * 6)
+    assert modes[:4] == [Mode.FALLBACK] * 4 and modes[4] == Mode.PMPC
+    assert sup.transitions[-1].reason == "5 good steps in a row"
+
+
+def test_two_late_steps_hand_over_to_fallback_within_0_2_s():
+    sup = Supervisor(SupervisorConfig(ok_steps_to_return=1))
+    feed(sup, [OK])
+    assert sup.mode is Mode.PMPC
+    modes = feed(sup, [LATE, LATE], t0=1.0)
+    assert modes == [Mode.PMPC, Mode.FALLBACK]  # the first late step rides the shifted plan
+
+
+@pytest.mark.parametrize("link", [DEG, DOWN])
+def test_degraded_or_unreachable_is_immediate_fallback(link):
+    sup = Supervisor(SupervisorConfig(ok_steps_to_return=1))
+    feed(sup, [OK])
+    assert feed(sup, [link], t0=1.0) == [Mode.FALLBACK]
+
+
+def test_brakes_below_hard_minimum_and_releases_with_margin():
+    sup = Supervisor(SupervisorConfig(hard_min_gap_m=0.3, release_margin_m=0.05, ok_steps_to_return=1))
+    feed(sup, [OK])
+    assert feed(sup, [OK], gap=0.29) == [Mode.BRAKE]
+    assert feed(sup, [OK], gap=0.33) == [Mode.BRAKE]  # inside the margin: stay braking
+    assert feed(sup, [OK], gap=0.36) == [Mode.PMPC]
+
+
+def test_sensing_lost_or_uncertain_brakes():
+    sup = Supervisor(SupervisorConfig())
+    assert feed(sup, [OK], sensing=False) == [Mode.BRAKE]
+    sup = Supervisor(SupervisorConfig(max_gap_std_m=0.05))
+    assert feed(sup, [OK], std=0.2) == [Mode.BRAKE]
+    assert "uncertain" in sup.transitions[-1].reason
+
+
+def test_leader_ignores_gap():
+    sup = Supervisor(SupervisorConfig(ok_steps_to_return=1), leader=True)
+    assert feed(sup, [OK], gap=None, std=None) == [Mode.PMPC]
+
+
+def test_every_change_counted_and_time_in_mode_accumulates():
+    sup = Supervisor(SupervisorConfig(ok_steps_to_return=2))
+    feed(sup, [OK, OK, DOWN, OK, OK, OK])
+    assert sup.counts["fallback->pmpc"] == 2 and sup.counts["pmpc->fallback"] == 1
+    assert sum(sup.time_in_mode.values()) == pytest.approx(0.5)
+
+
+def test_autotrac_law():
+    c = AutotracController(v_lead=0.65, v_follow=0.786, d_platoon=0.5, d_stop=0.25)
+    assert c.speed(0.5) == pytest.approx(0.65)  # leader's speed at the platoon distance
+    assert c.speed(0.25) == 0.0 and c.speed(0.1) == 0.0
+    assert c.speed(5.0) == pytest.approx(0.786)  # capped at cruise speed
+    assert c.speed(None) == pytest.approx(0.786)
+    speeds = [c.speed(g) for g in np.linspace(0, 1, 50)]
+    assert all(b >= a for a, b in zip(speeds, speeds[1:]))  # monotone in the gap
+
+
+def test_command_shaper_respects_ramp_cap_and_band():
+    sh = CommandShaper(dt=0.1, max_speed=1.0, ramp=1.5)
+    sh.reset(0.5)
+    assert sh.from_accel(1.0, 0.5) == pytest.approx(0.6)
+    assert sh.from_accel(5.0, 0.6) == pytest.approx(0.75)  # ramp-limited to 1.5 m/s^2
+    sh.reset(0.99)
+    assert sh.from_accel(1.0, 0.99) == 1.0  # capped
+    sh.reset(0.5)
+    # wheels stuck at 0.2 m/s: the reference cannot run away from the estimate
+    for _ in range(20):
+        v = sh.from_accel(1.0, 0.2)
+    assert v <= 0.2 + 0.08 + 0.15 + 1e-9
+    assert sh.stop() == 0.0
+    sh.reset(0.0)
+    assert sh.toward(0.7, 0.0) == pytest.approx(0.15)
+
+
+def test_plan_shifts_then_runs_out():
+    plan = Plan()
+    assert plan.replace(np.array([0.1, 0.2, 0.3])) == 0.1
+    assert plan.shifted() == 0.2 and plan.shifted() == 0.3 and plan.shifted() is None
