@@ -1,0 +1,171 @@
+"""Validated configuration as frozen dataclasses, in SI units.
+
+Field names are a shared contract (see the team brief): the simulator, the
+onboard package and the provisioning tool read them directly. Instances come
+from :mod:`hw_config.loader`, which has already checked every value, so the
+classes themselves stay plain.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+__all__ = [
+    "RangeSensorConfig",
+    "RobotConfig",
+    "ControllerConfig",
+    "FleetConfig",
+    "TramSegment",
+    "LeaderProfile",
+    "ScenarioConfig",
+    "LEADER_KINDS",
+]
+
+LEADER_KINDS = ("constant", "brake", "sinusoid", "tram")
+
+
+@dataclass(frozen=True)
+class RangeSensorConfig:
+    """One VL53L0X time-of-flight sensor: mount pose in the robot frame and reading model."""
+
+    x_m: float
+    y_m: float
+    yaw_deg: float
+    min_m: float
+    max_m: float
+    fov_deg: float
+    noise_m: float
+    fail_rate: float
+    no_target_m: float
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """Physical and firmware facts of one robot type (what plant_sim emulates, what onboard expects)."""
+
+    name: str
+    mass_kg: float
+    body_length_m: float
+    body_width_m: float
+    wheel_diameter_m: float
+    track_width_m: float
+    encoder_ticks_per_rev: float
+    max_speed_mps: float
+    ramp_mps2: float
+    pid_rate_hz: float
+    traction_accel_mps2: float
+    watchdog_s: float
+    serial_device: str
+    serial_baud: int
+    joint_states_default_on: bool
+    rates_hz: dict[str, float]
+    range_sensors: dict[str, RangeSensorConfig]
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Platoon MPC parameters (thesis chapter 5), already at the fleet's scale."""
+
+    horizon: int
+    dt_s: float
+    q_lead: float
+    q_follow: float
+    r: float
+    v_lead: float
+    v_follow: float
+    v_platoon: float
+    d_safe_m: float
+    delta: float
+
+
+@dataclass(frozen=True)
+class FleetConfig:
+    """A platoon: which robot type, which robots (leader first), controller and start state."""
+
+    name: str
+    scale: str
+    robot: RobotConfig
+    robots: list[str]
+    controller: ControllerConfig
+    start_gaps_m: list[float]
+    start_speeds_mps: list[float]
+
+    @property
+    def vehicles(self) -> int:
+        """Number of robots V (the QP's vehicle count)."""
+        return len(self.robots)
+
+
+@dataclass(frozen=True)
+class TramSegment:
+    """Leader set-point ``speed_mps`` from the previous segment's end until ``until_s``."""
+
+    until_s: float
+    speed_mps: float
+
+
+@dataclass(frozen=True)
+class LeaderProfile:
+    """The leader's speed set-point over time; fields a kind does not use are None."""
+
+    kind: str
+    speed_mps: float | None = None
+    brake_at_s: float | None = None
+    brake_decel_mps2: float | None = None
+    amplitude_mps: float | None = None
+    period_s: float | None = None
+    segments: list[TramSegment] | None = None
+
+    def setpoint(self, t: float) -> float:
+        """Leader speed set-point (m/s) at time ``t`` (s from the scenario start)."""
+        if self.kind == "constant":
+            return float(self.speed_mps)  # type: ignore[arg-type]
+        if self.kind == "brake":
+            return self._brake(t)
+        if self.kind == "sinusoid":
+            return self._sinusoid(t)
+        if self.kind == "tram":
+            return self._tram(t)
+        raise ValueError(f"unknown leader profile kind {self.kind!r}")
+
+    def _brake(self, t: float) -> float:
+        v0, t0, a = float(self.speed_mps), float(self.brake_at_s), float(self.brake_decel_mps2)  # type: ignore[arg-type]
+        if t < t0:
+            return v0
+        return max(0.0, v0 - a * (t - t0))
+
+    def _sinusoid(self, t: float) -> float:
+        v0, amp, period = float(self.speed_mps), float(self.amplitude_mps), float(self.period_s)  # type: ignore[arg-type]
+        return v0 + amp * math.sin(2.0 * math.pi * t / period)
+
+    def _tram(self, t: float) -> float:
+        segments = self.segments or []
+        for seg in segments:
+            if t < seg.until_s:
+                return seg.speed_mps
+        return segments[-1].speed_mps if segments else 0.0
+
+    def scaled(self, factor: float) -> LeaderProfile:
+        """The same profile with speeds and accelerations times ``factor`` (times unchanged).
+
+        Scenarios are written at robot scale; ``scaled(20)`` gives the thesis's full scale.
+        """
+        def s(v: float | None) -> float | None:
+            return None if v is None else v * factor
+
+        segs = None if self.segments is None else [TramSegment(g.until_s, g.speed_mps * factor) for g in self.segments]
+        return LeaderProfile(self.kind, s(self.speed_mps), self.brake_at_s, s(self.brake_decel_mps2),
+                             s(self.amplitude_mps), self.period_s, segs)
+
+
+@dataclass(frozen=True)
+class ScenarioConfig:
+    """A run: duration, leader profile, optional start state (None = the fleet's) and RNG seed."""
+
+    name: str
+    duration_s: float
+    leader: LeaderProfile
+    start_gaps_m: list[float] | None
+    start_speeds_mps: list[float] | None
+    seed: int

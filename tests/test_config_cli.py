@@ -1,0 +1,80 @@
+"""``pmpc config check`` / ``show``: output lines and exit codes, never a traceback."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from hw_config import bundled, load_robot, load_scenario
+from pmpc.cli import main
+
+ALL = [str(p) for p in sorted(Path(bundled("robots/rosbot2.yaml")).parents[1].glob("*/*.yaml"))]
+
+
+def test_check_all_bundled_ok(capsys: pytest.CaptureFixture[str]) -> None:
+    assert len(ALL) == 11
+    assert main(["config", "check", *ALL]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out == [line for line in out if line.startswith("ok: ")] and len(out) == 11
+    assert f"ok: {bundled('fleets/platoon4-robot.yaml')} (fleet, platoon4-robot: 4 rosbot2 robots, robot scale, " \
+           f"d_safe 0.5 m)" in out
+
+
+def test_check_reports_every_issue_and_exits_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / "bad.yaml"
+    text = bundled("robots/rosbot2.yaml").read_text().replace("mass_kg: 2.8", "mass_kg: -1")
+    bad.write_text(text.replace("watchdog_s: 1.0\n", ""))
+    good = str(bundled("scenarios/join.yaml"))
+    assert main(["config", "check", good, str(bad)]) == 2
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].startswith(f"ok: {good} (scenario, join")
+    assert sorted(out[1:]) == [f"{bad}: mass_kg: must be > 0, got -1 (line 7)",
+                               f"{bad}: watchdog_s: required key is missing"]
+
+
+def test_check_junk_gives_one_line_each(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    empty, binary = tmp_path / "empty.yaml", tmp_path / "junk.bin"
+    empty.write_bytes(b"")
+    binary.write_bytes(bytes(range(256)))
+    files = [str(tmp_path / "missing.yaml"), str(tmp_path), str(empty), str(binary)]
+    assert main(["config", "check", *files]) == 2
+    cap = capsys.readouterr()
+    lines = cap.out.splitlines()
+    assert len(lines) == 4 and "Traceback" not in cap.out + cap.err
+    for f, line in zip(files, lines):
+        assert line.startswith(f"{f}: ")
+
+
+def test_show_prints_yaml_that_loads_back(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    for rel, loader in (("robots/rosbot2.yaml", load_robot), ("scenarios/tram.yaml", load_scenario)):
+        assert main(["config", "show", str(bundled(rel))]) == 0
+        shown = tmp_path / "shown.yaml"
+        shown.write_text(capsys.readouterr().out)
+        assert loader(shown) == loader(bundled(rel))
+
+
+def test_show_fleet_inlines_the_robot(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["config", "show", str(bundled("fleets/platoon2-full.yaml"))]) == 0
+    data = yaml.safe_load(capsys.readouterr().out)
+    assert data["kind"] == "fleet" and data["robot"]["mass_kg"] == 2.8
+    assert data["controller"]["v_follow"] == 15.725 and data["start_gaps_m"] == [13.0]
+
+
+def test_show_bad_file_is_one_error_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["config", "show", str(tmp_path / "nope.yaml")]) == 2
+    cap = capsys.readouterr()
+    assert cap.out == "" and cap.err == f"pmpc config: error: {tmp_path / 'nope.yaml'}: (file): no such file\n"
+
+
+def test_subprocess_exit_codes(tmp_path: Path) -> None:
+    ok = subprocess.run([sys.executable, "-m", "pmpc", "config", "check", ALL[0]], capture_output=True, text=True)
+    assert ok.returncode == 0 and ok.stdout.startswith("ok: ")
+    (tmp_path / "x.yaml").write_text("kind: fleet\nrobots: [r1]\n")
+    bad = subprocess.run([sys.executable, "-m", "pmpc", "config", "check", str(tmp_path / "x.yaml")],
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr
+    assert f"{tmp_path / 'x.yaml'}: robots: a platoon needs 2 to 100 robots, got 1 (line 2)" in bad.stdout.splitlines()
