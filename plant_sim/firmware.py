@@ -1,0 +1,243 @@
+"""What the CORE2 firmware computes, independent of the serial session.
+
+Odometry from encoder ticks (not from the true body motion: the onboard stack
+sees exactly what a real board would report), the cmd_vel watchdog, the
+configuration commands, and which topic falls due at which firmware tick.
+Message objects are built here; framing and the rosserial session live in
+:mod:`plant_sim.board`.
+
+Facts carried over from the stock firmware (husarion/rosbot-firmware-new,
+``src/main.cpp``): joint names ``front_left_wheel_hinge`` ...; joint_states
+carries positions only, frame ``base_link``; pose frame ``odom``; range frames
+``range_fr`` ..., radiation type INFRARED, and all four published in the
+order fr, fl, rr, rl with one stamp; the watchdog stops the drive when more
+than ``watchdog_s`` has passed since the last cmd_vel; config commands answer
+SUCCESS (0), FAILURE (1) or COMMAND_NOT_FOUND (2).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from pmpc.wire import ros_msgs as rm
+
+from plant_sim.world import SimRobot, World
+
+__all__ = ["JOINT_NAMES", "RANGE_ORDER", "PUBLISH_ORDER", "Firmware", "Odometry", "topic_periods_ms"]
+
+JOINT_NAMES = ("front_left_wheel_hinge", "front_right_wheel_hinge",
+               "rear_left_wheel_hinge", "rear_right_wheel_hinge")
+RANGE_ORDER = ("fr", "fl", "rr", "rl")
+#: Publication order within one firmware tick; ``pose`` last closes a lockstep period.
+PUBLISH_ORDER = ("velocity", "joint_states", "range", "battery", "pose")
+RATE_KEYS = ("velocity", "pose", "joint_states", "range", "battery")
+
+
+def topic_periods_ms(rates_hz: dict[str, float], tick_ms: int) -> dict[str, int]:
+    """Publication period of each topic in ms, a whole number of firmware ticks."""
+    out = {}
+    for key in RATE_KEYS:
+        hz = float(rates_hz[key])
+        if hz <= 0:
+            raise ValueError(f"rate of {key} must be positive")
+        ticks = max(1, round(1000.0 / hz / tick_ms))
+        out[key] = ticks * tick_ms
+    return out
+
+
+_last_stamp: list[Any] = [None, None]
+
+
+def _stamp(t_ms: int) -> rm.Time:
+    """The stamp for ``t_ms``; every board stamps the same instant, so one object serves all."""
+    if _last_stamp[0] != t_ms:
+        _last_stamp[0] = t_ms
+        _last_stamp[1] = rm.Time(secs=t_ms // 1000, nsecs=(t_ms % 1000) * 1_000_000)
+    return _last_stamp[1]
+
+
+@dataclass
+class Odometry:
+    """Dead reckoning from tick counts, as the firmware's updateRosbotOdometry does."""
+
+    x: float = 0.0
+    y: float = 0.0
+    yaw: float = 0.0
+    last_left: float = 0.0
+    last_right: float = 0.0
+    lin_vel: float = 0.0
+    ang_vel: float = 0.0
+
+    def update(self, left_m: float, right_m: float, track_m: float) -> tuple[float, float]:
+        """Integrate wheel travel since the last call; returns (distance, yaw change)."""
+        dl, dr = left_m - self.last_left, right_m - self.last_right
+        self.last_left, self.last_right = left_m, right_m
+        ds, dth = 0.5 * (dl + dr), (dr - dl) / track_m
+        self.x += ds * math.cos(self.yaw + 0.5 * dth)
+        self.y += ds * math.sin(self.yaw + 0.5 * dth)
+        self.yaw += dth
+        return ds, dth
+
+    def reset(self, left_m: float, right_m: float) -> None:
+        self.x = self.y = self.yaw = 0.0
+        self.last_left, self.last_right = left_m, right_m
+
+
+class Firmware:
+    """One board's firmware logic over one simulated robot.
+
+    ``tick(t_ms)`` runs once per firmware loop (after the world's PID tick)
+    and returns the ``(topic_key, message)`` pairs due at ``t_ms`` in
+    publication order; ``range`` expands to the four sensors.
+    """
+
+    def __init__(self, robot: SimRobot, world: World, joint_states_on: bool = False):
+        self.robot = robot
+        self.world = world
+        cfg = robot.cfg
+        self.cfg = cfg
+        self.tick_ms = world.pid_period_ms
+        self.periods = topic_periods_ms(cfg.rates_hz, self.tick_ms)
+        self.joint_states_enabled = bool(joint_states_on or cfg.joint_states_default_on)
+        self.watchdog_enabled = True
+        self.watchdog_ms = int(round(float(cfg.watchdog_s) * 1000))
+        self.last_cmd_ms = 0
+        self.watchdog_tripped = False
+        self.watchdog_trips = 0
+        self.command = (robot.drive.left.target + robot.drive.right.target) / 2.0, 0.0
+        self.odom = Odometry()
+        self._r = float(cfg.wheel_diameter_m) / 2.0
+        self._track = float(cfg.track_width_m)
+        self._vel_dist = 0.0
+        self._vel_yaw = 0.0
+        self._vel_ms = 0
+        self.last_ranges: dict[str, float] = {}
+
+    # -- inputs ------------------------------------------------------------
+    def cmd_vel(self, t_ms: int, linear_x: float, angular_z: float) -> None:
+        """A Twist arrived: set the drive and re-arm the watchdog (firmware velocityCallback)."""
+        if not (math.isfinite(linear_x) and math.isfinite(angular_z)):
+            return
+        self.robot.drive.twist(linear_x, angular_z)
+        self.command = (linear_x, angular_z)
+        self.last_cmd_ms = t_ms
+        self.watchdog_tripped = False
+
+    def configure(self, command: str, data: str) -> rm.ConfigurationResponse:
+        """The ``config`` service: the commands the onboard stack may use."""
+        ok, fail = rm.ConfigurationResponse.SUCCESS, rm.ConfigurationResponse.FAILURE
+        flag = _parse_flag(data)
+        if command == "EJSM":
+            if flag is None:
+                return rm.ConfigurationResponse(result=fail)
+            self.joint_states_enabled = flag
+            return rm.ConfigurationResponse(result=ok)
+        if command == "EWCH":
+            if flag is None:
+                return rm.ConfigurationResponse(result=fail)
+            self.watchdog_enabled = flag
+            return rm.ConfigurationResponse(result=ok)
+        if command == "RODOM":
+            self.odom.reset(self._left_m(), self._right_m())
+            return rm.ConfigurationResponse(result=ok)
+        if command in ("SLED", "EIMU", "EDSE", "RIMU", "SANI", "ETFM", "SMAD"):
+            return rm.ConfigurationResponse(result=ok)
+        return rm.ConfigurationResponse(result=rm.ConfigurationResponse.COMMAND_NOT_FOUND)
+
+    # -- the loop ----------------------------------------------------------
+    def _left_m(self) -> float:
+        return self.robot.drive.left.angle_measured * self._r
+
+    def _right_m(self) -> float:
+        return self.robot.drive.right.angle_measured * self._r
+
+    def tick(self, t_ms: int) -> list[tuple[str, Any]]:
+        """Watchdog, odometry, then every message due at ``t_ms`` (publication order)."""
+        self._watchdog(t_ms)
+        ds, dth = self.odom.update(self._left_m(), self._right_m(), self._track)
+        self._vel_dist += ds
+        self._vel_yaw += dth
+        out: list[tuple[str, Any]] = []
+        for key in PUBLISH_ORDER:
+            if t_ms % self.periods[key]:
+                continue
+            if key == "velocity":
+                out.append((key, self._velocity(t_ms)))
+            elif key == "joint_states":
+                if self.joint_states_enabled:
+                    out.append((key, self._joint_states(t_ms)))
+            elif key == "range":
+                out.extend(self._ranges(t_ms))
+            elif key == "battery":
+                out.append((key, self._battery(t_ms)))
+            else:
+                out.append((key, self._pose(t_ms)))
+        return out
+
+    def _watchdog(self, t_ms: int) -> None:
+        if not self.watchdog_enabled or self.watchdog_tripped:
+            return
+        if t_ms - self.last_cmd_ms > self.watchdog_ms:
+            self.robot.drive.twist(0.0, 0.0)
+            self.command = (0.0, 0.0)
+            self.watchdog_tripped = True
+            self.watchdog_trips += 1
+
+    def _velocity(self, t_ms: int) -> rm.Twist:
+        dt = (t_ms - self._vel_ms) / 1000.0
+        if dt > 0:
+            self.odom.lin_vel = self._vel_dist / dt
+            self.odom.ang_vel = self._vel_yaw / dt
+        self._vel_dist = self._vel_yaw = 0.0
+        self._vel_ms = t_ms
+        return rm.Twist(linear=rm.Vector3(x=self.odom.lin_vel), angular=rm.Vector3(z=self.odom.ang_vel))
+
+    def _joint_states(self, t_ms: int) -> rm.JointState:
+        left = self.robot.drive.left.angle_measured
+        right = self.robot.drive.right.angle_measured
+        return rm.JointState(header=rm.Header(stamp=_stamp(t_ms), frame_id="base_link"),
+                             name=JOINT_NAMES, position=(left, right, left, right))
+
+    def _ranges(self, t_ms: int) -> list[tuple[str, Any]]:
+        out = []
+        stamp = _stamp(t_ms)
+        for key in RANGE_ORDER:
+            sensor = self.robot.sensors.get(key)
+            if sensor is None:
+                continue
+            value = sensor.read(self.world.space, self.robot.rng)
+            self.last_ranges[key] = value
+            m = sensor.mount
+            out.append((f"range/{key}", rm.Range(
+                header=rm.Header(stamp=stamp, frame_id=f"range_{key}"),
+                radiation_type=rm.Range.INFRARED, field_of_view=m.fov_rad,
+                min_range=m.min_m, max_range=m.max_m, range=value)))
+        return out
+
+    def _battery(self, t_ms: int) -> rm.BatteryState:
+        return rm.BatteryState(
+            header=rm.Header(stamp=_stamp(t_ms)), voltage=self.robot.drive.battery.voltage,
+            power_supply_technology=rm.BatteryState.POWER_SUPPLY_TECHNOLOGY_LION, present=True)
+
+    def _pose(self, t_ms: int) -> rm.PoseStamped:
+        o = self.odom
+        q = rm.Quaternion(z=math.sin(o.yaw / 2.0), w=math.cos(o.yaw / 2.0))
+        return rm.PoseStamped(header=rm.Header(stamp=_stamp(t_ms), frame_id="odom"),
+                              pose=rm.Pose(position=rm.Point(x=o.x, y=o.y), orientation=q))
+
+
+def _parse_flag(data: str) -> bool | None:
+    """The firmware's ``sscanf("%d")``: a leading integer, 0 = off."""
+    text = data.strip()
+    digits = ""
+    for i, ch in enumerate(text):
+        if ch.isdigit() or (i == 0 and ch in "+-"):
+            digits += ch
+        else:
+            break
+    try:
+        return int(digits) != 0
+    except ValueError:
+        return None

@@ -1,0 +1,111 @@
+"""``pmpc sim``: run the plant simulator, one emulated CORE2 per robot on a pty."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+from typing import Any
+
+NAME = "sim"
+HELP = "simulate a ROSbot platoon; each robot's CORE2 board is a pty speaking rosserial"
+DESCRIPTION = """\
+Simulate a platoon of ROSbots in pymunk. Each robot gets a pty that behaves
+like its CORE2 board running the stock firmware (rosserial at the robot's
+baud rate): point the onboard stack at the printed path (or at DIR/<robot>
+with --links DIR).
+
+Lockstep (default): simulated time advances one control period (0.1 s) once
+every connected host has sent a cmd_vel; the `pose` message stamped at the
+period's end is the last of the period. --realtime paces time to the wall clock.
+
+Examples:
+  pmpc sim --fleet platoon4-robot --scenario join --links /tmp/pmpc-ptys
+  pmpc sim --fleet platoon2-robot --scenario brake --script-leader --trace run.jsonl
+"""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--fleet", required=True, help="fleet YAML file or bundled name (e.g. platoon4-robot)")
+    parser.add_argument("--scenario", required=True, help="scenario YAML file or bundled name (e.g. join)")
+    parser.add_argument("--realtime", action="store_true", help="pace simulated time to the wall clock")
+    parser.add_argument("--links", metavar="DIR", help="create stable symlinks DIR/<robot> to the ptys")
+    parser.add_argument("--trace", metavar="PATH", help="write the trace (JSON lines) to PATH")
+    parser.add_argument("--duration", type=float, metavar="S", help="override the scenario's duration (s)")
+    parser.add_argument("--script-leader", action="store_true",
+                        help="the simulator drives the leader from the scenario's profile")
+    parser.add_argument("--joint-states-on", action="store_true",
+                        help="publish joint_states without waiting for the config call EJSM 1")
+    parser.add_argument("--period", type=float, default=0.1, metavar="S",
+                        help="lockstep control period (s, multiple of 0.05; default 0.1)")
+    parser.add_argument("--stall-timeout", type=float, default=5.0, metavar="S",
+                        help="lockstep: run a period anyway after S wall seconds held (0 = never; default 5)")
+    parser.add_argument("--seed", type=int, help="override the scenario's seed")
+
+
+def _resolve(value: str, folder: str) -> Any:
+    from pathlib import Path
+
+    from hw_config import bundled
+
+    path = Path(value)
+    if path.suffix in (".yaml", ".yml") or path.exists():
+        return path
+    return bundled(f"{folder}/{value}.yaml")
+
+
+def _options(args: argparse.Namespace) -> Any:
+    from pmpc.errors import UserError
+    from plant_sim.runner import SimOptions
+
+    if args.duration is not None and not args.duration > 0:
+        raise UserError(f"--duration must be positive, got {args.duration:g}")
+    period_ms = round(args.period * 1000)
+    if not args.period > 0 or abs(period_ms - args.period * 1000) > 1e-6:
+        raise UserError(f"--period must be a positive whole number of ms, got {args.period:g}")
+    if args.stall_timeout < 0:
+        raise UserError(f"--stall-timeout must be >= 0, got {args.stall_timeout:g}")
+    return SimOptions(realtime=args.realtime, period_ms=period_ms, duration_s=args.duration,
+                      links_dir=args.links, trace_path=args.trace, script_leader=args.script_leader,
+                      joint_states_on=args.joint_states_on,
+                      stall_timeout_s=args.stall_timeout or None, seed=args.seed)
+
+
+def run(args: argparse.Namespace) -> int:
+    from hw_config import load_fleet, load_scenario
+    from pmpc.errors import UserError
+    from plant_sim.runner import from_configs
+
+    for what, value, folder in (("fleet", args.fleet, "fleets"), ("scenario", args.scenario, "scenarios")):
+        if not _resolve(value, folder).exists():
+            raise UserError(f"no {what} {value!r} (not a file, not a bundled {what})")
+    fleet = load_fleet(_resolve(args.fleet, "fleets"))
+    scenario = load_scenario(_resolve(args.scenario, "scenarios"))
+    try:
+        sim = from_configs(fleet, scenario, _options(args))
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    except OSError as exc:
+        raise UserError(f"cannot create ptys or links: {exc}") from None
+    previous = {s: signal.signal(s, lambda *_: sim.stop()) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        for name, (path, link) in sim.paths.items():
+            print(f"{name} {path}" + (f" {link}" if link else ""), flush=True)
+        print(f"running {scenario.name} with {fleet.name} for {sim.duration_ms / 1000:g} s "
+              f"({'real time' if args.realtime else 'lockstep'})", flush=True)
+        sim.run()
+        t = sim.world.time_s
+        ratio = f", {t / sim.wall_s:.1f}x real time" if sim.wall_s else ""
+        print(f"done: {t:g} s simulated in {sim.wall_s:.2f} s{ratio}, "
+              f"{len(sim.world.collisions)} collisions, {sim.clock.stalls} stalls", flush=True)
+    finally:
+        sim.close()
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    from pmpc.cli import main
+
+    sys.exit(main(["sim", *sys.argv[1:]]))
