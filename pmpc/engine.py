@@ -1,0 +1,225 @@
+"""In-process driver of the packed encrypted PMPC iteration (replicate and bench).
+
+It plays every party on one machine and keeps their roles apart:
+
+- fleet owner (offline, :class:`Engine` constructor): plans the packed
+  layout for the QP's shape, encrypts ``eta H_mu`` by column blocks (CRT
+  encryption, it holds the key), hands the coordinator only ciphertexts,
+  the public key and the layout, and every robot its slice ``eta G_i``;
+- coordinator: :class:`coordinator.affine.EncryptedAffineMap`;
+- robots: :class:`onboard.rounds.RobotRounds` (fresh contributions with
+  pooled obfuscators; decrypt own block, half decryption where it fits).
+
+Every ciphertext that crosses a party boundary goes through the wire format
+(bytes out, validated parse in), as it would over the network.
+
+The iteration itself is the lead's solver loop (:mod:`pmpc.control.dual`):
+:meth:`Engine.solve_step` passes the encrypted map as the solver's
+``affine`` and the solver runs projection, stop test and momentum from
+:mod:`pmpc.dualstep`, so the sequence of operations and the iteration
+counts are those of the plaintext run; only the affine map's arithmetic
+moves under encryption.
+
+Default scales (see ``docs/packed-format.md``): ``eta H_mu`` at
+``2**-46``, ``y`` at ``2**-34``, results at ``2**-80``; ``int_bits`` from a
+bound ``64 V d_safe`` on ``|mu~|`` (>= 3.5x the reference scenario's peak),
+which keeps a 102-bit slot and 10 slots below ``p`` for 2048-bit keys.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+
+from coordinator.affine import EncryptedAffineMap
+from onboard.rounds import RobotRounds
+from pmpc.crypto.paillier_raw import RawPrivateKey, release_gil_in_this_thread
+from pmpc.crypto.pool import ObfuscatorPool
+from pmpc.crypto.validate import receive
+from pmpc.wire.packed import (KIND_COLUMN, KIND_CONTRIB, KIND_RESULT, PackedCiphertext,
+                              PackedLayout, plan_layout)
+
+__all__ = ["Engine", "EngineStats", "default_int_bits"]
+
+
+def default_int_bits(qp) -> int:
+    """Bits for ``|mu~|``: ``log2(64 V d_safe)``, rounded up, at least 4."""
+    bound = 64.0 * qp.params.vehicles * qp.params.d_safe
+    return max(4, math.ceil(math.log2(bound)))
+
+
+@dataclass
+class EngineStats:
+    """Timings (seconds). Per-iteration lists: coordinator, slowest robot's decrypt."""
+
+    offline_s: float = 0.0
+    pool_fill_s: float = 0.0
+    contrib_s: list[float] = field(default_factory=list)
+    contrib_total_s: list[float] = field(default_factory=list)
+    coord_s: list[float] = field(default_factory=list)
+    decrypt_s: list[float] = field(default_factory=list)
+    fold_s: list[float] = field(default_factory=list)
+
+    def summary(self) -> dict:
+        def mean(xs: list[float]) -> float:
+            return float(np.mean(xs)) if xs else 0.0
+        return {"offline_s": self.offline_s, "pool_fill_s": self.pool_fill_s,
+                "online_contrib_s_per_step": mean(self.contrib_s),
+                "coord_s_per_iter": mean(self.coord_s), "decrypt_s_per_iter": mean(self.decrypt_s),
+                "coord_fold_s_per_step": mean(self.fold_s),
+                "iterations": len(self.coord_s), "steps": len(self.contrib_s)}
+
+
+class Engine:
+    """Packed Paillier engine for one QP and one key pair (see module docstring).
+
+    Args:
+        qp: a :class:`pmpc.control.qp.PlatoonQP`.
+        public_key, private_key: phe key objects.
+        window: fixed-base window bits at the coordinator.
+        coord_workers: coordinator threads (blocks in parallel). 1 by
+            default: on this shared 2-core machine a second thread measured
+            no faster (the per-multiplication GIL hand-offs eat the gain).
+        offline_workers: threads for the offline column encryptions.
+        pool_size: obfuscators each robot keeps ready; ``background=True``
+            refills them from a thread (off the critical path).
+        robot_workers: threads for the robots' decryptions (they run on
+            separate boards in reality; > 1 shortens a one-machine run, 1
+            gives clean per-robot timings).
+    """
+
+    def __init__(self, qp, public_key, private_key, *, h_frac_bits: int = 46, y_frac_bits: int = 34,
+                 int_bits: int | None = None, guard_bits: int = 8, mode: str = "auto",
+                 window: int = 6, coord_workers: int = 1, pool_size: int = 8,
+                 background: bool = False, robot_workers: int = 1,
+                 offline_workers: int = 2) -> None:
+        t0 = time.perf_counter()
+        self.qp = qp
+        self.public_key = public_key
+        self.key = RawPrivateKey(public_key, private_key)
+        self.stats = EngineStats()
+        eta_H = qp.eta * np.asarray(qp.H_mu)
+        self.layout: PackedLayout = plan_layout(
+            self.key.key_bits, int(public_key.n), [list(g) for g in qp.groups], eta_H != 0,
+            [np.any(np.asarray(G) != 0, axis=1) for G in qp.G], h_frac_bits, y_frac_bits,
+            default_int_bits(qp) if int_bits is None else int_bits, guard_bits, mode)
+        columns = self._encrypt_columns(eta_H, offline_workers)
+        self.coordinator = EncryptedAffineMap(self.layout, int(public_key.n), columns,
+                                              window=window, workers=coord_workers)
+        self.stats.offline_s = time.perf_counter() - t0
+        t1 = time.perf_counter()
+        self.robots = []
+        for i, G in enumerate(qp.G):
+            pool = ObfuscatorPool(self.key, pool_size)
+            pool.fill()
+            if background:
+                pool.start()
+            self.robots.append(RobotRounds(i, self.layout, self.key, qp.eta * np.asarray(G), pool))
+        self.stats.pool_fill_s = time.perf_counter() - t1
+        self._iteration = 0
+        self._robot_pool = (ThreadPoolExecutor(robot_workers, thread_name_prefix="pmpc-robot",
+                                               initializer=release_gil_in_this_thread)
+                            if robot_workers > 1 else None)
+
+    def close(self) -> None:
+        """Stop worker and refill threads."""
+        for r in self.robots:
+            r.pool.stop()
+        if self._robot_pool is not None:
+            self._robot_pool.shutdown(wait=True)
+            self._robot_pool = None
+        self.coordinator.close()
+        self.key.close()
+
+    # --- offline ---------------------------------------------------------------
+    def _encrypt_columns(self, eta_H: np.ndarray, workers: int) -> dict[tuple[int, int], int]:
+        """Fleet owner: encrypt every (block, column), ship as bytes, coordinator parses."""
+        lay = self.layout
+        jobs = [(b, j) for b, blk in enumerate(lay.blocks) for j in blk.cols]
+
+        def one(job: tuple[int, int]) -> bytes:
+            b, j = job
+            m = lay.encode_column(b, eta_H[list(lay.blocks[b].rows), j])
+            c = self.key.encrypt(m)
+            return PackedCiphertext(KIND_COLUMN, b, j, lay.fingerprint, int(c)).to_bytes(lay.key_bits)
+
+        with ThreadPoolExecutor(max(1, workers), initializer=release_gil_in_this_thread) as ex:
+            wire = list(ex.map(one, jobs))
+        out = {}
+        for data in wire:
+            ct = receive(data, self.public_key, lay, KIND_COLUMN)
+            out[(ct.block, ct.index)] = ct.value
+        return out
+
+    # --- one control step --------------------------------------------------------
+    def begin_step(self, states: Sequence[np.ndarray]) -> None:
+        """Robots contribute (fresh packed encryptions); the coordinator folds them."""
+        lay, times = self.layout, []
+        by_block: dict[int, list[int]] = {b: [] for b in range(len(lay.blocks))}
+        sent = []
+        for robot, s in zip(self.robots, states):
+            t = time.perf_counter()
+            sent += [ct.to_bytes(lay.key_bits) for ct in robot.contributions(s)]
+            times.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        for data in sent:
+            ct = receive(data, self.public_key, lay, KIND_CONTRIB)
+            by_block[ct.block].append(ct.value)
+        self.coordinator.begin_step(by_block)
+        self.stats.fold_s.append(time.perf_counter() - t)
+        self.stats.contrib_s.append(max(times))
+        self.stats.contrib_total_s.append(sum(times))
+
+    def affine(self, y: np.ndarray) -> np.ndarray:
+        """One encrypted iteration: coordinator map, then every robot decrypts its group."""
+        lay = self.layout
+        t = time.perf_counter()
+        results = self.coordinator.apply(y)
+        wire = [PackedCiphertext(KIND_RESULT, b, self._iteration & 0xFFFFFFFF, lay.fingerprint,
+                                 int(c)).to_bytes(lay.key_bits) for b, c in enumerate(results)]
+        self.stats.coord_s.append(time.perf_counter() - t)
+        self._iteration += 1
+        def robot_round(robot: RobotRounds) -> tuple[list[int], np.ndarray, float]:
+            t0 = time.perf_counter()
+            got = {b: receive(wire[b], self.public_key, lay, KIND_RESULT) for b in robot.own_blocks}
+            values = robot.decrypt(got)
+            rows = [r for b in robot.own_blocks for r in lay.blocks[b].rows]
+            return rows, values, time.perf_counter() - t0
+
+        if self._robot_pool is None:
+            rounds = [robot_round(r) for r in self.robots]
+        else:
+            rounds = list(self._robot_pool.map(robot_round, self.robots))
+        mu_tilde = np.empty(lay.n_mu)
+        for rows, values, _ in rounds:
+            mu_tilde[rows] = values
+        self.stats.decrypt_s.append(max(r[2] for r in rounds))
+        return mu_tilde
+
+    def solve_step(self, states: Sequence[np.ndarray], mu0: np.ndarray, solver,
+                   max_iter: int | None = None, momentum=None):
+        """One control step through the engine; returns the solver's ``StepSolution``.
+
+        ``solver`` is a :class:`pmpc.control.dual.DualSolver`; ``momentum`` as
+        in its ``solve`` (carried across steps by solvers that carry it).
+        ``H_mu`` and ``c_mu`` are deliberately not passed: the solver can
+        only use the encrypted map.
+        """
+        self.begin_step(states)
+        qp = self.qp
+        return solver.solve(None, None, qp.eta, qp.params.delta, qp.groups, mu0, max_iter,
+                            affine=self.affine, momentum=momentum)
+
+    def step_fn(self, solver):
+        """A step function for :func:`pmpc.control.closed_loop.run_closed_loop`."""
+        momentum = solver.new_momentum()
+
+        def step(qp, states, mu0, max_iter):
+            return self.solve_step(states, mu0, solver, max_iter, momentum)
+
+        return step

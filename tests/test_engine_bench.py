@@ -1,0 +1,42 @@
+"""``pmpc bench`` end to end on a small key (figures are not asserted: timing is not a unit test)."""
+
+from __future__ import annotations
+
+import json
+
+from pmpc.cli import main
+
+
+def test_bench_packed_json(capsys, tmp_path):
+    out = tmp_path / "bench.json"
+    rc = main(["bench", "--vehicles", "2", "--key-bits", "512", "--iters", "3",
+               "--baseline-iters", "1", "--json", str(out)])
+    assert rc == 0
+    doc = json.loads(out.read_text())
+    row = doc["results"]["2"]
+    for key in ("baseline_iter_s", "engine_iter_s", "speedup", "engine_coord_iter_s",
+                "engine_decrypt_iter_s", "baseline_offline_s", "engine_offline_s"):
+        assert row[key] > 0, key
+    assert doc["key_bits"] == 512 and doc["keygen_s"] > 0 and doc["gmpy2"] and doc["cpu"]
+    assert row["speedup"] == row["baseline_iter_s"] / row["engine_iter_s"]
+    assert row["n_mu"] == 19 and row["layout"]["blocks"] >= 2
+    text = capsys.readouterr().out
+    assert "V=2" in text and "speedup" in text and "keygen_s" in text
+
+
+def test_bench_decrypt_stdout_json(capsys):
+    assert main(["bench", "--decrypt", "--vehicles", "2", "--key-bits", "512", "--reps", "2",
+                 "--json", "-"]) == 0
+    text = capsys.readouterr().out
+    doc = json.loads(text[text.index("{"):])
+    row = doc["results"]["2"]
+    assert doc["bench"] == "decrypt"
+    assert {"half_s", "crt_parallel_s", "crt_serial_s", "phe_raw_decrypt_s"} <= row.keys()
+
+
+def test_bench_user_errors(capsys):
+    assert main(["bench", "--vehicles", "two"]) == 2
+    assert main(["bench", "--vehicles", "1"]) == 2
+    assert main(["bench", "--key-bits", "100"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("pmpc bench: error:") == 3 and "Traceback" not in err
