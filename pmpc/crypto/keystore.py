@@ -46,6 +46,7 @@ from typing import Any, Mapping
 from phe import PaillierPrivateKey, PaillierPublicKey
 
 from pmpc.errors import UserError
+from pmpc.wire.packed import key_fingerprint
 
 __all__ = [
     "KeyStoreError", "STORE_FORMAT", "BUNDLE_FORMAT",
@@ -72,8 +73,8 @@ class KeyStoreError(UserError):
 # --------------------------------------------------------------------------- fingerprints, JWK
 
 def fingerprint_bytes(n: int) -> bytes:
-    """SHA-256 over the modulus' minimal big-endian bytes (the key's identity)."""
-    return hashlib.sha256(int(n).to_bytes((int(n).bit_length() + 7) // 8, "big")).digest()
+    """The key's identity: SHA-256 of ``n`` (one definition: :func:`pmpc.wire.packed.key_fingerprint`)."""
+    return key_fingerprint(n)
 
 
 def format_fingerprint(fp: bytes) -> str:
