@@ -50,3 +50,21 @@ def test_bad_input_exit_code_2_one_clear_line(argv, needle):
     assert proc.returncode == 2
     assert needle in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_encrypted_run_agrees_with_plaintext(capsys):
+    argv = ["replicate", "-V", "3", "--solver", "fista", "--steps", "60", "--encrypted",
+            "--key-bits", "1024", "--json", "-"]
+    assert main(argv) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["key_bits"] == 1024
+    assert data["max_accel_diff_vs_plaintext"] <= 1e-9
+    assert data["iterations_equal_plaintext"] is True
+    for key in ("offline_s", "online_contrib_s_per_step", "coord_s_per_iter", "decrypt_s_per_iter"):
+        assert data[key] > 0
+
+
+def test_key_bits_too_small_is_a_user_error():
+    proc = subprocess.run([sys.executable, "-m", "pmpc", "replicate", "--encrypted", "--key-bits", "128"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2 and "at least 512" in proc.stderr

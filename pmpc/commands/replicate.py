@@ -107,11 +107,47 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _encrypted(args, qp, solver, scale, plain) -> dict:
-    """Run the same loop through the packed engine and compare with ``plain``."""
-    from pmpc.engine import encrypted_closed_loop
+    """Run the same loop through the packed engine and compare with ``plain``.
 
-    return encrypted_closed_loop(qp, solver, scale, args.steps, args.max_iter_per_step,
-                                 key_bits=args.key_bits, plaintext=plain)
+    Every party runs on this machine, but the roles stay apart (see
+    :mod:`pmpc.engine`): the solver only ever sees the encrypted map.
+    """
+    import time
+
+    import numpy as np
+    from phe import paillier
+
+    from pmpc.control.closed_loop import run_closed_loop
+    from pmpc.engine import Engine
+
+    print(f"generating a {args.key_bits}-bit Paillier key pair ...", file=sys.stderr)
+    t0 = time.perf_counter()
+    public_key, private_key = paillier.generate_paillier_keypair(n_length=args.key_bits)
+    keygen_s = time.perf_counter() - t0
+    engine = Engine(qp, public_key, private_key, background=True, robot_workers=2)
+    try:
+        print(f"offline set-up {engine.stats.offline_s:.2f} s; running {args.steps} encrypted steps ...",
+              file=sys.stderr)
+        t1 = time.perf_counter()
+        enc = run_closed_loop(qp, engine.step_fn(solver), args.steps, scale, args.max_iter_per_step)
+        wall = time.perf_counter() - t1
+        stats = engine.stats.summary()
+    finally:
+        engine.close()
+    same_iterations = bool(np.array_equal(enc.iterations, plain.iterations))
+    return {
+        "encrypted": True,
+        "key_bits": engine.layout.key_bits,
+        "keygen_s": round(keygen_s, 3),
+        "max_accel_diff_vs_plaintext": float(np.max(np.abs(enc.accels - plain.accels))),
+        "iterations_equal_plaintext": same_iterations,
+        "iterations_total_encrypted": int(enc.iterations.sum()),
+        "offline_s": round(stats["offline_s"], 4),
+        "online_contrib_s_per_step": stats["online_contrib_s_per_step"],
+        "coord_s_per_iter": stats["coord_s_per_iter"],
+        "decrypt_s_per_iter": stats["decrypt_s_per_iter"],
+        "encrypted_wall_s": round(wall, 3),
+    }
 
 
 def _emit(summary: dict, args: argparse.Namespace) -> None:
