@@ -66,7 +66,7 @@ class FusionConfig:
     front_x_m: float
     mounts: dict[str, RangeMount]
     leader: bool = False
-    accel_noise: float = 0.15         # std of unmodelled own acceleration [m/s^2] (tuned on plant_sim)
+    accel_noise: float = 0.05         # std of unmodelled own acceleration [m/s^2] (tuned by pmpc.bench.fusion)
     ahead_accel_noise: float = 1.0    # std of the robot ahead's acceleration [m/s^2]
     gate_chi2: float = 9.0            # 3-sigma innovation gate
     lost_after_s: float = 0.6         # no usable gap reading for this long: sensing lost
@@ -117,15 +117,17 @@ class SensorHealth:
 class Fusion:
     """Kalman filter over ``[p, v(, gap, v_ahead)]``; see the module docstring."""
 
-    def __init__(self, cfg: FusionConfig, t0: float, v0: float = 0.0, gap0: float | None = None) -> None:
+    def __init__(self, cfg: FusionConfig, t0: float, v0: float | None = None, gap0: float | None = None) -> None:
+        """Start at ``t0``; an unknown initial speed or gap starts very uncertain."""
         self.cfg = cfg
         n = 2 if cfg.leader else 4
         self.x = np.zeros(n)
-        self.x[1] = v0
-        self.P = np.diag([1e-6, 0.05**2] + ([] if cfg.leader else [0.05**2, 0.2**2]))
+        self.x[1] = 0.0 if v0 is None else v0
+        var_v = 1.0 if v0 is None else 0.05**2
+        self.P = np.diag([1e-6, var_v] + ([] if cfg.leader else [0.05**2, max(var_v, 0.2**2)]))
         if not cfg.leader:
             self.x[2] = gap0 if gap0 is not None else 0.5
-            self.x[3] = v0
+            self.x[3] = self.x[1]
             if gap0 is None:
                 self.P[2, 2] = 1.0
         self.t = t0
