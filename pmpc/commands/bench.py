@@ -11,8 +11,10 @@ points ``y`` (every entry non-zero, mixed signs, the real magnitude): the
 worst case for the engine (zero ``y_j`` cost it nothing), ``speedup_dense``.
 
 Benches are named functions in :data:`BENCHES`; a flag selects which run
-(default: ``packed``; ``--decrypt``: robot-side decryption only). New
-benches (``--fusion``, ``--sim``) add an entry and a flag.
+(default: ``packed``; ``--decrypt``: robot-side decryption only;
+``--fusion``: the onboard sensor fusion against plant_sim truth; ``--sim``:
+the simulator's speed, 10 robots in lockstep, against real time;
+``--network``: the encrypted rounds over loopback TLS, all processes here).
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from typing import Callable
 from pmpc.errors import UserError
 
 NAME = "bench"
-HELP = "benchmark the packed Paillier engine against the element-wise phe baseline"
+HELP = "benchmarks: packed engine vs phe baseline, decryption, fusion, simulator, network"
 DESCRIPTION = __doc__
 
 
@@ -46,7 +48,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--window", type=int, default=6, help="coordinator fixed-base window bits")
     parser.add_argument("--workers", type=int, default=1, help="coordinator threads (default 1)")
     parser.add_argument("--reps", type=int, default=50, help="repetitions for --decrypt (default 50)")
-    parser.add_argument("--decrypt", action="store_true",
+    which = parser.add_mutually_exclusive_group()
+    which.add_argument("--fusion", action="store_true",
+                       help="sensor fusion vs plant_sim truth (speed/gap RMS against raw signals)")
+    which.add_argument("--sim", action="store_true",
+                       help="plant_sim speed: robots (first of --vehicles, default 10) in lockstep vs real time")
+    which.add_argument("--network", action="store_true",
+                       help="encrypted rounds over loopback TLS: per-step latency (first of --vehicles)")
+    parser.add_argument("--seconds", type=float, default=None,
+                        help="simulated seconds for --fusion (default 60) and --sim (default 10)")
+    parser.add_argument("--steps", type=int, default=300, help="control steps for --network (default 300)")
+    which.add_argument("--decrypt", action="store_true",
                         help="only the robot-side decryption time: half vs CRT vs phe")
 
 
@@ -231,8 +243,41 @@ def bench_decrypt(args, keys) -> dict:
         eng.close()
 
 
+def bench_fusion(args, keys) -> dict:  # noqa: ARG001 (no keys needed)
+    """Onboard fusion against simulator truth (issue targets: ratios in one run)."""
+    from pmpc.bench.fusion import format_table, run_fusion_suite
+
+    suite = run_fusion_suite(seconds=args.seconds or 60.0)
+    print(format_table(suite))
+    return suite
+
+
+def bench_sim(args, keys) -> dict:  # noqa: ARG001
+    """plant_sim in lockstep with thin hosts in a child process: simulated / wall time."""
+    from plant_sim.bench import run_sim_bench
+
+    V = _parse_vehicles(args.vehicles)[0] if args.vehicles != "2,4,10" else 10
+    row = run_sim_bench(vehicles=V, seconds=args.seconds or 10.0)
+    print(f"{row['vehicles']} robots, {row['sim_s']:.1f} s simulated in {row['wall_s']:.2f} s wall: "
+          f"{row['ratio']:.1f}x real time (target >= 20x), stalls {row['stalls']}")
+    return row
+
+
+def bench_network(args, keys) -> dict:  # noqa: ARG001 (the bench provisions its own fleet)
+    """The distributed system over loopback TLS (coordinator and robot processes)."""
+    from pmpc.bench.network import format_report, run_network_bench
+
+    V = _parse_vehicles(args.vehicles)[0] if args.vehicles != "2,4,10" else 4
+    row = run_network_bench(vehicles=V, steps=args.steps, key_bits=args.key_bits)
+    print(format_report(row))
+    return row
+
+
 #: Named benches; each takes (args, keys) and returns a JSON-able dict.
-BENCHES: dict[str, Callable] = {"packed": bench_packed, "decrypt": bench_decrypt}
+BENCHES: dict[str, Callable] = {"packed": bench_packed, "decrypt": bench_decrypt, "fusion": bench_fusion,
+                                "sim": bench_sim, "network": bench_network}
+#: Benches that need a Paillier key pair generated up front.
+NEEDS_KEYS = {"packed", "decrypt"}
 
 
 def _print_row(V: int, row: dict) -> None:
@@ -256,11 +301,13 @@ def run(args: argparse.Namespace) -> int:
     env = _environment()
     for k in ("cpu", "cores", "gmpy2", "load_avg_1m"):
         print(f"{k}: {env[k]}")
-    t0 = time.perf_counter()
-    keys = paillier.generate_paillier_keypair(n_length=args.key_bits)
-    keygen = time.perf_counter() - t0
-    print(f"key_bits: {args.key_bits}\nkeygen_s: {keygen:.4g}")
-    name = "decrypt" if args.decrypt else "packed"
+    name = next((n for n in ("decrypt", "fusion", "sim", "network") if getattr(args, n)), "packed")
+    keys, keygen = None, 0.0
+    if name in NEEDS_KEYS:
+        t0 = time.perf_counter()
+        keys = paillier.generate_paillier_keypair(n_length=args.key_bits)
+        keygen = time.perf_counter() - t0
+        print(f"key_bits: {args.key_bits}\nkeygen_s: {keygen:.4g}")
     results = BENCHES[name](args, keys)
     doc = {"bench": name, "key_bits": args.key_bits, "keygen_s": keygen, **env, "results": results}
     if args.json:
