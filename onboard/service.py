@@ -1,0 +1,201 @@
+"""The onboard control loop: sense, take part in the encrypted step, drive.
+
+One iteration per control period (0.1 s):
+
+1. wait for the period: in ``lockstep`` for the board's ``pose`` stamped at
+   the period boundary (the simulator's period-closing message), in
+   ``realtime`` for the wall clock;
+2. feed every new sensor message to the fusion filter;
+3. hand the robot's local state ``s_i`` to the PMPC client, which sends the
+   fresh encrypted contribution and answers the rounds until the final
+   ``mu`` arrives or the step's deadline passes;
+4. a fresh ``mu`` gives a new plan ``u_i`` (the robot's own inputs: local,
+   the Hessian is block diagonal); a late step applies the next input of
+   the previous plan;
+5. the supervisor picks the mode (pmpc / fallback / brake) and the command
+   shaper turns it into the speed set-point sent as ``cmd_vel`` — every
+   period, so the firmware's watchdog never fires while we run.
+
+The loop never blocks on serial I/O (the CORE2 link has its own thread) and
+never waits for the coordinator past the step's deadline.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Protocol
+
+import numpy as np
+
+from onboard.command import CommandShaper, Plan
+from onboard.fallback import AutotracController
+from onboard.fusion import Fusion
+from onboard.supervisor import LinkStatus, Mode, Supervisor
+
+__all__ = ["StepOutcome", "StepClient", "ServiceConfig", "OnboardService", "TickRecord"]
+
+log = logging.getLogger("pmpc.onboard")
+
+
+@dataclass(frozen=True)
+class StepOutcome:
+    """What the PMPC client got for one step."""
+
+    status: LinkStatus
+    mu: np.ndarray | None = None
+    rounds: int = 0
+    cut: bool = False
+    latency_s: float = 0.0
+    timings: dict = field(default_factory=dict)
+
+
+class StepClient(Protocol):
+    """The robot's side of the encrypted protocol (see ``onboard.pmpc_client``)."""
+
+    def step(self, k: int, share: np.ndarray, deadline_s: float) -> StepOutcome:
+        """Contribute ``share`` (this robot's plaintext share of ``c_mu``) for step ``k``
+        and take part in its rounds until the final ``mu`` or the deadline
+        (a ``time.monotonic()`` value)."""
+        ...
+
+
+class Link(Protocol):
+    def poll(self) -> list: ...
+    def send_velocity(self, linear_x: float, angular_z: float = 0.0) -> None: ...
+    def wait_for_stamp(self, topic: str, stamp_s: float, timeout_s: float) -> bool: ...
+
+
+@dataclass(frozen=True)
+class ServiceConfig:
+    dt: float
+    max_speed: float
+    ramp: float
+    clock: str = "lockstep"          # lockstep | realtime
+    step_budget_s: float = 0.08      # how long a step may wait for the coordinator (realtime)
+    lockstep_budget_s: float = 30.0  # lockstep: the world waits, so only a hung peer times out
+    lockstep_wait_s: float = 30.0    # lockstep: how long to wait for the period-closing message
+
+
+@dataclass(frozen=True)
+class TickRecord:
+    """One period as the robot saw it (for traces, status line and reports)."""
+
+    k: int
+    t: float
+    mode: str
+    link: str
+    gap: float | None
+    gap_std: float | None
+    v: float
+    accel: float | None
+    v_cmd: float
+    rounds: int
+    latency_ms: float
+    cut: bool
+
+
+class OnboardService:
+    """Runs the control loop of one robot (see the module docstring)."""
+
+    def __init__(self, cfg: ServiceConfig, link: Link, fusion: Fusion, supervisor: Supervisor,
+                 fallback: AutotracController, client: StepClient | None, robot_slice,
+                 setpoint: Callable[[float], float], leader: bool,
+                 on_tick: Callable[[TickRecord], None] | None = None) -> None:
+        self.cfg = cfg
+        self.link = link
+        self.fusion = fusion
+        self.supervisor = supervisor
+        self.fallback = fallback
+        self.client = client
+        self.slice = robot_slice
+        self.setpoint = setpoint
+        self.leader = leader
+        self.on_tick = on_tick
+        self.shaper = CommandShaper(cfg.dt, cfg.max_speed, cfg.ramp)
+        self.plan = Plan()
+        self.k = 0
+        self.stopping = False
+        self.last_v_cmd = 0.0
+
+    # --- one period -------------------------------------------------------------
+    def wait_period(self) -> bool:
+        """Block until period ``k`` may run; False when the board did not deliver it."""
+        t_k = self.k * self.cfg.dt
+        if self.cfg.clock == "lockstep":
+            return self.link.wait_for_stamp("pose", t_k - 1e-6, self.cfg.lockstep_wait_s)
+        if not hasattr(self, "_t0"):
+            self._t0 = time.monotonic()
+        delay = self._t0 + t_k - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        return True
+
+    def _sense(self) -> None:
+        for ev in self.link.poll():
+            if ev.topic == "joint_states":
+                self.fusion.update_wheels(ev.stamp_s, list(ev.msg.position))
+            elif ev.topic in ("range/fl", "range/fr"):
+                self.fusion.update_range(ev.stamp_s, ev.topic.split("/")[1], float(ev.msg.range))
+
+    def _local_state(self, est) -> np.ndarray:
+        if self.leader:
+            return np.array([est.v, 1.0])
+        return np.array([est.gap, est.v, 1.0])
+
+    def _solve(self, est, t: float) -> tuple[StepOutcome, float | None]:
+        if self.client is None:
+            return StepOutcome(LinkStatus.UNREACHABLE), None
+        v_set = self.setpoint(t)
+        share = self.slice.contribution(self._local_state(est), v_set=v_set)
+        budget = self.cfg.step_budget_s if self.cfg.clock == "realtime" else self.cfg.lockstep_budget_s
+        outcome = self.client.step(self.k, share, time.monotonic() + budget)
+        if outcome.mu is not None and outcome.status in (LinkStatus.OK, LinkStatus.DEGRADED):
+            accel = self.plan.replace(self.slice.inputs(outcome.mu, est.v, v_set=v_set))
+            return outcome, accel
+        return outcome, self.plan.shifted()
+
+    def _command(self, mode: Mode, accel: float | None, est, t: float) -> float:
+        if mode is Mode.BRAKE:
+            return self.shaper.stop()
+        if mode is Mode.PMPC and accel is not None:
+            return self.shaper.from_accel(accel, est.v)
+        target = self.setpoint(t) if self.leader else self.fallback.speed(est.gap)
+        return self.shaper.toward(target, est.v)
+
+    def tick(self) -> TickRecord:
+        """Run period ``k``: sense, solve, supervise, command."""
+        t = self.k * self.cfg.dt
+        self._sense()
+        self.fusion.predict(t)
+        est = self.fusion.estimate()
+        if self.k == 0:
+            self.shaper.reset(est.v)
+        outcome, accel = self._solve(est, t)
+        mode = self.supervisor.update(t, est.gap, est.std_gap, est.sensing_ok, outcome.status)
+        v_cmd = self._command(mode, accel, est, t)
+        self.fusion.set_command(float(np.clip((v_cmd - est.v) / self.cfg.dt, -self.cfg.ramp, self.cfg.ramp)))
+        self.link.send_velocity(v_cmd)
+        self.last_v_cmd = v_cmd
+        rec = TickRecord(self.k, t, mode.value, outcome.status.value, est.gap, est.std_gap, est.v, accel,
+                         v_cmd, outcome.rounds, outcome.latency_s * 1e3, outcome.cut)
+        if self.on_tick is not None:
+            self.on_tick(rec)
+        self.k += 1
+        return rec
+
+    def run(self, periods: int | None = None) -> None:
+        """Run until ``stop()`` (or ``periods`` periods); the last command is zero speed."""
+        try:
+            while not self.stopping and (periods is None or self.k < periods):
+                if not self.wait_period():
+                    log.warning("no period-closing message from the board within %.1f s",
+                                self.cfg.lockstep_wait_s)
+                    continue
+                self.tick()
+        finally:
+            self.link.send_velocity(0.0)
+
+    def stop(self) -> None:
+        self.stopping = True

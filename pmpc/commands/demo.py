@@ -1,0 +1,107 @@
+"""``pmpc demo``: the whole encrypted platoon, hardware-in-the-loop, with a report."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+from pmpc.errors import UserError
+
+NAME = "demo"
+HELP = "run a whole encrypted platoon hardware-in-the-loop and draw a report"
+DESCRIPTION = """\
+Provisions a fleet with real keys, starts the plant simulator (one emulated
+CORE2 board per robot behind a pty), the coordinator as its own TLS service and
+one `pmpc onboard` process per robot, exactly as they run on real robots, runs
+the scenario, stops everything and writes a report:
+
+  OUT/report.png     speeds, gaps against d_safe, mode per robot, rounds and latency
+  OUT/metrics.json   collisions, min gap, AUTOTRAC time gaps, distance, misses, ...
+  OUT/*.jsonl        the simulator's and every robot's traces (pmpc report OUT redraws)
+
+Scenarios (robot scale): join (followers catch up and form the platoon), brake
+(the leader stops hard at t = 10 s), sinusoid (leader speed varies), tram (the
+AUTOTRAC highway run, 3 minutes). --controller baseline runs the AUTOTRAC
+decentralised controller instead of the encrypted MPC; --compare runs both on
+the same scenario and seed, side by side.
+
+Examples:
+  pmpc demo
+  pmpc demo --scenario brake --compare
+  pmpc demo --realtime --robot-cpu-factor 10 --max-iter-per-step 4
+"""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from pmpc.demo.run import SCENARIOS
+
+    parser.add_argument("--vehicles", "-V", type=int, default=4, help="robots in the platoon (default 4)")
+    parser.add_argument("--scenario", default="join", help=f"one of {', '.join(SCENARIOS)} (default join)")
+    parser.add_argument("--controller", choices=("pmpc", "baseline"), default="pmpc",
+                        help="pmpc (encrypted MPC, default) or baseline (AUTOTRAC decentralised)")
+    parser.add_argument("--compare", action="store_true", help="run pmpc and baseline, report side by side")
+    parser.add_argument("--realtime", action="store_true", help="pace the simulator to the wall clock")
+    parser.add_argument("--key-bits", type=int, default=2048, help="Paillier key size (default 2048)")
+    parser.add_argument("--out", help="report folder (default ./pmpc-demo-<scenario>)")
+    parser.add_argument("--keep", action="store_true", help="keep the provisioned fleet (keys!) instead of removing it")
+    parser.add_argument("--port", type=int, help="coordinator port on 127.0.0.1 (default: a free one)")
+    parser.add_argument("--max-iter-per-step", type=int, help="iteration budget per step (real-time iteration)")
+    parser.add_argument("--step-budget-ms", type=float, help="step deadline (default 80 in real time)")
+    parser.add_argument("--robot-cpu-factor", type=float, default=1.0,
+                        help="stretch every robot's cryptographic work by F (emulate the Tinker Board)")
+    parser.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
+    parser.add_argument("--seed", type=int, help="simulator seed (default: the scenario's)")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines")
+
+
+def _check(args) -> Path:
+    from pmpc.demo.run import SCENARIOS, check_port
+
+    if args.scenario not in SCENARIOS:
+        raise UserError(f"unknown scenario {args.scenario!r} (choose from {', '.join(SCENARIOS)})")
+    if args.vehicles < 2:
+        raise UserError(f"--vehicles must be at least 2, got {args.vehicles}")
+    if args.vehicles > 20:
+        raise UserError(f"--vehicles at most 20 on one machine, got {args.vehicles}")
+    if not 1024 <= args.key_bits <= 8192:
+        raise UserError(f"--key-bits must be 1024..8192, got {args.key_bits}")
+    if args.robot_cpu_factor < 1.0:
+        raise UserError(f"--robot-cpu-factor must be >= 1, got {args.robot_cpu_factor}")
+    if args.port is not None:
+        check_port(args.port)
+    out = Path(args.out or f"pmpc-demo-{args.scenario}")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".pmpc-write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise UserError(f"--out {out}: cannot write there ({exc.strerror})") from None
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    out = _check(args)
+    from pmpc.demo.report import draw_report, load_run, summary_text
+    from pmpc.demo.run import DemoOptions, run_demo
+
+    controllers = ["pmpc", "baseline"] if args.compare else [args.controller]
+    runs = []
+    for ctl in controllers:
+        folder = out / ctl if args.compare else out
+        opts = DemoOptions(vehicles=args.vehicles, scenario=args.scenario, controller=ctl, realtime=args.realtime,
+                           key_bits=args.key_bits, out=folder, keep=args.keep, port=args.port,
+                           max_iter_per_step=args.max_iter_per_step, step_budget_ms=args.step_budget_ms,
+                           robot_cpu_factor=args.robot_cpu_factor, duration_s=args.duration, seed=args.seed,
+                           progress=not args.quiet)
+        metrics = run_demo(opts)
+        print(summary_text(metrics))
+        runs.append(load_run(folder))
+    draw_report(runs, out / "report.png")
+    if args.compare:
+        (out / "metrics.json").write_text(json.dumps({r.metrics["controller"]: r.metrics for r in runs}, indent=2))
+    print(f"report: {out / 'report.png'}  metrics: {out / 'metrics.json'}")
+    return 0

@@ -1,0 +1,120 @@
+"""``pmpc onboard``: the long-lived service on each robot's Tinker Board."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import time
+from pathlib import Path
+
+from pmpc.errors import UserError
+
+NAME = "onboard"
+HELP = "run a robot's onboard stack: CORE2 link, fusion, encrypted PMPC client, supervisor"
+DESCRIPTION = """\
+Runs on the robot (or against a plant_sim pty): talks to the CORE2 board over
+serial with the stock firmware's rosserial, fuses wheel encoders and the front
+range sensors into gap and speed, takes part in the encrypted rounds with the
+coordinator (its private key and model slice never leave the key store), and
+drives the motors through cmd_vel. A safety supervisor brakes below the hard
+minimum gap or when sensing is lost, and falls back to the AUTOTRAC
+decentralised controller whenever the coordinator is late, degraded or gone.
+
+Clocks: --clock lockstep waits for the board's period-closing message
+(plant_sim's lockstep clock); --clock realtime runs on the wall clock (a real
+robot, or plant_sim --realtime).
+
+SIGTERM / SIGINT: the motors are commanded to zero speed, then it exits.
+
+Example (robot r2 of a provisioned fleet, against a simulator pty):
+  pmpc onboard --robot hw_config/robots/rosbot2.yaml --keystore fleet/robots/r2 \\
+      --coordinator 127.0.0.1:7400 --port /tmp/pmpc-sim/r2
+"""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--robot", required=True, help="robot description (hw_config robots/*.yaml)")
+    parser.add_argument("--keystore", required=True, help="this robot's key store directory (from pmpc provision)")
+    parser.add_argument("--coordinator", help="coordinator HOST:PORT (not needed with --controller baseline)")
+    parser.add_argument("--server-name", help="TLS name of the coordinator (default: its host)")
+    parser.add_argument("--port", help="serial device of the CORE2 board (default: from the robot file, /dev/ttyS1)")
+    parser.add_argument("--baud", type=int, help="serial baud rate (default: from the robot file, 500000)")
+    parser.add_argument("--clock", choices=("lockstep", "realtime"), default="realtime",
+                        help="period source (default realtime; lockstep for plant_sim's lockstep clock)")
+    parser.add_argument("--controller", choices=("pmpc", "baseline"), default="pmpc",
+                        help="pmpc: encrypted MPC with fallback; baseline: AUTOTRAC controller only")
+    parser.add_argument("--scenario", help="scenario file whose leader profile sets this robot's speed set-point "
+                                           "(leader only; default: the provisioned set-point)")
+    parser.add_argument("--passphrase-file", help="file holding the key store passphrase (or env PMPC_KEY_PASSPHRASE)")
+    parser.add_argument("--step-budget-ms", type=float, default=80.0,
+                        help="realtime: how long a step may wait for the coordinator (default 80)")
+    parser.add_argument("--robot-cpu-factor", type=float, default=1.0,
+                        help="stretch this robot's cryptographic work by F (emulate a slower CPU)")
+    parser.add_argument("--periods", type=int, help="stop after this many control periods")
+    parser.add_argument("--trace", help="write one JSON line per control period to this file")
+    parser.add_argument("--status-interval", type=float, default=2.0,
+                        help="seconds between status lines on stderr (0: none)")
+    parser.add_argument("--log-level", default="WARNING", help="logging level (default WARNING)")
+
+
+def _passphrase(args) -> str | None:
+    import os
+
+    if args.passphrase_file:
+        try:
+            return Path(args.passphrase_file).read_text().rstrip("\n")
+        except OSError as exc:
+            raise UserError(f"--passphrase-file {args.passphrase_file}: {exc.strerror}") from None
+    return os.environ.get("PMPC_KEY_PASSPHRASE")
+
+
+def run(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    if args.controller == "pmpc" and not args.coordinator:
+        raise UserError("--coordinator HOST:PORT is required with --controller pmpc")
+    if args.robot_cpu_factor < 1.0:
+        raise UserError(f"--robot-cpu-factor must be >= 1, got {args.robot_cpu_factor}")
+
+    from hw_config import load_robot, load_scenario
+    from onboard.runtime import build_runtime
+    from pmpc.crypto.keystore import load_robot_store
+
+    robot = load_robot(args.robot)
+    store = load_robot_store(args.keystore, _passphrase(args))
+    scenario = load_scenario(args.scenario) if args.scenario else None
+    rt = build_runtime(args, robot, store, scenario)
+
+    def _stop(signum, frame):  # noqa: ARG001
+        rt.service.stop()
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    trace = open(args.trace, "w") if args.trace else None
+    last_status = [0.0]
+
+    def on_tick(rec) -> None:
+        if trace is not None:
+            trace.write(json.dumps(rec.__dict__) + "\n")
+            trace.flush()
+        now = time.monotonic()
+        if args.status_interval and now - last_status[0] >= args.status_interval:
+            last_status[0] = now
+            gap = "-" if rec.gap is None else f"{rec.gap:.3f}"
+            print(f"{store.info.robot} t={rec.t:6.1f}s mode={rec.mode:8s} gap={gap} v={rec.v:.3f} "
+                  f"cmd={rec.v_cmd:.3f} rounds={rec.rounds} lat={rec.latency_ms:.1f}ms "
+                  f"link={rec.link} misses={rt.service.supervisor.counts.get('late', 0)}",
+                  file=sys.stderr, flush=True)
+
+    rt.service.on_tick = on_tick
+    try:
+        rt.start()
+        rt.service.run(args.periods)
+    finally:
+        rt.close()
+        if trace is not None:
+            trace.close()
+    return 0

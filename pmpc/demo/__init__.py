@@ -1,0 +1,1 @@
+"""pmpc demo: the whole system hardware-in-the-loop, scored and drawn."""

@@ -1,0 +1,99 @@
+"""Demo metrics, scored as AUTOTRAC 2020 scores a run (thesis appendix A).
+
+Inputs are what the run left on disk: the simulator's trace (the physical
+truth: positions, speeds, bumper gaps, collisions) and each onboard
+process's per-period trace (its mode, link status, rounds, step latency).
+Time gaps are ``gap / speed`` of each follower, reported as the median, the
+70th and the 90th percentile (AUTOTRAC's ``tg_med + tg_perc70 +
+tg_perc90``), over the samples where the follower moves.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["load_onboard_trace", "compute_metrics"]
+
+#: A follower slower than this is standing, and its time gap is not defined.
+MOVING_MPS = 0.05
+
+
+def load_onboard_trace(path: Path | str) -> list[dict]:
+    """The per-period records one ``pmpc onboard --trace`` wrote (tolerates a torn last line)."""
+    rows = []
+    for line in Path(path).read_text().splitlines():
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:
+            break
+    return rows
+
+
+def _pct(values, q) -> float | None:
+    return float(np.percentile(values, q)) if len(values) else None
+
+
+def _time_gaps(trace) -> list[dict]:
+    out = []
+    for i in range(1, trace.v.shape[1]):
+        v, gap = trace.v[:, i], trace.gap[:, i - 1]
+        moving = v > MOVING_MPS
+        tg = gap[moving] / v[moving]
+        out.append({"robot": trace.robots[i], "median": _pct(tg, 50), "p70": _pct(tg, 70), "p90": _pct(tg, 90)})
+    return out
+
+
+def _latency(onboard: dict[str, list[dict]]) -> dict:
+    """Step latency as the slowest robot saw it, per step (steps that ran the protocol)."""
+    per_step: dict[int, float] = {}
+    for rows in onboard.values():
+        for r in rows:
+            if r.get("link") in ("ok", "late", "degraded"):
+                per_step[r["k"]] = max(per_step.get(r["k"], 0.0), float(r.get("latency_ms", 0.0)))
+    lat = np.array(list(per_step.values()))
+    if lat.size == 0:
+        return {"median": None, "p99": None, "max": None, "steps": 0}
+    return {"median": float(np.median(lat)), "p99": float(np.percentile(lat, 99)), "max": float(lat.max()),
+            "steps": int(lat.size)}
+
+
+def compute_metrics(trace, onboard: dict[str, list[dict]], *, scenario: str, controller: str,
+                    key_bits: int | None, wall_s: float, d_safe: float, dt: float) -> dict:
+    """The ``metrics.json`` document of a run."""
+    robots = trace.robots
+    leader_rows = onboard.get(robots[0], []) if robots else []
+    iterations = [int(r.get("rounds", 0)) for r in leader_rows]
+    misses = sum(1 for rows in onboard.values() for r in rows if r.get("link") == "late")
+    min_gap = float(np.min(trace.gap)) if trace.gap.size else None
+    where = None
+    if trace.gap.size:
+        k, i = np.unravel_index(int(np.argmin(trace.gap)), trace.gap.shape)
+        where = {"t_s": float(trace.t[k]), "pair": [robots[i], robots[i + 1]]}
+    return {
+        "scenario": scenario,
+        "controller": controller,
+        "vehicles": len(robots),
+        "collisions": {"count": len(trace.collisions), "list": trace.collisions},
+        "min_gap_m": min_gap,
+        "min_gap_at": where,
+        "d_safe_m": d_safe,
+        "gap_below_d_safe_minus_2cm": bool(min_gap is not None and min_gap < d_safe - 0.02),
+        "time_gap_s": _time_gaps(trace),
+        "distance_m": {name: float(trace.x[-1, i] - trace.x[0, i]) for i, name in enumerate(robots)}
+        if trace.x.size else {},
+        "deadline_misses": int(misses),
+        "fallback_s": {name: round(dt * sum(1 for r in rows if r.get("mode") == "fallback"), 3)
+                       for name, rows in onboard.items()},
+        "brake_s": {name: round(dt * sum(1 for r in rows if r.get("mode") == "brake"), 3)
+                    for name, rows in onboard.items()},
+        "steps_cut": int(sum(1 for r in leader_rows if r.get("cut"))),
+        "iterations_total": int(sum(iterations)),
+        "iterations_max": int(max(iterations)) if iterations else 0,
+        "step_latency_ms": _latency(onboard),
+        "simulated_s": float(trace.t[-1]) if trace.t.size else 0.0,
+        "wall_s": round(wall_s, 2),
+        "key_bits": key_bits,
+    }

@@ -1,0 +1,244 @@
+"""One demo run: provision, start every process as on real robots, score, report.
+
+The parts run exactly as deployed, each its own process:
+
+- ``pmpc sim``: the pymunk world and one emulated CORE2 board per robot
+  behind its own pty (the robots' ``/dev/ttyS1``);
+- ``pmpc coordinator serve``: the untrusted cloud coordinator, with only
+  the coordinator bundle (public key, encrypted matrices) — PMPC runs only;
+- ``pmpc onboard`` per robot: gets only its own key store, its pty and the
+  coordinator's address.
+
+The fleet is provisioned fresh into a temporary folder (real keys of the
+requested size) that is removed afterwards unless ``keep`` is set.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import socket
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from pmpc.demo.metrics import compute_metrics, load_onboard_trace
+from pmpc.demo.processes import ProcessSet, pmpc_command
+from pmpc.errors import UserError
+
+__all__ = ["DemoOptions", "run_demo", "SCENARIOS"]
+
+SCENARIOS = ("join", "brake", "sinusoid", "tram")
+
+
+@dataclass(frozen=True)
+class DemoOptions:
+    vehicles: int = 4
+    scenario: str = "join"
+    controller: str = "pmpc"
+    realtime: bool = False
+    key_bits: int = 2048
+    out: Path = Path("pmpc-demo-join")
+    keep: bool = False
+    port: int | None = None
+    max_iter_per_step: int | None = None
+    step_budget_ms: float | None = None
+    robot_cpu_factor: float = 1.0
+    duration_s: float | None = None
+    seed: int | None = None
+    progress: bool = True
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def check_port(port: int) -> None:
+    """A port already in use is a user error, found before anything starts."""
+    with socket.socket() as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            raise UserError(f"--port {port}: already in use on 127.0.0.1") from None
+
+
+def fleet_file(vehicles: int, folder: Path) -> Path:
+    """The bundled robot-scale fleet of that size, or one written for it."""
+    import yaml
+
+    from hw_config import ConfigError, bundled
+
+    try:
+        return bundled(f"fleets/platoon{vehicles}-robot.yaml")
+    except ConfigError:
+        pass
+
+    base = yaml.safe_load(bundled("fleets/platoon4-robot.yaml").read_text())
+    ctl = base["controller"]
+    doc = {
+        "kind": "fleet", "name": f"platoon{vehicles}-robot", "scale": "robot",
+        "robot": str(bundled("robots/rosbot2.yaml")),
+        "robots": [f"r{i + 1}" for i in range(vehicles)], "controller": ctl,
+        "start_gaps_m": [0.65] + [0.75] * (vehicles - 2),
+        "start_speeds_mps": [ctl["v_lead"]] + [ctl["v_follow"]] * (vehicles - 1),
+    }
+    path = folder / f"platoon{vehicles}-robot.yaml"
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return path
+
+
+def _say(opts: DemoOptions, text: str) -> None:
+    if opts.progress:
+        print(text, file=sys.stderr, flush=True)
+
+
+def _progress_line(out: Path, robots: list[str]) -> str | None:
+    last = {}
+    for name in robots:
+        p = out / f"onboard-{name}.jsonl"
+        try:
+            with open(p, "rb") as fh:
+                fh.seek(0, 2)
+                fh.seek(max(0, fh.tell() - 600))
+                lines = fh.read().decode(errors="replace").strip().splitlines()
+            last[name] = json.loads(lines[-1]) if lines else None
+        except (OSError, json.JSONDecodeError, IndexError):
+            last[name] = None
+    got = [r for r in last.values() if r]
+    if not got:
+        return None
+    t = min(r["t"] for r in got)
+    lat = max(r.get("latency_ms", 0.0) for r in got)
+    modes = " ".join(f"{n}:{(r or {}).get('mode', '-')}" for n, r in last.items())
+    return f"  t={t:5.1f}s  {modes}  step latency {lat:5.1f} ms"
+
+
+def run_demo(opts: DemoOptions) -> dict:
+    """Run one scenario with one controller; returns its metrics (also in ``opts.out``)."""
+    from hw_config import bundled, load_fleet, load_scenario
+
+    scenario_path = bundled(f"scenarios/{opts.scenario}.yaml")
+    scenario = load_scenario(scenario_path)
+    out = opts.out
+    out.mkdir(parents=True, exist_ok=True)
+    work = Path(tempfile.mkdtemp(prefix="pmpc-demo-"))
+    t_start = time.monotonic()
+    try:
+        fleet_path = fleet_file(opts.vehicles, work)
+        fleet = load_fleet(fleet_path)
+        robots = list(fleet.robots)
+        _say(opts, f"provisioning {opts.vehicles} robots with {opts.key_bits}-bit keys into {work} ...")
+        from pmpc.provision import provision
+
+        provision(fleet_path, work / "fleet", key_bits=opts.key_bits, solver="fista")
+        duration = opts.duration_s or scenario.duration_s
+        periods = int(round(duration / fleet.controller.dt_s))
+        with ProcessSet(out) as procs:
+            links = work / "links"
+            sim_args = ["sim", "--fleet", str(fleet_path), "--scenario", str(scenario_path), "--links", str(links),
+                        "--trace", str(out / "sim-trace.jsonl"), "--duration", str(duration)]
+            if opts.realtime:
+                sim_args.append("--realtime")
+            if opts.seed is not None:
+                sim_args += ["--seed", str(opts.seed)]
+            procs.start("sim", pmpc_command(*sim_args))
+            _wait_links(procs, links, robots)
+            coord = None
+            if opts.controller == "pmpc":
+                port = opts.port or free_port()
+                budget = opts.step_budget_ms or (80.0 if opts.realtime else 10_000.0)
+                c_args = ["coordinator", "serve", "--bundle", str(work / "fleet" / "coordinator"),
+                          "--listen", f"127.0.0.1:{port}", "--step-budget-ms", str(budget), "--metrics"]
+                if opts.max_iter_per_step:
+                    c_args += ["--max-iter-per-step", str(opts.max_iter_per_step)]
+                coord = procs.start("coordinator", pmpc_command(*c_args))
+                _wait_listening(procs, coord, port)
+            for i, name in enumerate(robots):
+                o_args = ["onboard", "--robot", str(bundled("robots/rosbot2.yaml")),
+                          "--keystore", str(work / "fleet" / "robots" / name), "--port", str(links / name),
+                          "--clock", "realtime" if opts.realtime else "lockstep", "--controller", opts.controller,
+                          "--periods", str(periods), "--trace", str(out / f"onboard-{name}.jsonl"),
+                          "--status-interval", "0", "--robot-cpu-factor", str(opts.robot_cpu_factor)]
+                if opts.controller == "pmpc":
+                    o_args += ["--coordinator", f"127.0.0.1:{port}"]
+                    if opts.step_budget_ms:
+                        o_args += ["--step-budget-ms", str(opts.step_budget_ms)]
+                if i == 0:
+                    o_args += ["--scenario", str(scenario_path)]
+                procs.start(f"onboard-{name}", pmpc_command(*o_args))
+            _say(opts, f"running {opts.scenario} ({duration:.0f} s simulated, "
+                       f"{'real time' if opts.realtime else 'lockstep'}) with {opts.controller} ...")
+            _supervise(opts, procs, out, robots)
+        wall = time.monotonic() - t_start
+    finally:
+        if opts.keep:
+            _say(opts, f"kept the provisioned fleet and keys in {work}")
+        else:
+            shutil.rmtree(work, ignore_errors=True)
+    return _score(opts, out, fleet, wall)
+
+
+def _wait_links(procs: ProcessSet, links: Path, robots: list[str], timeout_s: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if all((links / r).exists() for r in robots):
+            return
+        dead = procs.dead()
+        if dead:
+            raise UserError(f"{dead[0].name} exited early:\n{dead[0].tail()}")
+        time.sleep(0.05)
+    raise UserError("the simulator did not create its ptys within 30 s")
+
+
+def _wait_listening(procs: ProcessSet, coord, port: int, timeout_s: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        if not coord.alive():
+            raise UserError(f"the coordinator exited early:\n{coord.tail()}")
+        time.sleep(0.05)
+    raise UserError(f"the coordinator did not listen on port {port} within {timeout_s:.0f} s")
+
+
+def _supervise(opts: DemoOptions, procs: ProcessSet, out: Path, robots: list[str]) -> None:
+    """Wait for the simulator to finish, showing progress; then stop everyone."""
+    sim = procs.children[0]
+    last = 0.0
+    while sim.alive():
+        time.sleep(0.25)
+        for c in procs.children[1:]:
+            if not c.alive() and c.popen.returncode not in (0, None):
+                raise UserError(f"{c.name} failed (exit {c.popen.returncode}):\n{c.tail()}")
+        if opts.progress and time.monotonic() - last > 2.0:
+            line = _progress_line(out, robots)
+            if line:
+                _say(opts, line)
+            last = time.monotonic()
+    if sim.popen.returncode not in (0, None):
+        raise UserError(f"the simulator failed (exit {sim.popen.returncode}):\n{sim.tail()}")
+    procs.stop([c.name for c in procs.children if c.name.startswith("onboard")])
+    procs.stop()
+
+
+def _score(opts: DemoOptions, out: Path, fleet, wall: float) -> dict:
+    from plant_sim.trace import load_trace
+
+    trace = load_trace(out / "sim-trace.jsonl")
+    onboard = {}
+    for name in trace.robots:
+        p = out / f"onboard-{name}.jsonl"
+        onboard[name] = load_onboard_trace(p) if p.exists() else []
+    metrics = compute_metrics(trace, onboard, scenario=opts.scenario, controller=opts.controller,
+                              key_bits=opts.key_bits if opts.controller == "pmpc" else None, wall_s=wall,
+                              d_safe=fleet.controller.d_safe_m, dt=fleet.controller.dt_s)
+    metrics["realtime"] = opts.realtime
+    metrics["robot_cpu_factor"] = opts.robot_cpu_factor
+    metrics["max_iter_per_step"] = opts.max_iter_per_step
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+    return metrics
