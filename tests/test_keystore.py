@@ -62,7 +62,7 @@ def test_plain_store_round_trip_layout_and_modes(tmp_path) -> None:
 
 def test_private_jwk_is_what_pheutil_reads(tmp_path) -> None:
     """phe's own CLI (pheutil) decrypts with our key file: the JWK is faithful."""
-    from click.testing import CliRunner
+    CliRunner = pytest.importorskip("click.testing", reason="pheutil needs click").CliRunner
     from phe.command_line import cli
 
     d = store(tmp_path)

@@ -101,9 +101,11 @@ class RawPrivateKey(RawPublicKey):
         if not parallel:
             return fp(), fq()
         fut = self._executor().submit(fq)
-        with gmpy2.context(gmpy2.get_context(), allow_release_gil=True):
-            a = fp()
-        return a, fut.result()
+        # The calling thread must release the GIL too, or the halves serialise.
+        # Set it on this thread's context directly: gmpy2 2.1 (Debian bookworm,
+        # the robot's) has no context(ctx, **kw) and does not restore on exit.
+        release_gil_in_this_thread()
+        return fp(), fut.result()
 
     # --- obfuscators -----------------------------------------------------------
     def obfuscator(self, parallel: bool = False) -> mpz:
