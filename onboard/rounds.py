@@ -44,7 +44,17 @@ class RobotRounds:
 
     def contributions(self, s: np.ndarray) -> list[PackedCiphertext]:
         """Fresh packed encryptions of ``eta G_i s_i`` for each block this robot touches."""
-        share = self.eta_G @ np.asarray(s, dtype=float)
+        return self.encrypt_share(self.eta_G @ np.asarray(s, dtype=float))
+
+    def encrypt_share(self, eta_share: np.ndarray) -> list[PackedCiphertext]:
+        """Fresh packed encryptions of an already computed share of ``eta c_mu`` (length n_mu).
+
+        The network client gets the robot's plaintext share of ``c_mu`` from
+        the control loop (set-point overrides included) and scales it by eta.
+        """
+        share = np.asarray(eta_share, dtype=float)
+        if share.shape != (self.layout.n_mu,):
+            raise PackedError(f"share must have {self.layout.n_mu} entries, got shape {share.shape}")
         out = []
         for b in self.contrib_blocks:
             rows = list(self.layout.blocks[b].rows)

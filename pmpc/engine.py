@@ -44,13 +44,47 @@ from pmpc.crypto.validate import receive
 from pmpc.wire.packed import (KIND_COLUMN, KIND_CONTRIB, KIND_RESULT, PackedCiphertext,
                               PackedLayout, plan_layout)
 
-__all__ = ["Engine", "EngineStats", "default_int_bits"]
+__all__ = ["Engine", "EngineStats", "default_int_bits", "plan_qp_layout", "encrypt_columns"]
 
 
 def default_int_bits(qp) -> int:
     """Bits for ``|mu~|``: ``log2(64 V d_safe)``, rounded up, at least 4."""
     bound = 64.0 * qp.params.vehicles * qp.params.d_safe
     return max(4, math.ceil(math.log2(bound)))
+
+
+def plan_qp_layout(qp, n: int, key_bits: int, *, h_frac_bits: int = 46, y_frac_bits: int = 34,
+                   int_bits: int | None = None, guard_bits: int = 8, mode: str = "auto") -> PackedLayout:
+    """The packed layout for ``qp``'s shape under the key with modulus ``n``.
+
+    One definition shared by the in-process engine and ``pmpc provision``:
+    the structural zeros of ``eta H_mu`` and of every ``G_i`` decide which
+    columns are sent and who contributes to which block.
+    """
+    eta_H = qp.eta * np.asarray(qp.H_mu)
+    return plan_layout(
+        key_bits, int(n), [list(g) for g in qp.groups], eta_H != 0,
+        [np.any(np.asarray(G) != 0, axis=1) for G in qp.G], h_frac_bits, y_frac_bits,
+        default_int_bits(qp) if int_bits is None else int_bits, guard_bits, mode)
+
+
+def encrypt_columns(qp, key: RawPrivateKey, layout: PackedLayout, workers: int = 2) -> list[bytes]:
+    """Fleet owner: every (block, column) of ``eta H_mu`` as packed wire bytes.
+
+    CRT encryption (the owner holds the key); columns structurally zero for
+    a block are not encrypted. The bytes are what the coordinator receives.
+    """
+    eta_H = qp.eta * np.asarray(qp.H_mu)
+    jobs = [(b, j) for b, blk in enumerate(layout.blocks) for j in blk.cols]
+
+    def one(job: tuple[int, int]) -> bytes:
+        b, j = job
+        m = layout.encode_column(b, eta_H[list(layout.blocks[b].rows), j])
+        c = key.encrypt(m)
+        return PackedCiphertext(KIND_COLUMN, b, j, layout.fingerprint, int(c)).to_bytes(layout.key_bits)
+
+    with ThreadPoolExecutor(max(1, workers), initializer=release_gil_in_this_thread) as ex:
+        return list(ex.map(one, jobs))
 
 
 @dataclass
@@ -103,12 +137,10 @@ class Engine:
         self.public_key = public_key
         self.key = RawPrivateKey(public_key, private_key)
         self.stats = EngineStats()
-        eta_H = qp.eta * np.asarray(qp.H_mu)
-        self.layout: PackedLayout = plan_layout(
-            self.key.key_bits, int(public_key.n), [list(g) for g in qp.groups], eta_H != 0,
-            [np.any(np.asarray(G) != 0, axis=1) for G in qp.G], h_frac_bits, y_frac_bits,
-            default_int_bits(qp) if int_bits is None else int_bits, guard_bits, mode)
-        columns = self._encrypt_columns(eta_H, offline_workers)
+        self.layout: PackedLayout = plan_qp_layout(
+            qp, int(public_key.n), self.key.key_bits, h_frac_bits=h_frac_bits, y_frac_bits=y_frac_bits,
+            int_bits=int_bits, guard_bits=guard_bits, mode=mode)
+        columns = self._encrypt_columns(offline_workers)
         self.coordinator = EncryptedAffineMap(self.layout, int(public_key.n), columns,
                                               window=window, workers=coord_workers)
         self.stats.offline_s = time.perf_counter() - t0
@@ -137,22 +169,11 @@ class Engine:
         self.key.close()
 
     # --- offline ---------------------------------------------------------------
-    def _encrypt_columns(self, eta_H: np.ndarray, workers: int) -> dict[tuple[int, int], int]:
-        """Fleet owner: encrypt every (block, column), ship as bytes, coordinator parses."""
-        lay = self.layout
-        jobs = [(b, j) for b, blk in enumerate(lay.blocks) for j in blk.cols]
-
-        def one(job: tuple[int, int]) -> bytes:
-            b, j = job
-            m = lay.encode_column(b, eta_H[list(lay.blocks[b].rows), j])
-            c = self.key.encrypt(m)
-            return PackedCiphertext(KIND_COLUMN, b, j, lay.fingerprint, int(c)).to_bytes(lay.key_bits)
-
-        with ThreadPoolExecutor(max(1, workers), initializer=release_gil_in_this_thread) as ex:
-            wire = list(ex.map(one, jobs))
+    def _encrypt_columns(self, workers: int) -> dict[tuple[int, int], int]:
+        """Fleet owner encrypts every (block, column); the coordinator parses the bytes."""
         out = {}
-        for data in wire:
-            ct = receive(data, self.public_key, lay, KIND_COLUMN)
+        for data in encrypt_columns(self.qp, self.key, self.layout, workers):
+            ct = receive(data, self.public_key, self.layout, KIND_COLUMN)
             out[(ct.block, ct.index)] = ct.value
         return out
 

@@ -1,0 +1,340 @@
+"""One fleet's per-step protocol at the coordinator (DESIGN.md section 4).
+
+A step opens with the first contribution for a step number after the last
+closed one, and has ``step_budget_ms`` from then on:
+
+1. collect every robot's fresh :class:`Contribution` (each ciphertext
+   validated), fold them per block (:meth:`EncryptedAffineMap.begin_step`);
+2. rounds, as :func:`pmpc.control.dual.run_iterations` runs them: the
+   encrypted map at the public point ``y`` (worker thread, GIL released),
+   a :class:`RoundRequest` to each robot with its group's result
+   ciphertexts and its slice of ``y``, the answers combined
+   (:func:`pmpc.dualstep.combine`), then public momentum
+   (:class:`pmpc.dualstep.Momentum`, carried across steps when the
+   bundle's solver carries it);
+3. a :class:`StepResult` with the final ``mu`` to every connected robot:
+   ``ok`` (all converged), ``cut`` (iteration budget), ``late`` (deadline
+   while every robot was still answering; current ``mu``), ``degraded``
+   (a robot was missing, dropped or did not answer in time).
+
+The next step warm-starts from the ``mu`` sent. The robots' stop test and
+restart share need their own previous iterate: in round 1 it is ``y``
+itself (``y = mu0``), afterwards their own previous ``mu_plus``, so the
+protocol never has to send it.
+
+This module is I/O-free apart from ``conn.send`` (a non-blocking write) and
+holds no plaintext model.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Callable, Protocol
+
+import numpy as np
+
+from coordinator.affine import EncryptedAffineMap
+from coordinator.bundle import FleetBundle
+from pmpc.crypto.paillier_raw import release_gil_in_this_thread
+from pmpc.dualstep import Momentum, RobotUpdate, combine
+from pmpc.wire.messages import (Contribution, RoundAnswer, RoundRequest, StepResult, Welcome,
+                                ciphertext_width)
+from pmpc.wire.packed import PackedError
+
+__all__ = ["FleetRunner", "StepMetrics", "Conn", "HARD_ITERATION_CAP"]
+
+log = logging.getLogger("pmpc.coordinator")
+
+#: The plaintext solvers' cap (pmpc.control.dual.HARD_ITERATION_CAP), repeated
+#: here because the coordinator may not import the plaintext package.
+HARD_ITERATION_CAP = 20_000
+
+
+class Conn(Protocol):
+    """What the runner needs of a robot connection."""
+
+    name: str
+    index: int
+    peer: str
+
+    def send(self, msg) -> bool: ...
+    def drop(self, code: str, reason: str) -> None: ...
+
+
+@dataclass
+class StepMetrics:
+    """One closed step, for the ``--metrics`` line and the logs."""
+
+    fleet: str
+    step: int
+    status: str
+    rounds: int
+    wall_s: float
+    compute_s: float
+    contrib_s: float
+    wait_s: float
+    misses: int
+    reason: str = ""
+
+    def line(self) -> str:
+        return (f"metrics fleet={self.fleet} step={self.step} status={self.status} rounds={self.rounds} "
+                f"compute_ms={1e3 * self.compute_s:.2f} network_ms={1e3 * (self.wall_s - self.compute_s):.2f} "
+                f"wait_ms={1e3 * self.wait_s:.2f} contrib_ms={1e3 * self.contrib_s:.2f} "
+                f"wall_ms={1e3 * self.wall_s:.2f} misses={self.misses}")
+
+
+class _StepAbort(Exception):
+    """The step cannot go on (a robot missing or dropped): close it degraded."""
+
+    def __init__(self, reason: str, status: str = "degraded", mu: np.ndarray | None = None,
+                 rounds: int = 0) -> None:
+        super().__init__(reason)
+        self.reason, self.status, self.mu, self.rounds = reason, status, mu, rounds
+
+
+@dataclass
+class _Step:
+    k: int
+    opened: float
+    deadline: float
+    contributions: dict[int, Contribution] = field(default_factory=dict)
+    answers: dict[int, RoundAnswer] = field(default_factory=dict)
+    round: int = 0
+    dropped: str | None = None
+    changed: asyncio.Event = field(default_factory=asyncio.Event)
+
+
+class FleetRunner:
+    """The protocol engine of one fleet (see the module docstring)."""
+
+    def __init__(self, fleet: FleetBundle, *, step_budget_ms: int = 80, max_iter_per_step: int = 0,
+                 window: int = 6, on_metrics: Callable[[StepMetrics], None] | None = None) -> None:
+        self.fleet = fleet
+        self.budget_s = step_budget_ms / 1e3
+        self.step_budget_ms = step_budget_ms
+        self.max_iter = max_iter_per_step
+        self.on_metrics = on_metrics
+        n = int(fleet.bundle.public_key.n)
+        self.width = ciphertext_width(n)
+        self.amap = EncryptedAffineMap(fleet.layout, n, fleet.columns, window=window, workers=1)
+        self.executor = ThreadPoolExecutor(1, thread_name_prefix=f"pmpc-{fleet.fleet_id}",
+                                           initializer=release_gil_in_this_thread)
+        self.conns: dict[int, Conn] = {}
+        self.mu = np.zeros(fleet.layout.n_mu)
+        self.momentum = Momentum(accelerated=fleet.accelerated)
+        self.last_closed = -1
+        self.current: _Step | None = None
+        self.queued: dict[int, dict[int, Contribution]] = {}
+        self.misses = 0
+        self.steps = 0
+        self.late_messages = 0
+        self._task: asyncio.Task | None = None
+        self._contrib_blocks = [fleet.contribution_blocks(i) for i in range(fleet.vehicles)]
+        self._bound = 2.0 ** (fleet.layout.int_bits - 2)
+        self._names = {i: name for name, i in fleet.robots.items()}
+
+    def close(self) -> None:
+        self.executor.shutdown(wait=True)
+        self.amap.close()
+
+    # --- membership -------------------------------------------------------------
+    def welcome(self, index: int) -> Welcome:
+        """The Welcome for robot ``index`` (public layout facts and budgets)."""
+        lay = self.fleet.layout
+        next_step = self.current.k + 1 if self.current is not None else self.last_closed + 1
+        return Welcome(fleet_id=self.fleet.fleet_id, robot_index=index,
+                       slot_counts=tuple(len(g) for g in self.fleet.groups), ciphertext_width=self.width,
+                       ciphertexts_per_contribution=len(self._contrib_blocks[index]),
+                       step_period_ms=self.fleet.step_period_ms, step_budget_ms=self.step_budget_ms,
+                       max_iter_per_step=self.max_iter, next_step=next_step)
+
+    def attach(self, conn: Conn) -> None:
+        old = self.conns.get(conn.index)
+        if old is not None and old is not conn:
+            log.info("event=replaced fleet=%s robot=%s old_peer=%s peer=%s",
+                     self.fleet.fleet_id, conn.name, old.peer, conn.peer)
+            old.drop("replaced", "a newer connection of this robot took over")
+        self.conns[conn.index] = conn
+
+    def detach(self, conn: Conn) -> None:
+        if self.conns.get(conn.index) is conn:
+            del self.conns[conn.index]
+            step = self.current
+            if step is not None and step.dropped is None:
+                step.dropped = f"robot {conn.name} disconnected"
+                step.changed.set()
+
+    # --- messages from robots ----------------------------------------------------
+    def on_contribution(self, conn: Conn, msg: Contribution) -> None:
+        """A contribution already checked by the state machine and the crypto layer."""
+        step = self.current
+        if step is not None and msg.step == step.k:
+            step.contributions[conn.index] = msg
+            step.changed.set()
+            return
+        if msg.step <= self.last_closed:  # crossed a degraded StepResult on the wire
+            self.late_messages += 1
+            return
+        self.queued.setdefault(msg.step, {})[conn.index] = msg
+        if step is None:
+            self._open(msg.step)
+
+    def on_answer(self, conn: Conn, msg: RoundAnswer) -> str | None:
+        """Record a round answer; returns an error reason for an implausible one."""
+        mu_plus = np.asarray(msg.mu_plus)
+        if mu_plus.size and (mu_plus.min() < 0.0 or mu_plus.max() >= self._bound):
+            return "mu_plus must be projected (>= 0) and within the layout's bound"
+        step = self.current
+        if step is not None and msg.step == step.k and msg.round == step.round:
+            step.answers[conn.index] = msg
+            step.changed.set()
+        else:
+            self.late_messages += 1
+        return None
+
+    def on_late(self) -> None:
+        self.late_messages += 1
+
+    # --- one step -----------------------------------------------------------------
+    def _open(self, k: int) -> None:
+        now = time.monotonic()
+        step = _Step(k, now, now + self.budget_s)
+        step.contributions.update(self.queued.pop(k, {}))
+        self.queued = {s: c for s, c in self.queued.items() if s > k}
+        self.current = step
+        self._task = asyncio.get_running_loop().create_task(self._run(step))
+
+    async def _run(self, step: _Step) -> None:
+        timing = {"compute": 0.0, "contrib": 0.0, "wait": 0.0}
+        mu, rounds, status, reason = self.mu, 0, "ok", ""
+        try:
+            mu, rounds, status = await self._solve(step, timing)
+        except _StepAbort as exc:
+            status, reason, rounds = exc.status, exc.reason, exc.rounds
+            mu = exc.mu if exc.mu is not None else self.mu
+        except Exception as exc:  # a bug must not take the other fleets down
+            log.exception("event=step_failed fleet=%s step=%d", self.fleet.fleet_id, step.k)
+            status, reason = "degraded", f"coordinator error: {type(exc).__name__}"
+        self._close(step, mu, rounds, status, reason, timing)
+
+    async def _wait(self, step: _Step, done: Callable[[], bool], what: str) -> None:
+        """Wait until ``done()``, a robot drops, or the deadline (raises :class:`_StepAbort`)."""
+        while not done():
+            if step.dropped is not None:
+                raise _StepAbort(step.dropped)
+            remaining = step.deadline - time.monotonic()
+            if remaining <= 0:
+                raise _StepAbort(what, "late")
+            step.changed.clear()
+            try:
+                await asyncio.wait_for(step.changed.wait(), remaining)
+            except asyncio.TimeoutError:
+                pass
+
+    async def _solve(self, step: _Step, timing: dict[str, float]) -> tuple[np.ndarray, int, str]:
+        V = self.fleet.vehicles
+        missing = [name for name, i in self.fleet.robots.items() if i not in self.conns]
+        if missing:
+            raise _StepAbort(f"robot(s) {', '.join(missing)} not connected")
+        t0 = time.monotonic()
+        try:
+            await self._wait(step, lambda: len(step.contributions) == V, "contributions")
+        except _StepAbort as exc:
+            if exc.status == "late":
+                absent = [n for n, i in self.fleet.robots.items() if i not in step.contributions]
+                raise _StepAbort(f"no contribution in time from {', '.join(absent)}") from None
+            raise
+        timing["contrib"] = time.monotonic() - t0
+        by_block: dict[int, list[int]] = {b: [] for b in range(len(self.fleet.layout.blocks))}
+        for i, msg in step.contributions.items():
+            for b, c in zip(self._contrib_blocks[i], msg.ciphertexts):
+                by_block[b].append(c)
+        await self._compute(timing, self.amap.begin_step, by_block)
+        return await self._rounds(step, timing)
+
+    async def _compute(self, timing: dict[str, float], fn, *args):
+        def timed():
+            t = time.perf_counter()
+            out = fn(*args)
+            return out, time.perf_counter() - t
+        out, dt = await asyncio.get_running_loop().run_in_executor(self.executor, timed)
+        timing["compute"] += dt
+        return out
+
+    async def _rounds(self, step: _Step, timing: dict[str, float]) -> tuple[np.ndarray, int, str]:
+        groups = self.fleet.groups
+        limit = HARD_ITERATION_CAP if not self.max_iter else min(self.max_iter, HARD_ITERATION_CAP)
+        momentum = self.momentum if self.fleet.carry_momentum else Momentum(accelerated=self.fleet.accelerated)
+        mu = self.mu.copy()
+        y = mu.copy()
+        rounds = 0
+        while rounds < limit:
+            try:
+                results = await self._compute(timing, self.amap.apply, y)
+            except PackedError as exc:  # y outside the layout's bound: the step cannot be encrypted
+                raise self._abort(f"public point out of range: {exc}", mu, rounds) from None
+            rounds += 1
+            updates = await self._round(step, rounds, results, y, timing, mu)
+            mu_plus, converged, restart_sum = combine(updates)
+            if converged:
+                return mu_plus, rounds, "ok"
+            y = momentum.next_point(mu_plus, mu, restart_sum)
+            mu = mu_plus
+        return mu, rounds, "cut"  # budget (or the hard cap) reached unconverged
+
+    @staticmethod
+    def _abort(reason: str, mu: np.ndarray, rounds: int, status: str = "degraded") -> _StepAbort:
+        return _StepAbort(reason, status, mu, rounds)
+
+    async def _round(self, step: _Step, r: int, results, y: np.ndarray, timing: dict[str, float],
+                     mu: np.ndarray) -> list[RobotUpdate]:
+        step.round, step.answers = r, {}
+        left = max(0, int((step.deadline - time.monotonic()) * 1e3))
+        lay = self.fleet.layout
+        t0 = time.monotonic()
+        for i, g in enumerate(self.fleet.groups):
+            conn = self.conns.get(i)
+            if conn is None:
+                raise self._abort(f"robot {self._names[i]} disconnected", mu, r - 1)
+            req = RoundRequest(fleet_id=self.fleet.fleet_id, step=step.k, round=r, width=self.width,
+                               ciphertexts=tuple(int(results[b]) for b in lay.blocks_of(i)),
+                               y=tuple(float(v) for v in y[list(g)]), deadline_ms=min(left, 3_600_000))
+            conn.send(req)
+        try:
+            await self._wait(step, lambda: len(step.answers) == len(self.fleet.groups), "answers")
+        except _StepAbort as exc:
+            if exc.status == "late":
+                slow = [n for n, i in self.fleet.robots.items() if i not in step.answers]
+                raise self._abort(f"deadline in round {r}: waiting for {', '.join(slow)}", mu, r - 1,
+                                  "late") from None
+            raise self._abort(exc.reason, mu, r - 1) from None
+        finally:
+            timing["wait"] += time.monotonic() - t0
+        return [RobotUpdate(np.asarray(step.answers[i].mu_plus), step.answers[i].converged, step.answers[i].s)
+                for i in range(len(self.fleet.groups))]
+
+    def _close(self, step: _Step, mu: np.ndarray, rounds: int, status: str, reason: str,
+               timing: dict[str, float]) -> None:
+        if status in ("late", "degraded"):
+            self.misses += 1
+        self.mu = np.asarray(mu, dtype=float)
+        self.last_closed = step.k
+        self.current = None
+        self.steps += 1
+        result = StepResult(fleet_id=self.fleet.fleet_id, step=step.k, mu=tuple(float(v) for v in self.mu),
+                            rounds=min(rounds, 65535), status=status, reason=reason[:256])
+        for conn in list(self.conns.values()):
+            conn.send(result)
+        m = StepMetrics(self.fleet.fleet_id, step.k, status, rounds, time.monotonic() - step.opened,
+                        timing["compute"], timing["contrib"], timing["wait"], self.misses, reason)
+        if status != "ok" and status != "cut":
+            log.warning("event=step_miss fleet=%s step=%d status=%s reason=%r", m.fleet, m.step, status, reason)
+        if self.on_metrics is not None:
+            self.on_metrics(m)
+        nxt = min(self.queued) if self.queued else None
+        if nxt is not None:
+            self._open(nxt)

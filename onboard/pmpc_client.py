@@ -1,0 +1,430 @@
+"""The robot's PMPC client: the network side of :class:`onboard.service.StepClient`.
+
+:class:`PmpcClient` runs its own asyncio loop on a background thread. It
+connects to the coordinator with the robot's TLS client certificate (server
+name ``<fleet>.pmpc`` unless told otherwise), sends ``Join`` and checks the
+``Welcome`` against its own model slice (index, slot counts, width). After a
+connection loss it reconnects with exponential backoff; meanwhile
+:meth:`PmpcClient.step` returns ``UNREACHABLE`` at once, so the control loop
+never blocks past its deadline.
+
+Per step (:meth:`PmpcClient.step`): the share of ``c_mu`` from the control
+loop is scaled by ``eta`` and encrypted packed, one fresh ciphertext per
+block this robot touches, with pooled obfuscators (refilled by a thread
+while no step is in flight, so refills stay off the critical path). Round
+requests are answered on the loop thread as they come: every ciphertext is
+validated, the robot's own blocks decrypted (half decryption where the
+layout allows), projection, stop test and restart share computed by
+:func:`pmpc.dualstep.robot_update`. The step ends with the coordinator's
+``StepResult``: ``ok``/``cut`` give ``OK``, ``degraded`` gives ``DEGRADED``
+(with the coordinator's ``mu``), ``late`` or our own deadline give ``LATE``.
+
+``robot_cpu_factor`` F > 1 stretches the robot's cryptographic work
+(encryption, decryption) by sleeping ``(F - 1)`` times its measured
+duration after each, to emulate the Tinker Board's slower CPU in real time.
+
+``python -m onboard.pmpc_client`` is a small line-oriented driver (JSON
+lines: state in on stdin, acceleration out on stdout) used by the
+integration test and the network bench, where the test plays the world.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import concurrent.futures
+import json
+import logging
+import ssl
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from onboard.rounds import RobotRounds
+from onboard.service import StepOutcome
+from onboard.supervisor import LinkStatus
+from pmpc.crypto.paillier_raw import RawPrivateKey, release_gil_in_this_thread
+from pmpc.crypto.pool import ObfuscatorPool
+from pmpc.crypto.tls import client_context
+from pmpc.crypto.validate import validate_ciphertext
+from pmpc.dualstep import robot_update
+from pmpc.provision import fleet_server_name, robot_model
+from pmpc.wire.messages import (CONNECTION_CLOSED, NEED_DATA, Bye, Contribution, Error, Join,
+                                ProtocolError, RobotSide, RoundAnswer, RoundRequest, State, StepResult,
+                                Welcome, ciphertext_width, error_frame)
+from pmpc.wire.packed import PackedError
+
+__all__ = ["PmpcClient", "parse_address", "main"]
+
+log = logging.getLogger("pmpc.onboard.client")
+
+_STATUS = {"ok": LinkStatus.OK, "cut": LinkStatus.OK, "late": LinkStatus.LATE, "degraded": LinkStatus.DEGRADED}
+
+
+def parse_address(text: str) -> tuple[str, int]:
+    """``host:port`` -> (host, port); ValueError on anything else."""
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"coordinator address must be HOST:PORT, got {text!r}")
+    return host.strip("[]"), int(port)
+
+
+class _Refuse(Exception):
+    """The coordinator sent something we will not act on: drop the connection."""
+
+
+@dataclass
+class _Conn:
+    writer: asyncio.StreamWriter
+    side: RobotSide
+    welcome: Welcome
+    results: dict[int, StepResult] = field(default_factory=dict)
+    changed: asyncio.Event = field(default_factory=asyncio.Event)
+    lost: bool = False
+    mu_plus: np.ndarray | None = None        # our previous iterate in the current step
+    robot_s: float = 0.0                     # crypto + update time spent in the current step
+
+    def notify(self) -> None:
+        self.changed.set()
+
+
+class PmpcClient:
+    """Robot side of the encrypted protocol (see the module docstring)."""
+
+    def __init__(self, store, coordinator: str, *, server_name: str | None = None,
+                 robot_cpu_factor: float = 1.0, connect_timeout_s: float = 5.0, pool_size: int = 16,
+                 backoff_s: tuple[float, float] = (0.1, 5.0)) -> None:
+        if robot_cpu_factor < 1.0:
+            raise ValueError("robot_cpu_factor must be >= 1")
+        self.store = store
+        self.model = robot_model(store.model)
+        self.host, self.port = parse_address(coordinator)
+        self.server_name = server_name or fleet_server_name(store.info.fleet_id)
+        self.cpu_factor = float(robot_cpu_factor)
+        self.connect_timeout_s = connect_timeout_s
+        self.backoff_s = backoff_s
+        tls = store.tls_paths
+        self._ctx = client_context(tls["ca"], tls["cert"], tls["key"])
+        self.key = RawPrivateKey(store.public_key, store.private_key)
+        self.pool = ObfuscatorPool(self.key, pool_size)
+        self.pool.fill()
+        m = self.model
+        self.rounds = RobotRounds(m.index, m.layout, self.key, m.eta * m.slice.G, self.pool)
+        self.tol = m.eta * m.delta
+        self.width = ciphertext_width(int(store.public_key.n))
+        self.connects = 0
+        self._conn: _Conn | None = None
+        self._closing = False
+        self._busy = threading.Event()
+        self._refill_cv = threading.Condition()
+        self._loop = asyncio.new_event_loop()
+        self._thread = threading.Thread(target=self._loop_main, name="pmpc-client", daemon=True)
+        self._thread.start()
+        self._refiller = threading.Thread(target=self._refill_main, name="pmpc-refill", daemon=True)
+        self._refiller.start()
+
+    # --- public API -------------------------------------------------------------
+    @property
+    def connected(self) -> bool:
+        return self._conn is not None and not self._conn.lost
+
+    def wait_connected(self, timeout_s: float) -> bool:
+        """Block until joined (for start-up); False on timeout."""
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            if self.connected:
+                return True
+            time.sleep(0.01)
+        return self.connected
+
+    def step(self, k: int, share: np.ndarray, deadline_s: float) -> StepOutcome:
+        """Take part in step ``k`` with this robot's plaintext share of ``c_mu`` (see module doc)."""
+        t0 = time.monotonic()
+        if not self.connected or self._closing:
+            return StepOutcome(LinkStatus.UNREACHABLE)
+        share = np.asarray(share, dtype=float)
+        fut = asyncio.run_coroutine_threadsafe(self._step(k, share, deadline_s), self._loop)
+        try:
+            outcome = fut.result(timeout=max(0.0, deadline_s - time.monotonic()))
+        except concurrent.futures.TimeoutError:
+            fut.cancel()
+            return StepOutcome(LinkStatus.LATE, latency_s=time.monotonic() - t0)
+        finally:
+            self._set_busy(False)
+        return outcome
+
+    def close(self) -> None:
+        """Say Bye, stop the loop and the refill thread."""
+        if self._closing:
+            return
+        self._closing = True
+        with self._refill_cv:
+            self._refill_cv.notify_all()
+        try:
+            asyncio.run_coroutine_threadsafe(self._shutdown(), self._loop).result(timeout=5)
+        except (concurrent.futures.TimeoutError, RuntimeError):
+            pass
+        self._loop.call_soon_threadsafe(self._loop.stop)
+        self._thread.join(timeout=5)
+        self._refiller.join(timeout=5)
+        self.key.close()
+
+    # --- refill (off the critical path) -----------------------------------------------
+    def _set_busy(self, busy: bool) -> None:
+        with self._refill_cv:
+            if busy:
+                self._busy.set()
+            else:
+                self._busy.clear()
+                self._refill_cv.notify_all()
+
+    def _refill_wanted(self) -> bool:
+        """Refill between steps up to the target; during a step only below the low-water mark
+        (two contributions' worth), so a contribution never computes ``r^n`` on the critical path."""
+        level = len(self.pool)
+        low = 2 * len(self.rounds.contrib_blocks) + 1
+        return level < low or (not self._busy.is_set() and level < self.pool.target)
+
+    def _refill_main(self) -> None:
+        release_gil_in_this_thread()
+        while True:
+            with self._refill_cv:
+                while not self._closing and not self._refill_wanted():
+                    self._refill_cv.wait(0.05)
+                if self._closing:
+                    return
+            self.pool.fill(1)
+
+    # --- the loop thread ------------------------------------------------------------------
+    def _loop_main(self) -> None:
+        release_gil_in_this_thread()
+        asyncio.set_event_loop(self._loop)
+        self._loop.create_task(self._connect_forever())
+        self._loop.run_forever()
+
+    async def _shutdown(self) -> None:
+        conn = self._conn
+        if conn is not None and not conn.lost:
+            try:
+                conn.writer.write(conn.side.send(Bye(reason="robot shutting down")))
+            except ProtocolError:
+                pass
+            conn.writer.close()
+        for task in asyncio.all_tasks(self._loop):
+            if task is not asyncio.current_task():
+                task.cancel()
+
+    async def _connect_forever(self) -> None:
+        delay = self.backoff_s[0]
+        while not self._closing:
+            try:
+                await self._session()
+                delay = self.backoff_s[0]
+            except (OSError, ssl.SSLError, asyncio.TimeoutError, ProtocolError, _Refuse) as exc:
+                log.info("event=connection_lost coordinator=%s:%d reason=%r", self.host, self.port, str(exc) or type(exc).__name__)
+            if self._closing:
+                return
+            await asyncio.sleep(delay)
+            delay = min(2 * delay, self.backoff_s[1])
+
+    async def _session(self) -> None:
+        reader, writer = await asyncio.wait_for(
+            asyncio.open_connection(self.host, self.port, ssl=self._ctx, server_hostname=self.server_name),
+            self.connect_timeout_s)
+        side = RobotSide()
+        try:
+            info = self.store.info
+            writer.write(side.send(Join(fleet_id=info.fleet_id, robot=info.robot, key_fingerprint=info.fingerprint)))
+            welcome = await asyncio.wait_for(self._expect_welcome(reader, side), self.connect_timeout_s)
+            self._check_welcome(welcome)
+            conn = _Conn(writer, side, welcome)
+            self._conn = conn
+            self.connects += 1
+            log.info("event=joined robot=%s index=%d next_step=%d", info.robot, welcome.robot_index, welcome.next_step)
+            try:
+                await self._read_loop(reader, conn)
+            finally:
+                conn.lost = True
+                conn.notify()
+        finally:
+            writer.close()
+
+    async def _expect_welcome(self, reader: asyncio.StreamReader, side: RobotSide) -> Welcome:
+        ev = await self._next_event(reader, side)
+        if isinstance(ev, Error):
+            raise _Refuse(f"coordinator refused: {ev.code}: {ev.message}")
+        if not isinstance(ev, Welcome):
+            raise _Refuse(f"expected Welcome, got {ev!r}")
+        return ev
+
+    def _check_welcome(self, w: Welcome) -> None:
+        m = self.model
+        groups = tuple(sum(len(m.layout.blocks[b].rows) for b in m.layout.blocks_of(i)) for i in range(m.vehicles))
+        if w.robot_index != m.index or w.slot_counts != groups or w.ciphertext_width != self.width \
+                or w.ciphertexts_per_contribution != len(self.rounds.contrib_blocks):
+            raise _Refuse("Welcome does not match this robot's model slice")
+
+    async def _next_event(self, reader: asyncio.StreamReader, side: RobotSide):
+        while True:
+            ev = side.next_event()
+            if ev is not NEED_DATA:
+                return ev
+            try:
+                data = await reader.read(1 << 16)
+            except (OSError, ssl.SSLError):
+                data = b""
+            side.receive_data(data)
+
+    async def _read_loop(self, reader: asyncio.StreamReader, conn: _Conn) -> None:
+        while True:
+            try:
+                ev = await self._next_event(reader, conn.side)
+            except ProtocolError as exc:
+                conn.writer.write(error_frame(exc))
+                raise
+            if ev is CONNECTION_CLOSED or isinstance(ev, (Bye, Error)):
+                if isinstance(ev, Error):
+                    log.warning("event=coordinator_error code=%s message=%r", ev.code, ev.message)
+                return
+            if isinstance(ev, RoundRequest):
+                await self._answer(conn, ev)
+            elif isinstance(ev, StepResult):
+                conn.results[ev.step] = ev
+                for old in [s for s in conn.results if s < ev.step - 8]:
+                    del conn.results[old]
+                conn.notify()
+
+    async def _stretch(self, seconds: float) -> None:
+        if self.cpu_factor > 1.0:
+            await asyncio.sleep((self.cpu_factor - 1.0) * seconds)
+
+    async def _answer(self, conn: _Conn, req: RoundRequest) -> None:
+        t = time.perf_counter()
+        own = self.rounds.own_blocks
+        if len(req.ciphertexts) != len(own) or len(req.y) != sum(len(self.model.layout.blocks[b].rows) for b in own):
+            conn.writer.write(error_frame("invalid_field", "round request does not match this robot's blocks"))
+            raise _Refuse("round request does not match this robot's blocks")
+        try:
+            for c in req.ciphertexts:
+                validate_ciphertext(c, self.store.public_key)
+            mu_tilde = np.concatenate([self.rounds.decrypt_block(b, c) for b, c in zip(own, req.ciphertexts)])
+        except PackedError as exc:  # bad ciphertext or a slot overflow: never act on it
+            conn.writer.write(error_frame("bad_ciphertext", str(exc)))
+            raise _Refuse(f"round {req.round}: {exc}") from None
+        crypto = time.perf_counter() - t
+        await self._stretch(crypto)
+        y = np.asarray(req.y)
+        mu_prev = y if req.round == 1 or conn.mu_plus is None else conn.mu_plus
+        upd = robot_update(mu_tilde, y, mu_prev, self.tol)
+        conn.mu_plus = upd.mu_plus
+        conn.writer.write(conn.side.send(RoundAnswer(
+            fleet_id=req.fleet_id, step=req.step, round=req.round, mu_plus=tuple(float(v) for v in upd.mu_plus),
+            s=upd.restart_share, converged=upd.converged)))
+        conn.robot_s += time.perf_counter() - t
+
+    async def _wait(self, conn: _Conn, ready, deadline_s: float) -> bool:
+        while not ready():
+            if conn.lost:
+                return False
+            remaining = deadline_s - time.monotonic()
+            if remaining <= 0:
+                return False
+            conn.changed.clear()
+            try:
+                await asyncio.wait_for(conn.changed.wait(), remaining)
+            except asyncio.TimeoutError:
+                pass
+        return True
+
+    async def _step(self, k: int, share: np.ndarray, deadline_s: float) -> StepOutcome:
+        t0 = time.monotonic()
+        conn = self._conn
+        if conn is None or conn.lost:
+            return StepOutcome(LinkStatus.UNREACHABLE)
+        if k not in conn.results:
+            ready = await self._wait(conn, lambda: conn.side.state is State.READY or k in conn.results, deadline_s)
+            if not ready:
+                return StepOutcome(LinkStatus.UNREACHABLE if conn.lost else LinkStatus.LATE,
+                                   latency_s=time.monotonic() - t0)
+        timings: dict[str, Any] = {}
+        if k not in conn.results:
+            if k < conn.welcome.next_step or k <= conn.side.last_closed_step:
+                return StepOutcome(LinkStatus.LATE, latency_s=time.monotonic() - t0)
+            self._set_busy(True)
+            te = time.perf_counter()
+            cts = self.rounds.encrypt_share(self.model.eta * share)
+            timings["encrypt_s"] = time.perf_counter() - te
+            await self._stretch(timings["encrypt_s"])
+            conn.mu_plus, conn.robot_s = None, 0.0
+            conn.writer.write(conn.side.send(Contribution(fleet_id=conn.welcome.fleet_id, step=k, width=self.width,
+                                                          ciphertexts=tuple(int(c.value) for c in cts))))
+        if not await self._wait(conn, lambda: k in conn.results, deadline_s):
+            return StepOutcome(LinkStatus.UNREACHABLE if conn.lost else LinkStatus.LATE,
+                               latency_s=time.monotonic() - t0)
+        res = conn.results[k]
+        timings.update(robot_s=conn.robot_s, status=res.status, reason=res.reason, pool_misses=self.pool.misses)
+        return StepOutcome(_STATUS[res.status], np.asarray(res.mu), res.rounds, res.status == "cut",
+                           time.monotonic() - t0, timings)
+
+
+# --------------------------------------------------------------------------- line driver
+
+def main(argv: list[str] | None = None) -> int:
+    """JSON-lines driver: ``{"k", "gap", "speed"[, "v_set"]}`` in, ``{"k", "status", "accel", ...}`` out."""
+    from pmpc.crypto.keystore import load_robot_store
+
+    ap = argparse.ArgumentParser(prog="python -m onboard.pmpc_client", description=main.__doc__)
+    ap.add_argument("--store", required=True, help="robot key store directory")
+    ap.add_argument("--coordinator", required=True, metavar="HOST:PORT")
+    ap.add_argument("--server-name", default=None)
+    ap.add_argument("--passphrase-file", default=None)
+    ap.add_argument("--cpu-factor", type=float, default=1.0)
+    ap.add_argument("--deadline-s", type=float, default=30.0, help="per-step deadline (default 30 s)")
+    ap.add_argument("--connect-wait-s", type=float, default=30.0)
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.WARNING, stream=sys.stderr,
+                        format="%(asctime)s %(levelname)s %(name)s %(message)s")
+    passphrase = open(args.passphrase_file, encoding="utf-8").read().rstrip("\r\n") if args.passphrase_file else None
+    store = load_robot_store(args.store, passphrase)
+    client = PmpcClient(store, args.coordinator, server_name=args.server_name, robot_cpu_factor=args.cpu_factor)
+    out = sys.stdout
+    try:
+        ok = client.wait_connected(args.connect_wait_s)
+        out.write(json.dumps({"ready": ok, "robot": store.info.robot, "index": client.model.index}) + "\n")
+        out.flush()
+        for line in sys.stdin:
+            if not line.strip():
+                continue
+            cmd = json.loads(line)
+            if cmd.get("quit"):
+                break
+            out.write(json.dumps(_drive(client, cmd, args.deadline_s)) + "\n")
+            out.flush()
+    finally:
+        client.close()
+    return 0
+
+
+def _drive(client: PmpcClient, cmd: dict, deadline_s: float) -> dict:
+    m = client.model
+    speed = float(cmd["speed"])
+    v_set = cmd.get("v_set")
+    s = m.local_state(cmd.get("gap"), speed)
+    share = m.slice.contribution(s, v_set=v_set)
+    outcome = client.step(int(cmd["k"]), share, time.monotonic() + deadline_s)
+    accel = None
+    if outcome.mu is not None and outcome.status in (LinkStatus.OK, LinkStatus.DEGRADED):
+        accel = float(m.slice.inputs(outcome.mu, speed, v_set=v_set)[0])
+    t = outcome.timings
+    return {"k": cmd["k"], "status": outcome.status.value, "accel": accel, "rounds": outcome.rounds,
+            "cut": outcome.cut, "latency_ms": 1e3 * outcome.latency_s, "robot_ms": 1e3 * t.get("robot_s", 0.0),
+            "encrypt_ms": 1e3 * t.get("encrypt_s", 0.0), "reason": t.get("reason", ""),
+            "coordinator_status": t.get("status", ""), "pool_misses": t.get("pool_misses", 0)}
+
+
+if __name__ == "__main__":
+    sys.exit(main())

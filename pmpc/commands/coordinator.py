@@ -1,0 +1,80 @@
+"""``pmpc coordinator serve``: run the untrusted coordinator as a network service.
+
+It loads one or more coordinator bundles (public material only), listens on
+one TLS 1.3 port and serves every fleet there: a robot's TLS server name
+(``<fleet id>.pmpc`` by default) picks its fleet's certificate, its client
+certificate must come from that fleet's CA and names the robot. Per step it
+runs the encrypted rounds with a deadline (``--step-budget-ms``) and an
+optional iteration budget (``--max-iter-per-step``). ``--metrics`` prints
+one line per step on stdout. SIGTERM/SIGINT stop it cleanly.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from pmpc.errors import UserError
+
+NAME = "coordinator"
+HELP = "run the coordinator service (encrypted rounds over mutual TLS)"
+DESCRIPTION = __doc__
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="coordinator_command", metavar="ACTION", required=True)
+    serve = sub.add_parser("serve", help="serve one or more fleets", description=__doc__,
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
+    serve.add_argument("--bundle", type=Path, action="append", required=True, metavar="DIR",
+                       help="a coordinator bundle directory (repeat for several fleets)")
+    serve.add_argument("--listen", default="127.0.0.1:7443", metavar="HOST:PORT",
+                       help="address to listen on (default 127.0.0.1:7443; port 0 = any free port)")
+    serve.add_argument("--step-budget-ms", type=int, default=80, help="per-step deadline (default 80)")
+    serve.add_argument("--max-iter-per-step", type=int, default=0, metavar="K",
+                       help="iteration budget per step, 0 = none (default 0)")
+    serve.add_argument("--metrics", action="store_true", help="print one metrics line per step on stdout")
+    serve.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+
+
+def _listen(text: str) -> tuple[str, int]:
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
+        raise UserError(f"--listen must be HOST:PORT, got {text!r}")
+    return host.strip("[]"), int(port)
+
+
+def run(args: argparse.Namespace) -> int:
+    import asyncio
+    import logging
+
+    from coordinator.bundle import load_fleet_bundle
+    from coordinator.service import CoordinatorService, configure_logging, install_signal_handlers
+
+    host, port = _listen(args.listen)
+    if not 1 <= args.step_budget_ms <= 3_600_000:
+        raise UserError(f"--step-budget-ms must be 1..3600000, got {args.step_budget_ms}")
+    if not 0 <= args.max_iter_per_step <= 65535:
+        raise UserError(f"--max-iter-per-step must be 0..65535, got {args.max_iter_per_step}")
+    configure_logging(getattr(logging, args.log_level.upper()))
+    fleets = [load_fleet_bundle(d) for d in args.bundle]
+    if len({f.fleet_id for f in fleets}) != len(fleets):
+        raise UserError("two bundles are for the same fleet id")
+
+    def metrics(m) -> None:
+        print(m.line(), flush=True)
+
+    async def main() -> None:
+        service = CoordinatorService(fleets, host, port, step_budget_ms=args.step_budget_ms,
+                                     max_iter_per_step=args.max_iter_per_step,
+                                     on_metrics=metrics if args.metrics else None)
+        stop = asyncio.Event()
+        install_signal_handlers(stop)
+        try:
+            bound = await service.start()
+        except OSError as exc:
+            raise UserError(f"cannot listen on {args.listen}: {exc.strerror}") from None
+        print(f"listening {bound[0]}:{bound[1]}", flush=True)
+        await service.serve(stop)
+
+    asyncio.run(main())
+    return 0

@@ -1,0 +1,52 @@
+"""``pmpc provision``: the fleet owner's one-off set-up (keys, encrypted matrices, PKI).
+
+Writes ``OUT/coordinator`` (public bundle for the untrusted coordinator),
+``OUT/robots/<name>`` (each robot's key store: private key, model slice,
+TLS client identity) and ``OUT/ca`` (fleet CA; its key stays with the
+owner). The passphrase that seals the robots' stores comes from
+``--passphrase-file``, never from a command-line value.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from pmpc.errors import UserError
+
+NAME = "provision"
+HELP = "provision a fleet: Paillier keys, encrypted QP bundle, robot key stores, fleet PKI"
+DESCRIPTION = __doc__
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--fleet", type=Path, required=True, metavar="FLEET.yaml", help="fleet description")
+    parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
+    parser.add_argument("--key-bits", type=int, default=2048, help="Paillier modulus size (default 2048)")
+    parser.add_argument("--passphrase-file", type=Path, metavar="FILE",
+                        help="seal the robots' private keys and models with this file's passphrase")
+    parser.add_argument("--server-name", action="append", default=[], metavar="NAME",
+                        help="extra DNS name of the coordinator for its certificate (repeatable)")
+    parser.add_argument("--server-ip", action="append", default=[], metavar="IP",
+                        help="extra IP address of the coordinator for its certificate (repeatable)")
+    parser.add_argument("--solver", default="fista", choices=["pgs", "fista", "fista-carry"],
+                        help="dual solver the coordinator runs (default fista)")
+    parser.add_argument("--force", action="store_true", help="overwrite a non-empty output directory")
+
+
+def run(args: argparse.Namespace) -> int:
+    from pmpc.provision import provision
+
+    passphrase = None
+    if args.passphrase_file is not None:
+        try:
+            passphrase = args.passphrase_file.read_text(encoding="utf-8").rstrip("\r\n")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise UserError(f"{args.passphrase_file}: cannot read passphrase file: {exc}") from None
+        if not passphrase:
+            raise UserError(f"{args.passphrase_file}: passphrase file is empty")
+    result = provision(args.fleet, args.out, key_bits=args.key_bits, passphrase=passphrase,
+                       server_names=args.server_name, server_ips=args.server_ip, solver=args.solver,
+                       force=args.force)
+    print(result.summary())
+    return 0

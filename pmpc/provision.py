@@ -1,0 +1,257 @@
+"""Fleet provisioning (run by the trusted fleet owner): keys, encrypted matrices, PKI.
+
+``provision(fleet_yaml, out)`` builds the fleet's platoon QP, generates the
+Paillier key pair, plans the packed layout and encrypts ``eta H_mu`` by
+column blocks (the same code paths as the in-process engine:
+:func:`pmpc.engine.plan_qp_layout`, :func:`pmpc.engine.encrypt_columns`),
+creates the fleet CA with the coordinator's server certificate and one
+client certificate per robot, and writes::
+
+    OUT/coordinator/   bundle: public key, columns.bin, layout.json, fleet
+                       facts in the manifest (fleet id, robot name -> index,
+                       solver, period), tls/{ca,server}.pem, tls/server.key
+    OUT/robots/<name>/ robot key store: private key, model slice
+                       (model.json), tls/{cert,key,ca}.pem
+    OUT/ca/            ca.pem and ca.key (0600): never copied elsewhere
+
+The coordinator bundle holds nothing plaintext-private: no ``H_mu``, no
+``G``, no set-point, ``d_safe`` or ``v_platoon``, not even ``eta`` (it is
+folded into the encrypted columns and the robots' contributions, so the
+coordinator does not need it). ``columns.bin`` is a sequence of
+fixed-size packed ciphertext records (header + value) and nothing else.
+
+The robot's side of the model file is parsed back by :func:`robot_model`
+(one definition for writer and reader).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from pmpc.errors import UserError
+
+__all__ = ["ProvisionResult", "RobotModel", "provision", "robot_model", "fleet_server_name",
+           "SOLVER_FLAGS", "COLUMNS_FILE", "LAYOUT_FILE", "MODEL_FORMAT"]
+
+COLUMNS_FILE = "columns.bin"
+LAYOUT_FILE = "layout.json"
+MODEL_FORMAT = "pmpc-robot-model"
+#: Public facts of each solver the coordinator needs (it may not import pmpc.control).
+SOLVER_FLAGS = {"pgs": (False, False), "fista": (True, False), "fista-carry": (True, True)}
+
+
+def fleet_server_name(fleet_id: str) -> str:
+    """The TLS server name (SNI and certificate SAN) robots of ``fleet_id`` use.
+
+    One coordinator port serves several fleets; the SNI tells it which
+    fleet's certificate to present before any client certificate is seen.
+    """
+    return f"{fleet_id.lower()}.pmpc"
+
+
+@dataclass(frozen=True)
+class ProvisionResult:
+    """Where things went, and the public facts to print."""
+
+    out: Path
+    fleet_id: str
+    fingerprint: str
+    key_bits: int
+    vehicles: int
+    n_mu: int
+    ciphertexts: int
+    coordinator_dir: Path
+    robot_dirs: dict[str, Path]
+    ca_dir: Path
+    mode: str
+
+    def summary(self) -> str:
+        lines = [f"fleet        {self.fleet_id} ({self.vehicles} robots, {self.n_mu} duals)",
+                 f"fingerprint  {self.fingerprint}",
+                 f"key          {self.key_bits}-bit Paillier, layout mode {self.mode}, "
+                 f"{self.ciphertexts} encrypted column blocks",
+                 f"coordinator  {self.coordinator_dir}  (public material only; copy to the cloud host)",
+                 f"fleet CA     {self.ca_dir}  (keep offline: ca.key signs robot identities)"]
+        lines += [f"robot        {name:10s} {path}" for name, path in self.robot_dirs.items()]
+        return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- model slice
+
+@dataclass(frozen=True)
+class RobotModel:
+    """A robot's private model slice as loaded from its key store."""
+
+    index: int
+    fleet_id: str
+    names: tuple[str, ...]
+    solver: str
+    eta: float
+    delta: float
+    dt: float
+    slice: Any           # pmpc.control.qp.RobotSlice
+    layout: Any          # pmpc.wire.packed.PackedLayout
+    controller: dict[str, Any]
+
+    @property
+    def vehicles(self) -> int:
+        return len(self.names)
+
+    @property
+    def leader(self) -> bool:
+        return self.index == 0
+
+    def local_state(self, gap: float | None, speed: float) -> np.ndarray:
+        """``s_i``: ``[v, 1]`` for the leader, ``[gap, v, 1]`` for a follower."""
+        if self.leader:
+            return np.array([float(speed), 1.0])
+        if gap is None:
+            raise ValueError("a follower's local state needs its gap")
+        return np.array([float(gap), float(speed), 1.0])
+
+
+def _model_doc(qp, index: int, fleet, solver: str, layout) -> dict[str, Any]:
+    sl = qp.robot_slice(index)
+    return {"format": MODEL_FORMAT, "version": 1, "index": index, "fleet_id": fleet.name,
+            "names": list(fleet.robots), "vehicles": fleet.vehicles, "solver": solver,
+            "controller": asdict(fleet.controller), "eta": float(qp.eta),
+            "slice": {"G": sl.G.tolist(), "H_inv": sl.H_inv.tolist(), "E_cols": sl.E_cols.tolist(),
+                      "F_vel": sl.F_vel.tolist(), "v_set": sl.v_set},
+            "layout": layout.to_dict()}
+
+
+def robot_model(doc: Mapping[str, Any]) -> RobotModel:
+    """Parse a key store's model slice; :class:`UserError` on a malformed one."""
+    from pmpc.control.qp import RobotSlice
+    from pmpc.wire.packed import PackedError, PackedLayout
+
+    try:
+        if doc.get("format") != MODEL_FORMAT:
+            raise ValueError(f"format {doc.get('format')!r} is not {MODEL_FORMAT}")
+        layout = PackedLayout.from_dict(doc["layout"])
+        s = doc["slice"]
+        arrays = {k: np.asarray(s[k], dtype=float) for k in ("G", "H_inv", "E_cols", "F_vel")}
+        index, names = int(doc["index"]), tuple(str(n) for n in doc["names"])
+        ctl = dict(doc["controller"])
+        N = int(ctl["horizon"])
+        if not 0 <= index < len(names):
+            raise ValueError("index out of range")
+        if arrays["G"].shape != (layout.n_mu, 2 if index == 0 else 3) or arrays["H_inv"].shape != (N, N) \
+                or arrays["E_cols"].shape != (layout.n_mu, N) or arrays["F_vel"].shape != (N,):
+            raise ValueError("slice arrays have the wrong shapes")
+        sl = RobotSlice(index=index, v_set=float(s["v_set"]), **arrays)
+        return RobotModel(index, str(doc["fleet_id"]), names, str(doc["solver"]), float(doc["eta"]),
+                          float(ctl["delta"]), float(ctl["dt_s"]), sl, layout, ctl)
+    except (KeyError, TypeError, ValueError, AttributeError, PackedError) as exc:
+        raise UserError(f"robot model slice is malformed: {exc}") from None
+
+
+# --------------------------------------------------------------------------- provisioning
+
+def _check_out(out: Path, force: bool) -> None:
+    if out.exists() and not out.is_dir():
+        raise UserError(f"{out}: exists and is not a directory")
+    if out.is_dir() and any(out.iterdir()):
+        if not force:
+            raise UserError(f"{out}: directory is not empty (use --force to overwrite its "
+                            f"coordinator/, robots/ and ca/)")
+        for sub in ("coordinator", "robots", "ca"):
+            if (out / sub).is_dir():
+                shutil.rmtree(out / sub)
+
+
+def _load_fleet(fleet_path: Path):
+    from hw_config import ConfigError, load_fleet
+
+    try:
+        return load_fleet(fleet_path)
+    except ConfigError as exc:
+        raise UserError(str(exc.issues[0]) if exc.issues else str(exc),
+                        lines=[str(i) for i in exc.issues] or None) from None
+    except OSError as exc:
+        raise UserError(f"{fleet_path}: cannot read fleet file: {exc.strerror}") from None
+
+
+def _params(fleet):
+    from pmpc.control.qp import PlatoonParams
+
+    c = fleet.controller
+    return PlatoonParams(vehicles=fleet.vehicles, horizon=c.horizon, dt=c.dt_s, q_lead=c.q_lead,
+                         q_follow=c.q_follow, r=c.r, v_lead=c.v_lead, v_follow=c.v_follow,
+                         v_platoon=c.v_platoon, d_safe=c.d_safe_m, delta=c.delta)
+
+
+def _pki(fleet, server_names: Sequence[str], server_ips: Sequence[str]):
+    from pmpc.crypto.tls import cert_pem, create_ca, issue_client_cert, issue_server_cert, key_pem
+
+    ca = create_ca(fleet.name)
+    names = [fleet_server_name(fleet.name), *server_names]
+    try:
+        server = issue_server_cert(ca, fleet.name, names=names, ips=server_ips)
+    except ValueError as exc:
+        raise UserError(f"--server-name/--server-ip: {exc}") from None
+    clients = {name: issue_client_cert(ca, fleet.name, name) for name in fleet.robots}
+    pem = {"ca": cert_pem(ca.cert), "ca_key": key_pem(ca.key), "server": cert_pem(server.cert),
+           "server_key": key_pem(server.key)}
+    robots = {name: {"cert": cert_pem(c.cert), "key": key_pem(c.key), "ca": pem["ca"]}
+              for name, c in clients.items()}
+    return pem, robots
+
+
+def provision(fleet_path: Path | str, out: Path | str, *, key_bits: int = 2048,
+              passphrase: str | None = None, server_names: Sequence[str] = (),
+              server_ips: Sequence[str] = (), solver: str = "fista", force: bool = False,
+              keypair=None, workers: int = 2) -> ProvisionResult:
+    """Provision a fleet (see the module docstring). ``keypair`` (phe keys) is for tests."""
+    from phe import paillier
+
+    from pmpc.control.qp import build_qp
+    from pmpc.crypto.keystore import atomic_write, format_fingerprint, write_bundle, write_robot_store
+    from pmpc.crypto.paillier_raw import RawPrivateKey
+    from pmpc.engine import encrypt_columns, plan_qp_layout
+
+    out, fleet_path = Path(out), Path(fleet_path)
+    if solver not in SOLVER_FLAGS:
+        raise UserError(f"unknown solver {solver!r} (choose from {', '.join(SOLVER_FLAGS)})")
+    if keypair is None and not 1024 <= key_bits <= 8192:
+        raise UserError(f"--key-bits must be 1024..8192, got {key_bits}")
+    fleet = _load_fleet(fleet_path)
+    _check_out(out, force)
+    qp = build_qp(_params(fleet))
+    pk, sk = keypair if keypair is not None else paillier.generate_paillier_keypair(n_length=key_bits)
+    key = RawPrivateKey(pk, sk)
+    try:
+        layout = plan_qp_layout(qp, int(pk.n), key.key_bits)
+        columns = encrypt_columns(qp, key, layout, workers)
+    finally:
+        key.close()
+    pem, robot_tls = _pki(fleet, server_names, server_ips)
+    accelerated, carry = SOLVER_FLAGS[solver]
+    info = {"robots": {name: i for i, name in enumerate(fleet.robots)}, "vehicles": fleet.vehicles,
+            "solver": {"name": solver, "accelerated": accelerated, "carry_momentum": carry},
+            "step_period_ms": int(round(fleet.controller.dt_s * 1000)),
+            "columns": {"file": COLUMNS_FILE, "count": len(columns), "record_bytes": len(columns[0])},
+            "layout": LAYOUT_FILE, "server_name": fleet_server_name(fleet.name),
+            "tls": {"ca": "tls/ca.pem", "cert": "tls/server.pem", "key": "tls/server.key"}}
+    files = {COLUMNS_FILE: b"".join(columns),
+             LAYOUT_FILE: (json.dumps(layout.to_dict(), indent=1) + "\n").encode(),
+             "tls/ca.pem": pem["ca"], "tls/server.pem": pem["server"], "tls/server.key": pem["server_key"]}
+    bundle = write_bundle(out / "coordinator", pk, fleet_id=fleet.name, files=files, info=info)
+    robot_dirs = {}
+    for i, name in enumerate(fleet.robots):
+        robot_dirs[name] = out / "robots" / name
+        write_robot_store(robot_dirs[name], sk, robot=name, fleet_id=fleet.name,
+                          model=_model_doc(qp, i, fleet, solver, layout), passphrase=passphrase,
+                          tls=robot_tls[name])
+    (out / "ca").mkdir(parents=True, exist_ok=True, mode=0o700)
+    atomic_write(out / "ca" / "ca.pem", pem["ca"], mode=0o644)
+    atomic_write(out / "ca" / "ca.key", pem["ca_key"], mode=0o600)
+    return ProvisionResult(out, fleet.name, format_fingerprint(bundle.fingerprint), key.key_bits,
+                           fleet.vehicles, layout.n_mu, len(columns), bundle.directory, robot_dirs,
+                           out / "ca", layout.mode)
