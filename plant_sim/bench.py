@@ -44,6 +44,7 @@ class ThinHost:
     parser: FrameParser = field(default_factory=FrameParser)
     ids: dict[str, int] = field(default_factory=dict)
     poses: int = 0
+    _cmd_frame: bytes | None = field(default=None, init=False, repr=False)
 
     def open(self) -> None:
         self.fd = os.open(self.path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
@@ -51,8 +52,10 @@ class ThinHost:
 
     def _cmd(self) -> None:
         if "/cmd_vel" in self.ids:
-            twist = rm.Twist(linear=rm.Vector3(x=self.speed_mps))
-            os.write(self.fd, encode_frame(self.ids["/cmd_vel"], twist.serialize()))
+            if self._cmd_frame is None:  # the same command every period: frame it once
+                twist = rm.Twist(linear=rm.Vector3(x=self.speed_mps))
+                self._cmd_frame = encode_frame(self.ids["/cmd_vel"], twist.serialize())
+            os.write(self.fd, self._cmd_frame)
 
     def serve(self) -> None:
         """Read what is there and answer it.
@@ -74,6 +77,7 @@ class ThinHost:
             if f.topic_id in (TOPIC_PUBLISHER, TOPIC_SUBSCRIBER):
                 info = rm.TopicInfo.deserialize(f.payload)
                 self.ids[info.topic_name] = info.topic_id
+                self._cmd_frame = None
                 if info.topic_name == "/cmd_vel":
                     self._cmd()
             elif f.topic_id == TOPIC_TIME:

@@ -82,7 +82,8 @@ class Board:
         reply = self.session.receive(data, self.t_ms / 1000.0)
         if reply:
             self.send(reply)
-        self._drain_events()
+        if self.session.has_events:
+            self._drain_events()
 
     def host_closed(self) -> None:
         """The port was closed: forget the session (a reopen starts from scratch)."""
@@ -132,14 +133,14 @@ class Board:
         connected: the trace records sensor readings regardless).
         """
         self.t_ms = t_ms
-        out = self.session.tick(t_ms / 1000.0)
+        session = self.session
+        out = session.tick(t_ms / 1000.0)
         due = self.firmware.tick(t_ms)
-        if self.session.connected:
-            parts = [out] if out else []
-            for key, msg in due:
-                parts.append(self.session.publish(_NAME_BY_KEY[key], msg))
-            out = b"".join(parts)
+        if due and session.connected:
+            data = session.publish_many([(_NAME_BY_KEY[key], msg) for key, msg in due])
+            out = out + data if out else data
         if out:
             self.send(out)
-        self._drain_events()
+        if session.has_events:
+            self._drain_events()
         return due

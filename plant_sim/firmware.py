@@ -33,6 +33,8 @@ RANGE_ORDER = ("fr", "fl", "rr", "rl")
 #: Publication order within one firmware tick; ``pose`` last closes a lockstep period.
 PUBLISH_ORDER = ("velocity", "joint_states", "range", "battery", "pose")
 RATE_KEYS = ("velocity", "pose", "joint_states", "range", "battery")
+_RANGE_KEYS = {key: f"range/{key}" for key in RANGE_ORDER}
+_RANGE_FRAMES = {key: f"range_{key}" for key in RANGE_ORDER}
 
 
 def topic_periods_ms(rates_hz: dict[str, float], tick_ms: int) -> dict[str, int]:
@@ -48,6 +50,7 @@ def topic_periods_ms(rates_hz: dict[str, float], tick_ms: int) -> dict[str, int]
 
 
 _last_stamp: list[Any] = [None, None]
+_headers: dict[str, rm.Header] = {}
 
 
 def _stamp(t_ms: int) -> rm.Time:
@@ -55,7 +58,22 @@ def _stamp(t_ms: int) -> rm.Time:
     if _last_stamp[0] != t_ms:
         _last_stamp[0] = t_ms
         _last_stamp[1] = rm.Time(secs=t_ms // 1000, nsecs=(t_ms % 1000) * 1_000_000)
+        _headers.clear()
     return _last_stamp[1]
+
+
+def _header(t_ms: int, frame_id: str) -> rm.Header:
+    """The header (seq 0, like the firmware) for ``t_ms`` and ``frame_id``, shared by all boards.
+
+    Messages are built with ``trusted`` (no re-validation): every value here
+    is computed by the simulator itself, and the bytes are the same as the
+    validated constructor's (``tests/test_wire_rosserial_fastpath.py``).
+    """
+    stamp = _stamp(t_ms)
+    head = _headers.get(frame_id)
+    if head is None:
+        head = _headers[frame_id] = rm.Header.trusted(stamp=stamp, frame_id=frame_id)
+    return head
 
 
 @dataclass
@@ -100,6 +118,8 @@ class Firmware:
         self.cfg = cfg
         self.tick_ms = world.pid_period_ms
         self.periods = topic_periods_ms(cfg.rates_hz, self.tick_ms)
+        self._cycle_ms = math.lcm(*self.periods.values())
+        self._due_by_phase: dict[int, tuple[str, ...]] = {}
         self.joint_states_enabled = bool(joint_states_on or cfg.joint_states_default_on)
         self.watchdog_enabled = True
         self.watchdog_ms = int(round(float(cfg.watchdog_s) * 1000))
@@ -160,9 +180,7 @@ class Firmware:
         self._vel_dist += ds
         self._vel_yaw += dth
         out: list[tuple[str, Any]] = []
-        for key in PUBLISH_ORDER:
-            if t_ms % self.periods[key]:
-                continue
+        for key in self._due_keys(t_ms):
             if key == "velocity":
                 out.append((key, self._velocity(t_ms)))
             elif key == "joint_states":
@@ -175,6 +193,15 @@ class Firmware:
             else:
                 out.append((key, self._pose(t_ms)))
         return out
+
+    def _due_keys(self, t_ms: int) -> tuple[str, ...]:
+        """Topics due at ``t_ms`` in publication order (the pattern repeats every LCM of the periods)."""
+        phase = t_ms % self._cycle_ms
+        keys = self._due_by_phase.get(phase)
+        if keys is None:
+            keys = tuple(k for k in PUBLISH_ORDER if phase % self.periods[k] == 0)
+            self._due_by_phase[phase] = keys
+        return keys
 
     def _watchdog(self, t_ms: int) -> None:
         if not self.watchdog_enabled or self.watchdog_tripped:
@@ -192,17 +219,17 @@ class Firmware:
             self.odom.ang_vel = self._vel_yaw / dt
         self._vel_dist = self._vel_yaw = 0.0
         self._vel_ms = t_ms
-        return rm.Twist(linear=rm.Vector3(x=self.odom.lin_vel), angular=rm.Vector3(z=self.odom.ang_vel))
+        return rm.Twist.trusted(linear=rm.Vector3.trusted(x=self.odom.lin_vel),
+                                angular=rm.Vector3.trusted(z=self.odom.ang_vel))
 
     def _joint_states(self, t_ms: int) -> rm.JointState:
         left = self.robot.drive.left.angle_measured
         right = self.robot.drive.right.angle_measured
-        return rm.JointState(header=rm.Header(stamp=_stamp(t_ms), frame_id="base_link"),
-                             name=JOINT_NAMES, position=(left, right, left, right))
+        return rm.JointState.trusted(header=_header(t_ms, "base_link"),
+                                     name=JOINT_NAMES, position=(left, right, left, right))
 
     def _ranges(self, t_ms: int) -> list[tuple[str, Any]]:
         out = []
-        stamp = _stamp(t_ms)
         for key in RANGE_ORDER:
             sensor = self.robot.sensors.get(key)
             if sensor is None:
@@ -210,22 +237,23 @@ class Firmware:
             value = sensor.read(self.world.space, self.robot.rng)
             self.last_ranges[key] = value
             m = sensor.mount
-            out.append((f"range/{key}", rm.Range(
-                header=rm.Header(stamp=stamp, frame_id=f"range_{key}"),
+            out.append((_RANGE_KEYS[key], rm.Range.trusted(
+                header=_header(t_ms, _RANGE_FRAMES[key]),
                 radiation_type=rm.Range.INFRARED, field_of_view=m.fov_rad,
                 min_range=m.min_m, max_range=m.max_m, range=value)))
         return out
 
     def _battery(self, t_ms: int) -> rm.BatteryState:
-        return rm.BatteryState(
-            header=rm.Header(stamp=_stamp(t_ms)), voltage=self.robot.drive.battery.voltage,
+        return rm.BatteryState.trusted(
+            header=_header(t_ms, ""), voltage=self.robot.drive.battery.voltage,
             power_supply_technology=rm.BatteryState.POWER_SUPPLY_TECHNOLOGY_LION, present=True)
 
     def _pose(self, t_ms: int) -> rm.PoseStamped:
         o = self.odom
-        q = rm.Quaternion(z=math.sin(o.yaw / 2.0), w=math.cos(o.yaw / 2.0))
-        return rm.PoseStamped(header=rm.Header(stamp=_stamp(t_ms), frame_id="odom"),
-                              pose=rm.Pose(position=rm.Point(x=o.x, y=o.y), orientation=q))
+        q = rm.Quaternion.trusted(z=math.sin(o.yaw / 2.0), w=math.cos(o.yaw / 2.0))
+        return rm.PoseStamped.trusted(header=_header(t_ms, "odom"),
+                                      pose=rm.Pose.trusted(position=rm.Point.trusted(x=o.x, y=o.y),
+                                                           orientation=q))
 
 
 def _parse_flag(data: str) -> bool | None:

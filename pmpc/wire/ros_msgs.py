@@ -14,14 +14,24 @@ Everything from outside is validated: :meth:`RosMessage.deserialize` raises
 :class:`DecodeError` on truncated input, trailing bytes, or an array/string
 length that the remaining bytes cannot hold (so a hostile length can never
 make us allocate much).
+
+Serialising is compiled: each layout is flattened once into runs of fixed
+fields (one ``struct.Struct`` and one ``operator.attrgetter`` per run),
+strings (short ones cached encoded) and arrays, so ``serialize()`` costs a few
+C calls. The generic walker is kept as :meth:`RosMessage._serialize_reference`
+and the tests hold the two byte-identical. :meth:`RosMessage.trusted` builds a
+message *without* validation, for values this process computed itself (the
+plant simulator's boards publish ~1000 messages per simulated second);
+anything decoded from bytes still goes through the validating constructor.
 """
 
 from __future__ import annotations
 
 import math
 import struct
-from dataclasses import dataclass, field, fields
-from typing import Any, ClassVar, Sequence
+from dataclasses import MISSING, dataclass, field, fields
+from operator import attrgetter
+from typing import Any, Callable, ClassVar, Sequence
 
 __all__ = [
     "DecodeError",
@@ -204,6 +214,154 @@ STRING = _String()
 
 _Layout = tuple[tuple[str, Any], ...]
 
+# --------------------------------------------------------------------------
+# Compiled serialisation (one definition: it is derived from ``_FIELDS``)
+# --------------------------------------------------------------------------
+
+_Serializer = Callable[[Any], bytes]
+#: Encoded strings (length prefix + bytes) and string tuples, bounded so a
+#: process that serialises many distinct strings cannot grow them without end.
+_CACHE_MAX = 512
+_CACHED_STRING_MAX = 64
+_STRING_CACHE: dict[str, bytes] = {}
+_STRINGS_CACHE: dict[tuple[str, ...], bytes] = {}
+
+
+def _encoded_string(value: str) -> bytes:
+    """ROS1 string bytes; frame ids, joint names and topic names hit the cache."""
+    out = _STRING_CACHE.get(value)
+    if out is None:
+        raw = value.encode("utf-8", "surrogateescape")
+        out = _U32.pack(len(raw)) + raw
+        if len(raw) <= _CACHED_STRING_MAX and len(_STRING_CACHE) < _CACHE_MAX:
+            _STRING_CACHE[value] = out
+    return out
+
+
+def _encoded_strings(value: Sequence[str]) -> bytes:
+    """ROS1 ``string[]`` bytes (a constant tuple such as the joint names is cached)."""
+    cacheable = type(value) is tuple and len(value) <= 16
+    if cacheable:
+        out = _STRINGS_CACHE.get(value)  # type: ignore[arg-type]
+        if out is not None:
+            return out
+    out = _U32.pack(len(value)) + b"".join([_encoded_string(v) for v in value])
+    if cacheable and len(_STRINGS_CACHE) < _CACHE_MAX:
+        _STRINGS_CACHE[value] = out  # type: ignore[index]
+    return out
+
+
+def _flatten(layout: _Layout, prefix: str, out: list[tuple[str, Any]]) -> None:
+    """Nested messages inlined: (dotted attribute path, leaf codec) in wire order."""
+    for name, codec in layout:
+        if isinstance(codec, _Nested):
+            _flatten(codec.cls._FIELDS, f"{prefix}{name}.", out)
+        else:
+            out.append((prefix + name, codec))
+
+
+def _struct_char(codec: _Scalar) -> str:
+    # '?' packs any value by truth, exactly what the validated path's bool() gives.
+    return "?" if codec.kind == "bool" else codec.st.format[-1]
+
+
+def _fixed_part(chars: str, paths: list[str]) -> _Serializer:
+    pack = struct.Struct("<" + chars).pack
+    get = attrgetter(*paths)
+    if len(paths) == 1:
+        return lambda msg: pack(get(msg))
+    return lambda msg: pack(*get(msg))
+
+
+def _scalar_array_part(get: Callable[[Any], Any], char: str) -> _Serializer:
+    structs: dict[int, struct.Struct] = {}
+
+    def part(msg: Any) -> bytes:
+        values = get(msg)
+        n = len(values)
+        st = structs.get(n)
+        if st is None:
+            st = struct.Struct(f"<I{n}{char}")
+            if n <= 64:
+                structs[n] = st
+        return st.pack(n, *values)
+
+    return part
+
+
+def _generic_part(get: Callable[[Any], Any], codec: Any) -> _Serializer:
+    def part(msg: Any) -> bytes:
+        out = bytearray()
+        codec.write(out, get(msg))
+        return bytes(out)
+
+    return part
+
+
+def _variable_part(path: str, codec: Any) -> _Serializer:
+    get = attrgetter(path)
+    if isinstance(codec, _String):
+        return lambda msg: _encoded_string(get(msg))
+    if isinstance(codec, _Array) and isinstance(codec.item, _String):
+        return lambda msg: _encoded_strings(get(msg))
+    if isinstance(codec, _Array) and isinstance(codec.item, _Scalar):
+        return _scalar_array_part(get, _struct_char(codec.item))
+    return _generic_part(get, codec)
+
+
+def _compile(layout: _Layout) -> _Serializer:
+    """A serialiser for ``layout`` producing exactly what ``RosMessage._write`` does."""
+    flat: list[tuple[str, Any]] = []
+    _flatten(layout, "", flat)
+    parts: list[_Serializer] = []
+    chars, paths = "", []
+    for path, codec in flat:
+        if isinstance(codec, _Scalar):
+            chars += _struct_char(codec)
+            paths.append(path)
+            continue
+        if paths:
+            parts.append(_fixed_part(chars, paths))
+            chars, paths = "", []
+        parts.append(_variable_part(path, codec))
+    if paths:
+        parts.append(_fixed_part(chars, paths))
+    if not parts:
+        return lambda msg: b""
+    if len(parts) == 1:
+        return parts[0]
+    frozen = tuple(parts)
+    return lambda msg: b"".join([part(msg) for part in frozen])
+
+
+_SERIALIZERS: dict[tuple[type, str | None], _Serializer] = {}
+_TRUSTED: dict[type, Callable[..., Any]] = {}
+
+
+def _make_trusted(cls: type) -> Callable[..., Any]:
+    """Generate ``cls``'s unvalidated constructor (as ``dataclasses`` generates ``__init__``).
+
+    Each field is stored through its slot descriptor, which a frozen class's
+    ``__setattr__`` does not guard; generated code keeps it one call per field.
+    """
+    env: dict[str, Any] = {"_new": object.__new__, "_cls": cls}
+    params, body = [], []
+    for i, f in enumerate(fields(cls)):  # type: ignore[arg-type]
+        env[f"_s{i}"] = getattr(cls, f.name).__set__
+        body.append(f"    _s{i}(o, {f.name})")
+        if f.default is not MISSING:
+            env[f"_d{i}"] = f.default
+        elif f.default_factory is not MISSING:
+            env[f"_d{i}"] = f.default_factory()
+        else:  # a required field: no default
+            params.append(f.name)
+            continue
+        params.append(f"{f.name}=_d{i}")
+    src = f"def trusted(*, {', '.join(params)}):\n    o = _new(_cls)\n" + "\n".join(body) + "\n    return o\n"
+    exec(src, env)  # noqa: S102  (source built only from the class's own field names)
+    _TRUSTED[cls] = env["trusted"]
+    return env["trusted"]
+
 
 # --------------------------------------------------------------------------
 # Message base
@@ -217,6 +375,12 @@ class RosMessage:
     TYPE: ClassVar[str] = ""
     MD5: ClassVar[str] = ""
     _FIELDS: ClassVar[_Layout] = ()
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        # A subclass must not inherit its parent's generated ``trusted`` (that
+        # would build the parent class): give it the dispatching classmethod.
+        super().__init_subclass__(**kwargs)
+        cls.trusted = RosMessage.__dict__["trusted"]  # type: ignore[method-assign]
 
     def __post_init__(self) -> None:
         for name, codec in self._FIELDS:
@@ -245,9 +409,42 @@ class RosMessage:
 
     def serialize(self, md5: str | None = None) -> bytes:
         """ROS1 bytes; ``md5`` picks a layout for types that have two (BatteryState)."""
+        fn = _SERIALIZERS.get((type(self), md5))
+        if fn is None:
+            fn = type(self)._serializer(md5)
+        return fn(self)
+
+    @classmethod
+    def _serializer(cls, md5: str | None) -> _Serializer:
+        """The compiled serialiser of ``cls`` under ``md5`` (ValueError for an unknown md5)."""
+        fn = _SERIALIZERS.get((cls, md5))
+        if fn is None:
+            fn = _compile(cls._layout(md5))  # raises before caching an unknown md5
+            _SERIALIZERS[(cls, md5)] = fn
+        return fn
+
+    def _serialize_reference(self, md5: str | None = None) -> bytes:
+        """The generic walker over ``_FIELDS``: the reference the compiled path must match."""
         out = bytearray()
         self._write(out, self._layout(md5))
         return bytes(out)
+
+    @classmethod
+    def trusted(cls, **values: Any) -> Any:
+        """A message built WITHOUT validation, for values this process computed itself.
+
+        Why: validating every field of every message a simulated board
+        publishes costs more than the physics. The caller vouches for the
+        types (numbers for float fields, ints in range for int fields, str,
+        sequences for arrays, message objects for nested fields); floats are
+        not rounded to float32 in the object, but the serialised bytes are
+        the same as the validated constructor's. Never use it for data from
+        outside the process: decode those with :meth:`deserialize`.
+        Keyword arguments only; omitted fields take the dataclass defaults
+        (one shared instance each: they are immutable).
+        """
+        make = _TRUSTED.get(cls) or _make_trusted(cls)
+        return make(**values)
 
     @classmethod
     def deserialize(cls, data: bytes, md5: str | None = None) -> Any:
@@ -622,3 +819,13 @@ BY_TYPE: dict[str, type[RosMessage]] = {
         ConfigurationRequest, ConfigurationResponse,
     )
 }
+
+
+# Each concrete class gets its generated constructor as ``trusted`` itself
+# (saves the dispatch through RosMessage.trusted on the simulator's hot path).
+for _cls in BY_TYPE.values():
+    _fn = _make_trusted(_cls)
+    _fn.__doc__ = RosMessage.trusted.__doc__
+    _fn.__qualname__ = f"{_cls.__name__}.trusted"
+    _cls.trusted = staticmethod(_fn)  # type: ignore[method-assign, assignment]
+del _cls, _fn

@@ -77,6 +77,11 @@ TOPIC_TX_STOP = 11
 FIRST_USER_TOPIC = 100
 
 
+_pack_header = HEADER.pack
+#: ``bytes((i,))`` for every byte value, so a checksum byte costs no allocation.
+_BYTE = tuple(bytes((i,)) for i in range(256))
+
+
 def _length_checksum(length: int) -> int:
     return 255 - (((length & 0xFF) + (length >> 8)) % 256)
 
@@ -111,12 +116,13 @@ def encode_frame(topic_id: int, payload: bytes = b"") -> bytes:
     """Frame ``payload`` for ``topic_id`` (raises ValueError if it cannot be framed)."""
     if not isinstance(topic_id, int) or not 0 <= topic_id <= MAX_TOPIC_ID:
         raise ValueError(f"topic id must be an int in 0..65535, got {topic_id!r}")
-    payload = bytes(payload)
+    if type(payload) is not bytes:
+        payload = bytes(payload)
     length = len(payload)
     if length > _MAX_LENGTH:
         raise ValueError(f"payload of {length} bytes exceeds 65535")
-    head = HEADER.pack(SYNC_BYTE, PROTOCOL_VER2, length, _length_checksum(length), topic_id)
-    return head + payload + bytes((_body_checksum(topic_id, payload),))
+    head = _pack_header(SYNC_BYTE, PROTOCOL_VER2, length, _length_checksum(length), topic_id)
+    return b"".join((head, payload, _BYTE[_body_checksum(topic_id, payload)]))
 
 
 def topic_request() -> bytes:

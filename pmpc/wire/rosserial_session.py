@@ -24,7 +24,7 @@ Time only enters through ``now_s`` arguments.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Union
+from typing import Any, Iterable, Union
 
 from pmpc.wire import ros_msgs as rm
 from pmpc.wire.rosserial import (
@@ -271,6 +271,11 @@ class _Session:
         out, self._events = self._events, []
         return out
 
+    @property
+    def has_events(self) -> bool:
+        """Whether ``events()`` would return anything (lets a hot loop skip the call)."""
+        return bool(self._events)
+
     def receive(self, data: bytes, now_s: float | None = None) -> bytes:
         """Take bytes from the line; returns the bytes to send in reply."""
         if now_s is not None:
@@ -367,6 +372,26 @@ class DeviceSession(_Session):
         if ep is None:
             raise SessionError(f"no publisher {topic!r} registered")
         return self._send(ep, msg)
+
+    def publish_many(self, items: Iterable[tuple[str, Any]]) -> bytes:
+        """Bytes for several ``(topic, message)`` in order, as one ``b""``-joined write.
+
+        Same bytes as joining ``publish`` of each; a simulated board calls this
+        once per firmware tick, so the per-message overhead matters.
+        """
+        if not self.connected:
+            for topic, _msg in items:  # same errors as publish() would raise
+                if topic not in self._by_name:
+                    raise SessionError(f"no publisher {topic!r} registered")
+            return b""
+        by_name = self._by_name
+        out = []
+        for topic, msg in items:
+            ep = by_name.get(topic)
+            if ep is None:
+                raise SessionError(f"no publisher {topic!r} registered")
+            out.append(self._send(ep, msg))
+        return b"".join(out)
 
     def respond(self, service: str, response: Any) -> bytes:
         """Bytes answering the last ``ServiceRequest`` of ``service``."""
