@@ -319,7 +319,7 @@ class PmpcClient:
         await self._stretch(crypto)
         y = np.asarray(req.y)
         mu_prev = y if req.round == 1 or conn.mu_plus is None else conn.mu_plus
-        upd = robot_update(mu_tilde, y, mu_prev, self.tol)
+        upd = robot_update(mu_tilde, y, mu_prev, self.tol, self.model.mu_max)
         conn.mu_plus = upd.mu_plus
         conn.writer.write(conn.side.send(RoundAnswer(
             fleet_id=req.fleet_id, step=req.step, round=req.round, mu_plus=tuple(float(v) for v in upd.mu_plus),

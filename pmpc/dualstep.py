@@ -38,13 +38,16 @@ class RobotUpdate:
     restart_share: float
 
 
-def robot_update(mu_tilde: np.ndarray, y: np.ndarray, mu: np.ndarray, tol: float) -> RobotUpdate:
+def robot_update(mu_tilde: np.ndarray, y: np.ndarray, mu: np.ndarray, tol: float,
+                 mu_max: float = math.inf) -> RobotUpdate:
     """Project a group of ``mu~`` and run the stop and restart tests on it.
 
     ``tol`` is ``eta * delta``. For the plain projected gradient ``y == mu``,
     so the stop test is the thesis's ``||mu+ - mu||_inf <= eta delta``.
+    ``mu_max`` (finite: soft constraints, see :class:`pmpc.control.qp.PlatoonParams`)
+    makes the projection onto the box ``[0, mu_max]``.
     """
-    mu_plus = np.maximum(0.0, mu_tilde)
+    mu_plus = np.clip(mu_tilde, 0.0, mu_max)
     step = mu_plus - y
     converged = bool(step.size == 0 or float(np.max(np.abs(step))) <= tol)
     share = float(np.dot(y - mu_plus, mu_plus - mu))

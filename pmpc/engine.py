@@ -48,7 +48,16 @@ __all__ = ["Engine", "EngineStats", "default_int_bits", "plan_qp_layout", "encry
 
 
 def default_int_bits(qp) -> int:
-    """Bits for ``|mu~|``: ``log2(64 V d_safe)``, rounded up, at least 4."""
+    """Bits for ``|mu~|``.
+
+    With soft constraints (``mu_max``) the bound is exact: ``mu <= mu_max``,
+    the extrapolated ``|y| <= 2 mu_max`` and ``|mu~| <= |y| + eta |grad|``,
+    so ``log2(mu_max) + 3`` bits hold every value. Hard constraints have no
+    such bound; ``log2(64 V d_safe)`` is a heuristic (>= 3.5x the thesis's
+    transients) and an out-of-range value raises instead of wrapping.
+    """
+    if qp.params.mu_max is not None:
+        return max(4, math.ceil(math.log2(qp.params.mu_max)) + 3)
     bound = 64.0 * qp.params.vehicles * qp.params.d_safe
     return max(4, math.ceil(math.log2(bound)))
 
@@ -234,7 +243,7 @@ class Engine:
         self.begin_step(states)
         qp = self.qp
         return solver.solve(None, None, qp.eta, qp.params.delta, qp.groups, mu0, max_iter,
-                            affine=self.affine, momentum=momentum)
+                            affine=self.affine, momentum=momentum, mu_max=qp.params.mu_max)
 
     def step_fn(self, solver):
         """A step function for :func:`pmpc.control.closed_loop.run_closed_loop`."""

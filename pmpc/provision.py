@@ -27,6 +27,7 @@ The robot's side of the model file is parsed back by :func:`robot_model`
 from __future__ import annotations
 
 import json
+import math
 import shutil
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -95,6 +96,7 @@ class RobotModel:
     eta: float
     delta: float
     dt: float
+    mu_max: float
     slice: Any           # pmpc.control.qp.RobotSlice
     layout: Any          # pmpc.wire.packed.PackedLayout
     controller: dict[str, Any]
@@ -120,7 +122,7 @@ def _model_doc(qp, index: int, fleet, solver: str, layout) -> dict[str, Any]:
     sl = qp.robot_slice(index)
     return {"format": MODEL_FORMAT, "version": 1, "index": index, "fleet_id": fleet.name,
             "names": list(fleet.robots), "vehicles": fleet.vehicles, "solver": solver,
-            "controller": asdict(fleet.controller), "eta": float(qp.eta),
+            "controller": asdict(fleet.controller), "eta": float(qp.eta), "mu_max": qp.params.mu_max,
             "slice": {"G": sl.G.tolist(), "H_inv": sl.H_inv.tolist(), "E_cols": sl.E_cols.tolist(),
                       "F_vel": sl.F_vel.tolist(), "v_set": sl.v_set},
             "layout": layout.to_dict()}
@@ -146,8 +148,11 @@ def robot_model(doc: Mapping[str, Any]) -> RobotModel:
                 or arrays["E_cols"].shape != (layout.n_mu, N) or arrays["F_vel"].shape != (N,):
             raise ValueError("slice arrays have the wrong shapes")
         sl = RobotSlice(index=index, v_set=float(s["v_set"]), **arrays)
+        mu_max = math.inf if doc.get("mu_max") is None else float(doc["mu_max"])
+        if not mu_max > 0:
+            raise ValueError("mu_max must be > 0")
         return RobotModel(index, str(doc["fleet_id"]), names, str(doc["solver"]), float(doc["eta"]),
-                          float(ctl["delta"]), float(ctl["dt_s"]), sl, layout, ctl)
+                          float(ctl["delta"]), float(ctl["dt_s"]), mu_max, sl, layout, ctl)
     except (KeyError, TypeError, ValueError, AttributeError, PackedError) as exc:
         raise UserError(f"robot model slice is malformed: {exc}") from None
 
@@ -182,9 +187,11 @@ def _params(fleet):
     from pmpc.control.qp import PlatoonParams
 
     c = fleet.controller
+    # Deployed fleets use soft constraints (dual box 0 <= mu <= mu_max): a
+    # measured gap below d_safe must not make the dual explode (see PlatoonParams).
     return PlatoonParams(vehicles=fleet.vehicles, horizon=c.horizon, dt=c.dt_s, q_lead=c.q_lead,
                          q_follow=c.q_follow, r=c.r, v_lead=c.v_lead, v_follow=c.v_follow,
-                         v_platoon=c.v_platoon, d_safe=c.d_safe_m, delta=c.delta)
+                         v_platoon=c.v_platoon, d_safe=c.d_safe_m, delta=c.delta).soft()
 
 
 def _pki(fleet, server_names: Sequence[str], server_ips: Sequence[str]):

@@ -19,6 +19,7 @@ then reported as cut and the next step warm-starts from that ``mu``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
@@ -52,6 +53,7 @@ def run_iterations(
     mu0: np.ndarray,
     momentum: Momentum,
     max_iter: int | None = None,
+    mu_max: float = math.inf,
 ) -> StepSolution:
     """Iterate the split dual step until every group converges or the budget ends.
 
@@ -70,7 +72,7 @@ def run_iterations(
     while iterations < limit:
         mu_tilde = affine(y)
         iterations += 1
-        updates = [robot_update(mu_tilde[g], y[g], mu[g], tol) for g in groups]
+        updates = [robot_update(mu_tilde[g], y[g], mu[g], tol, mu_max) for g in groups]
         mu_plus, converged, restart_sum = combine(updates)
         if converged:
             mu = mu_plus
@@ -105,6 +107,7 @@ class DualSolver:
         max_iter: int | None = None,
         affine: Affine | None = None,
         momentum: Momentum | None = None,
+        mu_max: float | None = None,
     ) -> StepSolution:
         """Solve one step's dual; ``affine`` overrides the plaintext map.
 
@@ -116,13 +119,14 @@ class DualSolver:
                 return y + eta * (H_mu @ y + c_mu)
         if momentum is None or not self.carry_momentum:
             momentum = self.new_momentum()
-        return run_iterations(affine, groups, eta * delta, mu0, momentum, max_iter)
+        cap = math.inf if mu_max is None else mu_max
+        return run_iterations(affine, groups, eta * delta, mu0, momentum, max_iter, cap)
 
     def solve_qp(self, qp, c_mu: np.ndarray, mu0: np.ndarray, max_iter: int | None = None,
                  momentum: Momentum | None = None) -> StepSolution:
         """Convenience: solve with the matrices of a :class:`~pmpc.control.qp.PlatoonQP`."""
         return self.solve(qp.H_mu, c_mu, qp.eta, qp.params.delta, qp.groups, mu0, max_iter,
-                          momentum=momentum)
+                          momentum=momentum, mu_max=qp.params.mu_max)
 
 
 PGS = DualSolver("pgs", accelerated=False)

@@ -53,6 +53,14 @@ class PlatoonParams:
     v_platoon: float = 14.0
     d_safe: float = 10.0
     delta: float = 0.01
+    #: Soft constraints with an exact L1 penalty ``mu_max`` per unit of violation.
+    #: In the dual this is the box ``0 <= mu <= mu_max`` (the projection clips),
+    #: so the solution is the hard-constrained one whenever that one needs
+    #: ``mu < mu_max``; when a *measured* state already violates a constraint
+    #: (a real gap dips below d_safe by sensor noise) the hard QP's dual grows
+    #: without useful bound (1 cm below d_safe: mu ~ 900, ~500 iterations)
+    #: and the soft one caps the effort instead. ``None``: hard (the thesis).
+    mu_max: float | None = None
 
     def __post_init__(self) -> None:
         if self.vehicles < 2:
@@ -62,6 +70,17 @@ class PlatoonParams:
         for name in ("dt", "q_lead", "q_follow", "r", "delta"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if self.mu_max is not None and not self.mu_max > 0:
+            raise ValueError(f"mu_max must be > 0 or None, got {self.mu_max}")
+
+    def soft(self, factor: float = 32.0) -> "PlatoonParams":
+        """Soft constraints with ``mu_max = factor * V * d_safe``.
+
+        The deployed default: 32 V d_safe is above twice the largest dual of
+        the thesis's transients (V=4: 600 vs 1280 full scale; V=10: 1816 vs
+        3200), so those stay exactly the hard solution.
+        """
+        return replace(self, mu_max=factor * self.vehicles * self.d_safe)
 
     def scaled(self, factor: float) -> "PlatoonParams":
         """The same scenario with every length and speed multiplied by ``factor``.
@@ -77,6 +96,7 @@ class PlatoonParams:
             v_platoon=self.v_platoon * factor,
             d_safe=self.d_safe * factor,
             delta=self.delta * factor,
+            mu_max=None if self.mu_max is None else self.mu_max * factor,
         )
 
     @property

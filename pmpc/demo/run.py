@@ -150,7 +150,7 @@ def run_demo(opts: DemoOptions) -> dict:
             coord = None
             if opts.controller == "pmpc":
                 port = opts.port or free_port()
-                budget = opts.step_budget_ms or (80.0 if opts.realtime else 10_000.0)
+                budget = int(opts.step_budget_ms or (80 if opts.realtime else 10_000))
                 c_args = ["coordinator", "serve", "--bundle", str(work / "fleet" / "coordinator"),
                           "--listen", f"127.0.0.1:{port}", "--step-budget-ms", str(budget), "--metrics"]
                 if opts.max_iter_per_step:
