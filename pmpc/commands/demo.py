@@ -48,7 +48,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", help="report folder (default ./pmpc-demo-<scenario>)")
     parser.add_argument("--keep", action="store_true", help="keep the provisioned fleet (keys!) instead of removing it")
     parser.add_argument("--port", type=int, help="coordinator port on 127.0.0.1 (default: a free one)")
-    parser.add_argument("--max-iter-per-step", type=int, help="iteration budget per step (real-time iteration)")
+    parser.add_argument("--max-iter-per-step", type=int, default=8,
+                        help="iteration budget per step (real-time iteration; default 8, 0 = until converged)")
+    parser.add_argument("--solver", choices=("pgs", "fista", "fista-carry"), default="fista-carry",
+                        help="dual solver the fleet is provisioned with (default fista-carry)")
     parser.add_argument("--step-budget-ms", type=float, help="step deadline (default 80 in real time)")
     parser.add_argument("--robot-cpu-factor", type=float, default=1.0,
                         help="stretch every robot's cryptographic work by F (emulate the Tinker Board)")
@@ -94,7 +97,8 @@ def run(args: argparse.Namespace) -> int:
         folder = out / ctl if args.compare else out
         opts = DemoOptions(vehicles=args.vehicles, scenario=args.scenario, controller=ctl, realtime=args.realtime,
                            key_bits=args.key_bits, out=folder, keep=args.keep, port=args.port,
-                           max_iter_per_step=args.max_iter_per_step, step_budget_ms=args.step_budget_ms,
+                           max_iter_per_step=args.max_iter_per_step or None, solver=args.solver,
+                           step_budget_ms=args.step_budget_ms,
                            robot_cpu_factor=args.robot_cpu_factor, duration_s=args.duration, seed=args.seed,
                            progress=not args.quiet)
         metrics = run_demo(opts)

@@ -50,7 +50,8 @@ def _smooth(x, n: int):
 
     if len(x) < n:
         return x
-    return np.convolve(x, np.ones(n) / n, mode="same")
+    padded = np.concatenate([np.full(n // 2, x[0]), x, np.full(n - 1 - n // 2, x[-1])])
+    return np.convolve(padded, np.ones(n) / n, mode="valid")
 
 
 def _mode_spans(rows: list[dict], dt: float = 0.1) -> list[tuple[str, float, float]]:

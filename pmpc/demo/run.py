@@ -43,7 +43,8 @@ class DemoOptions:
     out: Path = Path("pmpc-demo-join")
     keep: bool = False
     port: int | None = None
-    max_iter_per_step: int | None = None
+    max_iter_per_step: int | None = 8
+    solver: str = "fista-carry"
     step_budget_ms: float | None = None
     robot_cpu_factor: float = 1.0
     duration_s: float | None = None
@@ -134,7 +135,7 @@ def run_demo(opts: DemoOptions) -> dict:
         _say(opts, f"provisioning {opts.vehicles} robots with {opts.key_bits}-bit keys into {work} ...")
         from pmpc.provision import provision
 
-        provision(fleet_path, work / "fleet", key_bits=opts.key_bits, solver="fista")
+        provision(fleet_path, work / "fleet", key_bits=opts.key_bits, solver=opts.solver)
         duration = opts.duration_s or scenario.duration_s
         periods = int(round(duration / fleet.controller.dt_s))
         with ProcessSet(out) as procs:
