@@ -4,7 +4,10 @@ One iteration per control period (0.1 s):
 
 1. wait for the period: in ``lockstep`` for the board's ``pose`` stamped at
    the period boundary (the simulator's period-closing message), in
-   ``realtime`` for the wall clock;
+   ``realtime`` for the next boundary of the wall clock's 0.1 s grid
+   (``time.time()``: robots whose clocks are NTP-synchronised agree on the
+   step number ``floor(time / dt)`` without talking to each other, which is
+   what lets the coordinator open the same step for all of them);
 2. feed every new sensor message to the fusion filter;
 3. hand the robot's local state ``s_i`` to the PMPC client, which sends the
    fresh encrypted contribution and answers the rounds until the final
@@ -115,25 +118,33 @@ class OnboardService:
         self.on_tick = on_tick
         self.shaper = CommandShaper(cfg.dt, cfg.max_speed, cfg.ramp)
         self.plan = Plan()
-        self.k = 0
+        self.k = 0            # the protocol's step number
+        self.periods = 0      # periods run by this process
+        self.t_board = 0.0    # latest board stamp seen: the fusion's (and set-point's) time base
         self.stopping = False
         self.last_v_cmd = 0.0
 
     # --- one period -------------------------------------------------------------
     def wait_period(self) -> bool:
-        """Block until period ``k`` may run; False when the board did not deliver it."""
-        t_k = self.k * self.cfg.dt
+        """Block until the next period may run; False when the board did not deliver it."""
+        dt = self.cfg.dt
         if self.cfg.clock == "lockstep":
-            return self.link.wait_for_stamp("pose", t_k - 1e-6, self.cfg.lockstep_wait_s)
-        if not hasattr(self, "_t0"):
-            self._t0 = time.monotonic()
-        delay = self._t0 + t_k - time.monotonic()
+            self.k = self.periods
+            return self.link.wait_for_stamp("pose", self.periods * dt - 1e-6, self.cfg.lockstep_wait_s)
+        now = time.time()
+        k = int(now // dt) + 1
+        if k <= self.k:
+            k = self.k + 1
+        delay = k * dt - now
         if delay > 0:
             time.sleep(delay)
+        self.k = k
         return True
 
     def _sense(self) -> None:
         for ev in self.link.poll():
+            if ev.stamp_s == ev.stamp_s:  # not NaN (velocity carries the last stamp)
+                self.t_board = max(self.t_board, ev.stamp_s)
             if ev.topic == "joint_states":
                 self.fusion.update_wheels(ev.stamp_s, list(ev.msg.position))
             elif ev.topic in ("range/fl", "range/fr"):
@@ -165,12 +176,12 @@ class OnboardService:
         return self.shaper.toward(target, est.v)
 
     def tick(self) -> TickRecord:
-        """Run period ``k``: sense, solve, supervise, command."""
-        t = self.k * self.cfg.dt
+        """Run one period: sense, solve, supervise, command."""
         self._sense()
+        t = self.periods * self.cfg.dt if self.cfg.clock == "lockstep" else self.t_board
         self.fusion.predict(t)
         est = self.fusion.estimate()
-        if self.k == 0:
+        if self.periods == 0:
             self.shaper.reset(est.v)
         outcome, accel = self._solve(est, t)
         mode = self.supervisor.update(t, est.gap, est.std_gap, est.sensing_ok, outcome.status)
@@ -182,13 +193,13 @@ class OnboardService:
                          v_cmd, outcome.rounds, outcome.latency_s * 1e3, outcome.cut)
         if self.on_tick is not None:
             self.on_tick(rec)
-        self.k += 1
+        self.periods += 1
         return rec
 
     def run(self, periods: int | None = None) -> None:
         """Run until ``stop()`` (or ``periods`` periods); the last command is zero speed."""
         try:
-            while not self.stopping and (periods is None or self.k < periods):
+            while not self.stopping and (periods is None or self.periods < periods):
                 if not self.wait_period():
                     log.warning("no period-closing message from the board within %.1f s",
                                 self.cfg.lockstep_wait_s)

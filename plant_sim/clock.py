@@ -41,8 +41,10 @@ Lockstep rule (the onboard stack relies on it)
 
 Real time
 ---------
-Simulated time follows the wall clock in firmware-loop ticks (10 ms): tick
-``k`` runs once the wall clock is ``k`` ticks past the start. Hosts never
+Time stays at 0 until every expected host is connected and has sent its
+first ``cmd_vel`` (the control stacks are up); from then on simulated time
+follows the wall clock in firmware-loop ticks (10 ms): tick ``k`` runs once
+the wall clock is ``k`` ticks past the start. Hosts never
 hold the clock, so their compute latency is felt as on the robot. If the
 simulator falls behind (slow CPU) it catches up tick by tick and reports the
 largest lag.
@@ -99,6 +101,14 @@ class LockstepClock:
         if self.start_when == "any":
             return bool(self._ever)
         return self.expected <= self._ever
+
+    def hosts_driving(self) -> bool:
+        """Every expected host is connected and has sent a cmd_vel (real time starts then).
+
+        A real-time run that started before its control stacks were up would
+        let the robots roll uncommanded until the watchdog stops them.
+        """
+        return self._start_ready() and self.expected <= (self._connected & self._stepped)
 
     def may_advance(self, wall_now: float) -> bool:
         """True when the next period may run now; call ``advanced`` after running it."""

@@ -195,8 +195,6 @@ class Simulator:
     def run(self, should_stop: Callable[[], bool] | None = None) -> None:
         """Serve the ptys and advance time until the duration is reached or ``stop()``."""
         self.wall_start = time.monotonic()
-        if self.opt.realtime:
-            self.rt.start(self.wall_start)
         try:
             while not self._stop and not self.done:
                 if should_stop is not None and should_stop():
@@ -209,6 +207,8 @@ class Simulator:
         """One turn of the loop: run what is due, then wait for I/O up to the clock's hint."""
         now = time.monotonic()
         if self.opt.realtime:
+            if not self.rt.started and (self.clock.hosts_driving() or not self.clock.expected):
+                self.rt.start(now)
             for _ in range(self.rt.due(now)):
                 if self.done:
                     break
