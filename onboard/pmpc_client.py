@@ -53,7 +53,7 @@ from pmpc.crypto.tls import client_context
 from pmpc.crypto.validate import validate_ciphertext
 from pmpc.dualstep import robot_update
 from pmpc.provision import fleet_server_name, robot_model
-from pmpc.wire.messages import (CONNECTION_CLOSED, NEED_DATA, Bye, Contribution, Error, Join,
+from pmpc.wire.messages import (CONNECTION_CLOSED, NEED_DATA, Bye, Contribution, Error, Join, LocalProtocolError,
                                 ProtocolError, RobotSide, RoundAnswer, RoundRequest, State, StepResult,
                                 Welcome, ciphertext_width, error_frame)
 from pmpc.wire.packed import PackedError
@@ -304,6 +304,7 @@ class PmpcClient:
 
     async def _answer(self, conn: _Conn, req: RoundRequest) -> None:
         t = time.perf_counter()
+        cpu0 = time.thread_time()
         own = self.rounds.own_blocks
         if len(req.ciphertexts) != len(own) or len(req.y) != sum(len(self.model.layout.blocks[b].rows) for b in own):
             conn.writer.write(error_frame("invalid_field", "round request does not match this robot's blocks"))
@@ -315,15 +316,24 @@ class PmpcClient:
         except PackedError as exc:  # bad ciphertext or a slot overflow: never act on it
             conn.writer.write(error_frame("bad_ciphertext", str(exc)))
             raise _Refuse(f"round {req.round}: {exc}") from None
-        crypto = time.perf_counter() - t
-        await self._stretch(crypto)
+        # Stretch by the CPU time the crypto took on this thread, not wall time:
+        # on a shared machine wall time already includes waiting for a core.
+        await self._stretch(time.thread_time() - cpu0)
         y = np.asarray(req.y)
         mu_prev = y if req.round == 1 or conn.mu_plus is None else conn.mu_plus
         upd = robot_update(mu_tilde, y, mu_prev, self.tol, self.model.mu_max)
         conn.mu_plus = upd.mu_plus
-        conn.writer.write(conn.side.send(RoundAnswer(
-            fleet_id=req.fleet_id, step=req.step, round=req.round, mu_plus=tuple(float(v) for v in upd.mu_plus),
-            s=upd.restart_share, converged=upd.converged)))
+        answer = RoundAnswer(fleet_id=req.fleet_id, step=req.step, round=req.round,
+                             mu_plus=tuple(float(v) for v in upd.mu_plus), s=upd.restart_share,
+                             converged=upd.converged)
+        try:
+            data = conn.side.send(answer)
+        except LocalProtocolError:
+            # The step closed while we decrypted (its deadline passed): the
+            # answer is stale, and sending it would only be refused. Drop it.
+            log.debug("event=answer_dropped step=%d round=%d reason=step_closed", req.step, req.round)
+            return
+        conn.writer.write(data)
         conn.robot_s += time.perf_counter() - t
 
     async def _wait(self, conn: _Conn, ready, deadline_s: float) -> bool:
@@ -355,13 +365,19 @@ class PmpcClient:
             if k < conn.welcome.next_step or k <= conn.side.last_closed_step:
                 return StepOutcome(LinkStatus.LATE, latency_s=time.monotonic() - t0)
             self._set_busy(True)
-            te = time.perf_counter()
+            te, cpu0 = time.perf_counter(), time.thread_time()
             cts = self.rounds.encrypt_share(self.model.eta * share)
             timings["encrypt_s"] = time.perf_counter() - te
-            await self._stretch(timings["encrypt_s"])
+            await self._stretch(time.thread_time() - cpu0)
             conn.mu_plus, conn.robot_s = None, 0.0
-            conn.writer.write(conn.side.send(Contribution(fleet_id=conn.welcome.fleet_id, step=k, width=self.width,
-                                                          ciphertexts=tuple(int(c.value) for c in cts))))
+            try:
+                data = conn.side.send(Contribution(fleet_id=conn.welcome.fleet_id, step=k, width=self.width,
+                                                   ciphertexts=tuple(int(c.value) for c in cts)))
+            except LocalProtocolError as exc:  # the connection closed or moved on under us
+                log.warning("event=contribution_not_sent step=%d reason=%r", k, str(exc))
+                return StepOutcome(LinkStatus.UNREACHABLE if conn.lost else LinkStatus.LATE,
+                                   latency_s=time.monotonic() - t0)
+            conn.writer.write(data)
         if not await self._wait(conn, lambda: k in conn.results, deadline_s):
             return StepOutcome(LinkStatus.UNREACHABLE if conn.lost else LinkStatus.LATE,
                                latency_s=time.monotonic() - t0)

@@ -161,11 +161,24 @@ class OnboardService:
         v_set = self.setpoint(t)
         share = self.slice.contribution(self._local_state(est), v_set=v_set)
         budget = self.cfg.step_budget_s if self.cfg.clock == "realtime" else self.cfg.lockstep_budget_s
-        outcome = self.client.step(self.k, share, time.monotonic() + budget)
-        if outcome.mu is not None and outcome.status in (LinkStatus.OK, LinkStatus.DEGRADED):
+        try:
+            outcome = self.client.step(self.k, share, time.monotonic() + budget)
+        except Exception:  # noqa: BLE001 - the control loop outlives any client bug
+            log.exception("PMPC client failed in step %d; treating the coordinator as unreachable", self.k)
+            outcome = StepOutcome(LinkStatus.UNREACHABLE)
+        if outcome.mu is not None:
+            # ok, cut, or late at the coordinator (its deadline: the current mu,
+            # thesis case 2) or degraded: a fresh plan from the mu we got.
             accel = self.plan.replace(self.slice.inputs(outcome.mu, est.v, v_set=v_set))
             return outcome, accel
         return outcome, self.plan.shifted()
+
+    @staticmethod
+    def _supervised_link(outcome: StepOutcome) -> LinkStatus:
+        """What the supervisor should make of a step: a late mu is still a fresh plan."""
+        if outcome.status is LinkStatus.LATE and outcome.mu is not None:
+            return LinkStatus.OK
+        return outcome.status
 
     def _command(self, mode: Mode, accel: float | None, est, t: float) -> float:
         if mode is Mode.BRAKE:
@@ -184,7 +197,7 @@ class OnboardService:
         if self.periods == 0:
             self.shaper.reset(est.v)
         outcome, accel = self._solve(est, t)
-        mode = self.supervisor.update(t, est.gap, est.std_gap, est.sensing_ok, outcome.status)
+        mode = self.supervisor.update(t, est.gap, est.std_gap, est.sensing_ok, self._supervised_link(outcome))
         v_cmd = self._command(mode, accel, est, t)
         self.fusion.set_command(float(np.clip((v_cmd - est.v) / self.cfg.dt, -self.cfg.ramp, self.cfg.ramp)))
         self.link.send_velocity(v_cmd)

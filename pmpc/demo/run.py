@@ -151,7 +151,9 @@ def run_demo(opts: DemoOptions) -> dict:
             coord = None
             if opts.controller == "pmpc":
                 port = opts.port or free_port()
-                budget = int(opts.step_budget_ms or (80 if opts.realtime else 10_000))
+                # The coordinator's deadline comes first, so that its late
+                # broadcast (the current mu) still reaches the robots in time.
+                budget = int(opts.step_budget_ms or (65 if opts.realtime else 10_000))
                 c_args = ["coordinator", "serve", "--bundle", str(work / "fleet" / "coordinator"),
                           "--listen", f"127.0.0.1:{port}", "--step-budget-ms", str(budget), "--metrics"]
                 if opts.max_iter_per_step:
@@ -166,8 +168,8 @@ def run_demo(opts: DemoOptions) -> dict:
                           "--status-interval", "0", "--robot-cpu-factor", str(opts.robot_cpu_factor)]
                 if opts.controller == "pmpc":
                     o_args += ["--coordinator", f"127.0.0.1:{port}"]
-                    if opts.step_budget_ms:
-                        o_args += ["--step-budget-ms", str(opts.step_budget_ms)]
+                    robot_budget = (opts.step_budget_ms or 65) + 20 if opts.realtime else 80
+                    o_args += ["--step-budget-ms", str(robot_budget)]
                 if i == 0:
                     o_args += ["--scenario", str(scenario_path)]
                 procs.start(f"onboard-{name}", pmpc_command(*o_args))
