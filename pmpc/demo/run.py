@@ -243,5 +243,6 @@ def _score(opts: DemoOptions, out: Path, fleet, wall: float) -> dict:
     metrics["realtime"] = opts.realtime
     metrics["robot_cpu_factor"] = opts.robot_cpu_factor
     metrics["max_iter_per_step"] = opts.max_iter_per_step
+    metrics["solver"] = opts.solver if opts.controller == "pmpc" else None
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     return metrics

@@ -1,0 +1,122 @@
+"""`pmpc demo` end to end: real keys, TLS coordinator, onboard processes on ptys, physics.
+
+Short runs with 1024-bit keys keep CI time down; the README's figures come
+from the full-length 2048-bit runs of scripts/scenario_table.py.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from hw_config import bundled
+from pmpc.demo.report import load_run
+from pmpc.demo.verify import replay_plaintext
+
+
+def _pmpc(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "pmpc", *args], capture_output=True, text=True, timeout=timeout)
+
+
+def _processes_mentioning(marker: str) -> list[str]:
+    found = []
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit() or int(pid) == os.getpid():
+            continue
+        try:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if marker in cmd:
+            found.append(f"{pid}: {cmd}")
+    return found
+
+
+@pytest.fixture(scope="module")
+def join_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo-join")
+    proc = _pmpc("demo", "--key-bits", "1024", "--duration", "12", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    return out, proc
+
+
+def test_join_pmpc_is_safe_and_on_time(join_run):
+    out, proc = join_run
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["controller"] == "pmpc" and m["vehicles"] == 4 and m["key_bits"] == 1024
+    assert m["collisions"]["count"] == 0
+    assert m["min_gap_m"] >= m["d_safe_m"] - 0.02
+    assert m["deadline_misses"] == 0
+    assert m["iterations_total"] > 0 and m["iterations_max"] <= 8
+    assert all(v < 1.0 for v in m["fallback_s"].values())  # only the start-up hysteresis
+    for key in ("time_gap_s", "distance_m", "step_latency_ms", "wall_s"):
+        assert key in m
+    assert "collisions" in proc.stdout and (out / "report.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_nothing_left_behind(join_run):
+    out, proc = join_run
+    assert _processes_mentioning(str(out)) == []
+    # the temporary fleet (keys!) it provisioned is removed
+    work = re.search(r"keys into (\S+) \.\.\.", proc.stderr).group(1)
+    assert not Path(work).exists()
+    assert "t=" in proc.stderr  # progress was shown
+    logs = {p.name for p in out.glob("*.log")}
+    assert {"sim.log", "coordinator.log", "onboard-r1.log"} <= logs
+
+
+def test_encrypted_loop_equals_plaintext_fed_the_same_states(join_run):
+    out, _ = join_run
+    run = load_run(out)
+    res = replay_plaintext(run, bundled("fleets/platoon4-robot.yaml"), run.metrics["solver"],
+                           run.metrics["max_iter_per_step"])
+    assert res["steps_compared"] == res["steps"] >= 100
+    assert res["max_accel_diff"] <= 1e-9
+
+
+def test_report_redraws_from_the_traces(join_run, tmp_path):
+    out, _ = join_run
+    png = tmp_path / "again.png"
+    proc = _pmpc("report", str(out), "--out", str(png))
+    assert proc.returncode == 0, proc.stderr
+    assert png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_brake_baseline_worse_than_pmpc(tmp_path):
+    proc = _pmpc("demo", "--scenario", "brake", "--compare", "--key-bits", "1024", "--duration", "16",
+                 "--out", str(tmp_path), "--quiet", timeout=400)
+    assert proc.returncode == 0, proc.stderr
+    both = json.loads((tmp_path / "metrics.json").read_text())
+    pmpc, base = both["pmpc"], both["baseline"]
+    assert pmpc["collisions"]["count"] == 0
+    assert pmpc["min_gap_m"] >= pmpc["d_safe_m"] - 0.02
+    assert base["min_gap_m"] < pmpc["min_gap_m"]
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--scenario", "highway"], "unknown scenario"),
+    (["--vehicles", "1"], "at least 2"),
+    (["--out", "/proc/pmpc-cannot-write-here"], "cannot write"),
+])
+def test_bad_input_one_line_exit_2(argv, needle):
+    proc = _pmpc("demo", *argv, timeout=60)
+    assert proc.returncode == 2
+    assert needle in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_port_in_use_is_refused_before_anything_starts(tmp_path):
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        proc = _pmpc("demo", "--port", str(port), "--out", str(tmp_path), timeout=60)
+    assert proc.returncode == 2 and "already in use" in proc.stderr
+    assert _processes_mentioning(str(tmp_path)) == []
