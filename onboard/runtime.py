@@ -42,6 +42,22 @@ class Runtime:
             self.link.stop(final_speed_zero=True)
 
 
+def leader_speed_cap(setpoint, v_cruise: float, v_platoon: float):
+    """The leader's hard speed cap for a set-point profile.
+
+    At its cruise set-point the leader is capped at ``v_platoon`` (the
+    thesis: the platoon may pull it up to there); when its mission orders it
+    slower (braking for an obstacle, a slow section) the cap drops in
+    proportion, so the platoon's joint cost cannot overrule the order (a
+    set-point alone would be traded against the followers' wish to go
+    faster, and the platoon would not stop).
+    """
+    def cap(t: float) -> float:
+        return min(v_platoon, v_platoon * max(0.0, setpoint(t)) / v_cruise)
+
+    return cap
+
+
 def build_runtime(args, robot, store, scenario) -> Runtime:
     """The wired-up stack; ``args`` carries the CLI options of ``pmpc onboard``."""
     from pmpc.provision import robot_model
@@ -55,20 +71,31 @@ def build_runtime(args, robot, store, scenario) -> Runtime:
     link = Core2Link(args.port or robot.serial_device, args.baud or robot.serial_baud,
                      enable_joint_states=True, silence_timeout_s=silence)
     fusion = Fusion(FusionConfig.from_robot(robot, leader=leader), t0=0.0)
-    supervisor = Supervisor(SupervisorConfig(hard_min_gap_m=0.6 * ctl["d_safe_m"]), leader=leader)
-    fallback = AutotracController.for_platoon(ctl["v_lead"], ctl["v_follow"], ctl["d_safe_m"])
+    hard_min = 0.6 * ctl["d_safe_m"]
+    if args.controller == "pmpc":
+        # As the fallback under the supervisor it must stop at the supervisor's hard
+        # minimum, not at d_safe / 2 below it: with d_stop = 0.25 m a follower whose
+        # robot ahead stopped dead (its stack killed, the watchdog braking it) ran
+        # into the 0.30 m floor at speed (min gap 0.285 m in the fault tests).
+        fallback = AutotracController(ctl["v_lead"], ctl["v_follow"], d_platoon=ctl["d_safe_m"], d_stop=hard_min)
+    else:
+        fallback = AutotracController.for_platoon(ctl["v_lead"], ctl["v_follow"], ctl["d_safe_m"])
+    supervisor = Supervisor(SupervisorConfig(hard_min_gap_m=hard_min), leader=leader)
     client = None
     if args.controller == "pmpc":
         from onboard.pmpc_client import PmpcClient
 
         client = PmpcClient(store, args.coordinator, server_name=args.server_name,
                             robot_cpu_factor=args.robot_cpu_factor)
+    speed_cap = None
     if leader and scenario is not None:
         setpoint = scenario.leader.setpoint
+        speed_cap = leader_speed_cap(setpoint, float(model.slice.v_set), float(ctl["v_platoon"]))
     else:
         v_set = float(model.slice.v_set)
         setpoint = lambda t: v_set  # noqa: E731
     cfg = ServiceConfig(dt=model.dt, max_speed=robot.max_speed_mps, ramp=robot.ramp_mps2, clock=args.clock,
                         step_budget_s=args.step_budget_ms / 1000.0)
-    service = OnboardService(cfg, link, fusion, supervisor, fallback, client, model.slice, setpoint, leader)
+    service = OnboardService(cfg, link, fusion, supervisor, fallback, client, model.slice, setpoint, leader,
+                             speed_cap=speed_cap)
     return Runtime(service=service, link=link, client=client)

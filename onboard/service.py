@@ -105,7 +105,8 @@ class OnboardService:
     def __init__(self, cfg: ServiceConfig, link: Link, fusion: Fusion, supervisor: Supervisor,
                  fallback: AutotracController, client: StepClient | None, robot_slice,
                  setpoint: Callable[[float], float], leader: bool,
-                 on_tick: Callable[[TickRecord], None] | None = None) -> None:
+                 on_tick: Callable[[TickRecord], None] | None = None,
+                 speed_cap: Callable[[float], float] | None = None) -> None:
         self.cfg = cfg
         self.link = link
         self.fusion = fusion
@@ -116,6 +117,7 @@ class OnboardService:
         self.setpoint = setpoint
         self.leader = leader
         self.on_tick = on_tick
+        self.speed_cap = speed_cap
         self.shaper = CommandShaper(cfg.dt, cfg.max_speed, cfg.ramp)
         self.plan = Plan()
         self.k = 0            # the protocol's step number
@@ -123,14 +125,19 @@ class OnboardService:
         self.t_board = 0.0    # latest board stamp seen: the fusion's (and set-point's) time base
         self.stopping = False
         self.last_v_cmd = 0.0
+        self._stash: list = []   # board messages read while aligning to the board's clock
 
     # --- one period -------------------------------------------------------------
     def wait_period(self) -> bool:
         """Block until the next period may run; False when the board did not deliver it."""
         dt = self.cfg.dt
         if self.cfg.clock == "lockstep":
+            first = self.periods == 0
             self.k = self.periods
-            return self.link.wait_for_stamp("pose", self.periods * dt - 1e-6, self.cfg.lockstep_wait_s)
+            ok = self.link.wait_for_stamp("pose", self.periods * dt - 1e-6, self.cfg.lockstep_wait_s)
+            if ok and first:
+                self._align_to_board()
+            return ok
         now = time.time()
         k = int(now // dt) + 1
         if k <= self.k:
@@ -141,8 +148,25 @@ class OnboardService:
         self.k = k
         return True
 
+    def _align_to_board(self) -> None:
+        """A stack (re)started into a world that is already running takes its step
+        number from the board's clock, as the other robots count it.
+
+        Counting from 0 instead would make the restarted robot contribute to
+        steps the coordinator closed long ago (refused: it never rejoins) and
+        run its leader set-point and fusion on the wrong time base.
+        """
+        self._stash = self.link.poll()
+        stamps = [ev.stamp_s for ev in self._stash if ev.topic == "pose"]
+        dt = self.cfg.dt
+        if stamps and max(stamps) >= 2 * dt:
+            self.periods = int(max(stamps) / dt + 1e-6)
+            self.k = self.periods
+            log.info("joined a running world at t=%.2f s: step %d", self.periods * dt, self.k)
+
     def _sense(self) -> None:
-        for ev in self.link.poll():
+        events, self._stash = self._stash + self.link.poll(), []
+        for ev in events:
             if ev.stamp_s == ev.stamp_s:  # not NaN (velocity carries the last stamp)
                 self.t_board = max(self.t_board, ev.stamp_s)
             if ev.topic == "joint_states":
@@ -159,7 +183,11 @@ class OnboardService:
         if self.client is None:
             return StepOutcome(LinkStatus.UNREACHABLE), None
         v_set = self.setpoint(t)
-        share = self.slice.contribution(self._local_state(est), v_set=v_set)
+        v_cap = None
+        if self.speed_cap is not None:  # the leader previews its cap over the horizon
+            n = len(self.slice.F_vel)
+            v_cap = np.array([self.speed_cap(t + (k + 1) * self.cfg.dt) for k in range(n)])
+        share = self.slice.contribution(self._local_state(est), v_set=v_set, v_cap=v_cap)
         budget = self.cfg.step_budget_s if self.cfg.clock == "realtime" else self.cfg.lockstep_budget_s
         try:
             outcome = self.client.step(self.k, share, time.monotonic() + budget)

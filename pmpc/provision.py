@@ -124,7 +124,8 @@ def _model_doc(qp, index: int, fleet, solver: str, layout) -> dict[str, Any]:
             "names": list(fleet.robots), "vehicles": fleet.vehicles, "solver": solver,
             "controller": asdict(fleet.controller), "eta": float(qp.eta), "mu_max": qp.params.mu_max,
             "slice": {"G": sl.G.tolist(), "H_inv": sl.H_inv.tolist(), "E_cols": sl.E_cols.tolist(),
-                      "F_vel": sl.F_vel.tolist(), "v_set": sl.v_set},
+                      "F_vel": sl.F_vel.tolist(), "v_set": sl.v_set,
+                      "cap_rows": None if sl.cap_rows is None else sl.cap_rows.tolist(), "v_cap": sl.v_cap},
             "layout": layout.to_dict()}
 
 
@@ -147,7 +148,11 @@ def robot_model(doc: Mapping[str, Any]) -> RobotModel:
         if arrays["G"].shape != (layout.n_mu, 2 if index == 0 else 3) or arrays["H_inv"].shape != (N, N) \
                 or arrays["E_cols"].shape != (layout.n_mu, N) or arrays["F_vel"].shape != (N,):
             raise ValueError("slice arrays have the wrong shapes")
-        sl = RobotSlice(index=index, v_set=float(s["v_set"]), **arrays)
+        cap_rows = None if s.get("cap_rows") is None else np.asarray(s["cap_rows"], dtype=float)
+        if cap_rows is not None and cap_rows.shape != (layout.n_mu,):
+            raise ValueError("slice cap_rows has the wrong shape")
+        v_cap = None if s.get("v_cap") is None else float(s["v_cap"])
+        sl = RobotSlice(index=index, v_set=float(s["v_set"]), cap_rows=cap_rows, v_cap=v_cap, **arrays)
         mu_max = math.inf if doc.get("mu_max") is None else float(doc["mu_max"])
         if not mu_max > 0:
             raise ValueError("mu_max must be > 0")

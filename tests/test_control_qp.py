@@ -119,3 +119,12 @@ def test_setpoint_override_equals_a_qp_built_with_that_setpoint():
     assert np.max(np.abs(s.contribution(state, v_set=9.0) - s2.contribution(state))) < 1e-12
     mu = np.random.default_rng(0).uniform(0, 1, nominal.n_mu)
     assert np.max(np.abs(s.inputs(mu, 12.0, v_set=9.0) - s2.inputs(mu, 12.0))) < 1e-12
+
+
+def test_speed_cap_override_equals_a_qp_built_with_that_cap():
+    nominal = build_qp(PlatoonParams(4))
+    capped = build_qp(PlatoonParams(4, v_platoon=9.0))
+    state = np.array([12.0, 1.0])
+    got = nominal.robot_slice(0).contribution(state, v_cap=9.0)
+    assert np.max(np.abs(got - capped.robot_slice(0).contribution(state))) < 1e-12
+    assert nominal.robot_slice(1).cap_rows is None  # followers have no cap to lower

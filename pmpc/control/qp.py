@@ -165,6 +165,12 @@ class RobotSlice:
     E_cols: np.ndarray
     F_vel: np.ndarray
     v_set: float
+    #: The leader's speed-cap rows (1 on its own duals) and the provisioned
+    #: cap ``v_platoon``; ``None`` for followers. A leader that must slow
+    #: down (an obstacle, a braking order) lowers its cap: a hard limit,
+    #: unlike its set-point, which the platoon's joint cost may overrule.
+    cap_rows: np.ndarray | None = None
+    v_cap: float | None = None
 
     @property
     def setpoint_column(self) -> np.ndarray:
@@ -180,11 +186,23 @@ class RobotSlice:
         v_set = self.v_set if v_set is None else v_set
         return -self.H_inv @ (self.E_cols.T @ mu + self.F_vel * (speed - v_set))
 
-    def contribution(self, s: np.ndarray, v_set: float | None = None) -> np.ndarray:
-        """This robot's additive share of ``c_mu`` for its local state ``s``."""
+    def contribution(self, s: np.ndarray, v_set: float | None = None,
+                     v_cap: "float | np.ndarray | None" = None) -> np.ndarray:
+        """This robot's additive share of ``c_mu`` for its local state ``s``.
+
+        ``v_set`` / ``v_cap`` override the provisioned set-point and (leader
+        only) speed cap; both only move this robot's own share. ``v_cap``
+        may be one value or one per prediction step ``k = 1..N`` (a preview
+        of the leader's mission: followers then see a coming stop in time).
+        """
         share = self.G @ s
         if v_set is not None and v_set != self.v_set:
             share = share + self.setpoint_column * (v_set - self.v_set)
+        if v_cap is not None and self.cap_rows is not None:
+            rows = np.flatnonzero(self.cap_rows)
+            delta = np.zeros_like(share)
+            delta[rows] = self.v_cap - np.broadcast_to(np.asarray(v_cap, dtype=float), rows.shape)
+            share = share + delta
         return share
 
 
@@ -274,6 +292,7 @@ class PlatoonQP:
     def robot_slice(self, i: int) -> RobotSlice:
         """Robot ``i``'s private model slice (see :class:`RobotSlice`)."""
         N = self.params.horizon
+        leader = i == 0
         return RobotSlice(
             index=i,
             G=self.G[i].copy(),
@@ -281,6 +300,8 @@ class PlatoonQP:
             E_cols=self.E[:, i * N : (i + 1) * N].copy(),
             F_vel=self.F_blocks[i][:, 1].copy(),
             v_set=float(self.params.setpoints[i]),
+            cap_rows=(self.owner == 0).astype(float) if leader else None,
+            v_cap=float(self.params.v_platoon) if leader else None,
         )
 
     def robot_input(self, i: int, mu: np.ndarray, s_i: np.ndarray) -> np.ndarray:

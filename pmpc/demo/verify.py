@@ -15,7 +15,8 @@ import numpy as np
 __all__ = ["replay_plaintext"]
 
 
-def replay_plaintext(run, fleet_path, solver_name: str, max_iter: int | None, setpoint=None) -> dict:
+def replay_plaintext(run, fleet_path, solver_name: str, max_iter: int | None, setpoint=None,
+                     speed_cap=None) -> dict:
     """Max |a_encrypted - a_plaintext| over the run's complete steps."""
     from pmpc.control.dual import SOLVERS
     from pmpc.control.qp import build_qp
@@ -39,7 +40,10 @@ def replay_plaintext(run, fleet_path, solver_name: str, max_iter: int | None, se
         for i, (sl, rec) in enumerate(zip(slices, recs)):
             s = np.array([rec["v"], 1.0]) if i == 0 else np.array([rec["gap"], rec["v"], 1.0])
             v_set = setpoint(t) if (i == 0 and setpoint is not None) else None
-            shares.append(sl.contribution(s, v_set=v_set))
+            v_cap = None
+            if i == 0 and speed_cap is not None:
+                v_cap = np.array([speed_cap(t + (k + 1) * qp.params.dt) for k in range(qp.params.horizon)])
+            shares.append(sl.contribution(s, v_set=v_set, v_cap=v_cap))
         sol = solver.solve_qp(qp, np.sum(shares, axis=0), mu, max_iter, momentum=momentum)
         mu = sol.mu
         for i, (sl, rec) in enumerate(zip(slices, recs)):
