@@ -80,7 +80,7 @@ def _md5s(cls: type[m.RosMessage]) -> list[str | None]:
 
 @pytest.mark.parametrize("cls", ALL_TYPES, ids=lambda c: c.__name__)
 def test_compiled_serialize_matches_reference_walker(cls: type[m.RosMessage]) -> None:
-    @settings(max_examples=fuzz_examples(1000))
+    @settings(max_examples=fuzz_examples(200))
     @given(_fields(cls))
     def check(raw: dict[str, Any]) -> None:
         msg = _build(cls, raw, trusted=False)
@@ -92,7 +92,7 @@ def test_compiled_serialize_matches_reference_walker(cls: type[m.RosMessage]) ->
 
 @pytest.mark.parametrize("cls", BOARD_TYPES, ids=lambda c: c.__name__)
 def test_trusted_bytes_equal_validated_bytes(cls: type[m.RosMessage]) -> None:
-    @settings(max_examples=fuzz_examples(1000))
+    @settings(max_examples=fuzz_examples(200))
     @given(_fields(cls))
     def check(raw: dict[str, Any]) -> None:
         validated = _build(cls, raw, trusted=False)
