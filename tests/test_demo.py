@@ -120,3 +120,23 @@ def test_port_in_use_is_refused_before_anything_starts(tmp_path):
         proc = _pmpc("demo", "--port", str(port), "--out", str(tmp_path), timeout=60)
     assert proc.returncode == 2 and "already in use" in proc.stderr
     assert _processes_mentioning(str(tmp_path)) == []
+
+
+def test_sigterm_mid_run_leaves_no_process_and_no_keys(tmp_path):
+    import signal
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-m", "pmpc", "demo", "--key-bits", "1024", "--out", str(tmp_path)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not (tmp_path / "onboard-r4.jsonl").exists():
+        time.sleep(0.2)
+    assert (tmp_path / "onboard-r4.jsonl").exists(), "the demo never got going"
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    time.sleep(0.5)
+    assert _processes_mentioning(str(tmp_path)) == []
+    work = re.search(r"keys into (\S+) \.\.\.", err).group(1)
+    assert not Path(work).exists()

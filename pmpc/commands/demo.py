@@ -86,7 +86,16 @@ def _check(args) -> Path:
     return out
 
 
+def _terminate_cleanly(signum, frame):  # noqa: ARG001
+    """SIGTERM/SIGHUP unwind like Ctrl-C, so every child process is stopped and keys removed."""
+    raise KeyboardInterrupt
+
+
 def run(args: argparse.Namespace) -> int:
+    import signal
+
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, _terminate_cleanly)
     out = _check(args)
     from pmpc.demo.report import draw_report, load_run, summary_text
     from pmpc.demo.run import DemoOptions, run_demo
