@@ -4,7 +4,9 @@
 connects to the coordinator with the robot's TLS client certificate (server
 name ``<fleet>.pmpc`` unless told otherwise), sends ``Join`` and checks the
 ``Welcome`` against its own model slice (index, slot counts, width). After a
-connection loss it reconnects with exponential backoff; meanwhile
+connection loss it reconnects with exponential backoff capped at 0.5 s
+(a refused connect is cheap, and a restarted coordinator must see the
+robots back within a few steps, not after a 5 s back-off); meanwhile
 :meth:`PmpcClient.step` returns ``UNREACHABLE`` at once, so the control loop
 never blocks past its deadline.
 
@@ -97,7 +99,7 @@ class PmpcClient:
 
     def __init__(self, store, coordinator: str, *, server_name: str | None = None,
                  robot_cpu_factor: float = 1.0, connect_timeout_s: float = 5.0, pool_size: int = 16,
-                 backoff_s: tuple[float, float] = (0.1, 5.0)) -> None:
+                 backoff_s: tuple[float, float] = (0.1, 0.5)) -> None:
         if robot_cpu_factor < 1.0:
             raise ValueError("robot_cpu_factor must be >= 1")
         self.store = store

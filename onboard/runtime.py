@@ -16,7 +16,10 @@ from onboard.fusion import Fusion, FusionConfig
 from onboard.service import OnboardService, ServiceConfig
 from onboard.supervisor import Supervisor, SupervisorConfig
 
-__all__ = ["Runtime", "build_runtime"]
+__all__ = ["Runtime", "build_runtime", "HARD_MIN_FRACTION"]
+
+#: The supervisor brakes below this fraction of d_safe (0.25 m at robot scale).
+HARD_MIN_FRACTION = 0.5
 
 log = logging.getLogger("pmpc.onboard")
 

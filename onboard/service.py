@@ -126,6 +126,8 @@ class OnboardService:
         self.stopping = False
         self.last_v_cmd = 0.0
         self._stash: list = []   # board messages read while aligning to the board's clock
+        self._t_board_seen = 0.0
+        self._t_board_wall = time.monotonic()
 
     # --- one period -------------------------------------------------------------
     def wait_period(self) -> bool:
@@ -163,6 +165,17 @@ class OnboardService:
             self.periods = int(max(stamps) / dt + 1e-6)
             self.k = self.periods
             log.info("joined a running world at t=%.2f s: step %d", self.periods * dt, self.k)
+
+    def _board_now(self) -> float:
+        """Board time now (real-time clock): the latest stamp plus the wall time since it came.
+
+        Using the latest stamp alone froze time whenever the board went quiet
+        (pty unplugged, firmware hung): the fusion never aged its estimate, so a
+        blind follower kept "seeing" its last gap and drove on in pmpc mode.
+        """
+        if self.t_board != self._t_board_seen:
+            self._t_board_seen, self._t_board_wall = self.t_board, time.monotonic()
+        return self.t_board + max(0.0, time.monotonic() - self._t_board_wall)
 
     def _sense(self) -> None:
         events, self._stash = self._stash + self.link.poll(), []
@@ -219,13 +232,15 @@ class OnboardService:
     def tick(self) -> TickRecord:
         """Run one period: sense, solve, supervise, command."""
         self._sense()
-        t = self.periods * self.cfg.dt if self.cfg.clock == "lockstep" else self.t_board
+        t = self.periods * self.cfg.dt if self.cfg.clock == "lockstep" else self._board_now()
         self.fusion.predict(t)
         est = self.fusion.estimate()
         if self.periods == 0:
             self.shaper.reset(est.v)
         outcome, accel = self._solve(est, t)
-        mode = self.supervisor.update(t, est.gap, est.std_gap, est.sensing_ok, self._supervised_link(outcome))
+        closing = 0.0 if est.v_ahead is None else est.v - est.v_ahead
+        mode = self.supervisor.update(t, est.gap, est.std_gap, est.sensing_ok, self._supervised_link(outcome),
+                                      closing_mps=closing)
         v_cmd = self._command(mode, accel, est, t)
         self.fusion.set_command(float(np.clip((v_cmd - est.v) / self.cfg.dt, -self.cfg.ramp, self.cfg.ramp)))
         self.link.send_velocity(v_cmd)

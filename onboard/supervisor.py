@@ -51,6 +51,8 @@ class SupervisorConfig:
     max_gap_std_m: float = 0.08
     max_consecutive_late: int = 2
     ok_steps_to_return: int = 5
+    brake_decel_mps2: float = 1.5     # what the firmware's ramp lets us brake at
+    reaction_s: float = 0.1           # one control period before a brake takes effect
 
 
 @dataclass(frozen=True)
@@ -76,8 +78,19 @@ class Supervisor:
     _last_t: float | None = None
 
     def update(self, t: float, gap: float | None, gap_std: float | None, sensing_ok: bool,
-               link: LinkStatus) -> Mode:
-        """Decide the mode for this tick from the estimate and the link status."""
+               link: LinkStatus, closing_mps: float = 0.0) -> Mode:
+        """Decide the mode for this tick from the estimate and the link status.
+
+        ``closing_mps`` (own speed minus the robot ahead's, estimated) makes the
+        gap floor look ahead: braking at the ramp limit from now on, the gap still
+        shrinks by the reaction distance plus ``closing^2 / (2 a)``, so the brake
+        must start before the gap itself reaches the hard minimum (found by the
+        fault tests: a robot ahead stopped by its watchdog took a follower in
+        pmpc mode to 0.23 m).
+        """
+        if gap is not None and closing_mps > 0:
+            c = self.cfg
+            gap = gap - closing_mps * c.reaction_s - closing_mps ** 2 / (2 * c.brake_decel_mps2)
         if self._last_t is not None:
             self.time_in_mode[self.mode.value] += max(0.0, t - self._last_t)
         self._last_t = t

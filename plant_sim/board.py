@@ -57,6 +57,8 @@ class Board:
         self.on_command: Callable[[float, float], None] = lambda lin, ang: None
         self.on_connection: Callable[[bool], None] = lambda up: None
         self.on_event: Callable[[str, str], None] = lambda what, detail: None
+        #: ``(t_ms, due) -> due``: lets :mod:`plant_sim.faults` alter what the board publishes.
+        self.message_hook: Callable[[int, list], list] | None = None
         self.t_ms = 0
         self.frames_in = 0
         self.session = self._new_session()
@@ -136,6 +138,8 @@ class Board:
         session = self.session
         out = session.tick(t_ms / 1000.0)
         due = self.firmware.tick(t_ms)
+        if due and self.message_hook is not None:
+            due = self.message_hook(t_ms, due)
         if due and session.connected:
             data = session.publish_many([(_NAME_BY_KEY[key], msg) for key, msg in due])
             out = out + data if out else data

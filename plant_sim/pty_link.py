@@ -151,6 +151,29 @@ class PtyLink:
             return 0.0
         return (1 - self._budget) / self.bytes_per_s
 
+    def unplug(self) -> None:
+        """The device goes away (fault injection): the host sees an I/O error, the path is gone.
+
+        Call :meth:`LinkLoop.forget` first so the selector drops the old descriptor.
+        """
+        self._mark_closed()
+        self.close()
+
+    def plug(self) -> None:
+        """A fresh pty appears at the same link path (the device was plugged back in)."""
+        if self.fd >= 0:
+            return
+        master, slave = os.openpty()
+        tty.setraw(slave)
+        self.path = os.ttyname(slave)
+        os.close(slave)
+        os.set_blocking(master, False)
+        self.fd = master
+        self._out.clear()
+        self._budget, self._budget_at = 0.0, None
+        if self.link is not None:
+            _replace_symlink(self.path, self.link)
+
     def close(self) -> None:
         """Close the master (the pty disappears) and remove the symlink."""
         if self.fd >= 0:
@@ -238,6 +261,12 @@ class LinkLoop:
         now = wall_now()
         self.poll_closed(now)
         self.flush_all(now)
+
+    def forget(self, link: PtyLink) -> None:
+        """Stop watching ``link``'s current descriptor (before it is closed or replaced)."""
+        if link.fd in self._registered:
+            self._sel.unregister(link.fd)
+            del self._registered[link.fd]
 
     def flush_all(self, wall_now: float) -> None:
         for link in self.links:

@@ -48,6 +48,8 @@ class SimOptions:
     sag_ohm: float = 0.0
     walls_x: Sequence[float] = field(default_factory=tuple)
     use_ptys: bool = True
+    faults: Sequence[Any] = field(default_factory=tuple)   # plant_sim.faults.Fault schedule
+    faults_seed: int = 0
 
 
 class Simulator:
@@ -84,6 +86,7 @@ class Simulator:
         self.wall_start: float | None = None
         self.wall_s = 0.0
         self._open_trace(meta or {}, seed)
+        self.faults = self._fault_injector() if opt.faults else None
 
     # -- construction --------------------------------------------------------
     def _check_period(self) -> None:
@@ -127,6 +130,30 @@ class Simulator:
             link.on_close = board.host_closed
             link.on_open = lambda: self._record("event", robot=name, what="port_open", detail=link.path)
 
+    def _fault_injector(self) -> Any:
+        """Sensor and serial faults from the schedule (:mod:`plant_sim.faults`), recorded in the trace."""
+        from plant_sim.faults import FaultInjector
+
+        inj = FaultInjector(self.opt.faults, self.opt.faults_seed,
+                            record=lambda **kw: self._record("event", **kw))
+        inj.attach(self.boards)
+        by_name = {lk.name: lk for lk in self.links}
+
+        def unplug(name: str) -> None:
+            link = by_name.get(name)
+            if link is not None and self.loop is not None:
+                self.loop.forget(link)
+                link.unplug()
+
+        def plug(name: str) -> None:
+            link = by_name.get(name)
+            if link is not None:
+                link.plug()
+                self._record("event", robot=name, what="pty_plugged", detail=link.path)
+
+        inj.close_link, inj.open_link = unplug, plug
+        return inj
+
     def _open_trace(self, meta: dict[str, Any], seed: int) -> None:
         if self.opt.trace_path is None:
             return
@@ -160,6 +187,8 @@ class Simulator:
     def run_tick(self) -> None:
         """One firmware loop: script, PID + physics, boards, trace."""
         t_next = self.world.time_ms + self.tick_ms
+        if self.faults is not None:
+            self.faults.tick(t_next)
         if self.opt.script_leader and self.leader is not None and self.world.time_ms % self.opt.period_ms == 0:
             v = float(self.leader.setpoint(self.world.time_s))
             self.firmwares[0].cmd_vel(self.world.time_ms, v, 0.0)

@@ -41,6 +41,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stall-timeout", type=float, default=5.0, metavar="S",
                         help="lockstep: run a period anyway after S wall seconds held (0 = never; default 5)")
     parser.add_argument("--seed", type=int, help="override the scenario's seed")
+    parser.add_argument("--faults", metavar="FILE",
+                        help="inject sensor/serial faults from a JSON/YAML schedule (see plant_sim.faults)")
 
 
 def _resolve(value: str, folder: str) -> Any:
@@ -65,10 +67,24 @@ def _options(args: argparse.Namespace) -> Any:
         raise UserError(f"--period must be a positive whole number of ms, got {args.period:g}")
     if args.stall_timeout < 0:
         raise UserError(f"--stall-timeout must be >= 0, got {args.stall_timeout:g}")
-    return SimOptions(realtime=args.realtime, period_ms=period_ms, duration_s=args.duration,
+    faults, faults_seed = _faults(args)
+    return SimOptions(faults=faults, faults_seed=faults_seed, realtime=args.realtime, period_ms=period_ms, duration_s=args.duration,
                       links_dir=args.links, trace_path=args.trace, script_leader=args.script_leader,
                       joint_states_on=args.joint_states_on,
                       stall_timeout_s=args.stall_timeout or None, seed=args.seed)
+
+
+def _faults(args: argparse.Namespace) -> tuple[list, int]:
+    """The fault schedule of ``--faults`` (robot names are checked once the fleet is known)."""
+    if not getattr(args, "faults", None):
+        return [], 0
+    from pmpc.errors import UserError
+    from plant_sim.faults import FaultError, load_schedule
+
+    try:
+        return load_schedule(args.faults, getattr(args, "robot_names", None))
+    except FaultError as exc:
+        raise UserError(f"--faults {exc}") from None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -81,6 +97,7 @@ def run(args: argparse.Namespace) -> int:
             raise UserError(f"no {what} {value!r} (not a file, not a bundled {what})")
     fleet = load_fleet(_resolve(args.fleet, "fleets"))
     scenario = load_scenario(_resolve(args.scenario, "scenarios"))
+    args.robot_names = list(fleet.robots)
     try:
         sim = from_configs(fleet, scenario, _options(args))
     except ValueError as exc:

@@ -23,6 +23,7 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 from pmpc.demo.metrics import compute_metrics, load_onboard_trace
 from pmpc.demo.processes import ProcessSet, pmpc_command
@@ -50,6 +51,10 @@ class DemoOptions:
     duration_s: float | None = None
     seed: int | None = None
     progress: bool = True
+    # Hooks for fault-injection harnesses (tests/faults); the defaults change nothing.
+    sim_args: tuple[str, ...] = ()                     # extra ``pmpc sim`` arguments (e.g. --faults FILE)
+    coordinator_addresses: dict[str, str] | None = None  # robot -> HOST:PORT it dials (e.g. a proxy)
+    on_running: Callable[[ProcessSet], None] | None = None  # called every ~50 ms while the run is on
 
 
 def free_port() -> int:
@@ -146,6 +151,7 @@ def run_demo(opts: DemoOptions) -> dict:
                 sim_args.append("--realtime")
             if opts.seed is not None:
                 sim_args += ["--seed", str(opts.seed)]
+            sim_args += list(opts.sim_args)
             procs.start("sim", pmpc_command(*sim_args))
             _wait_links(procs, links, robots)
             coord = None
@@ -167,7 +173,8 @@ def run_demo(opts: DemoOptions) -> dict:
                           "--periods", str(periods), "--trace", str(out / f"onboard-{name}.jsonl"),
                           "--status-interval", "0", "--robot-cpu-factor", str(opts.robot_cpu_factor)]
                 if opts.controller == "pmpc":
-                    o_args += ["--coordinator", f"127.0.0.1:{port}"]
+                    address = (opts.coordinator_addresses or {}).get(name, f"127.0.0.1:{port}")
+                    o_args += ["--coordinator", address]
                     robot_budget = (opts.step_budget_ms or 65) + 20 if opts.realtime else 80
                     o_args += ["--step-budget-ms", str(robot_budget)]
                 if i == 0:
@@ -214,7 +221,9 @@ def _supervise(opts: DemoOptions, procs: ProcessSet, out: Path, robots: list[str
     sim = procs.children[0]
     last = 0.0
     while sim.alive():
-        time.sleep(0.25)
+        time.sleep(0.25 if opts.on_running is None else 0.05)
+        if opts.on_running is not None:
+            opts.on_running(procs)
         for c in procs.children[1:]:
             if not c.alive() and c.popen.returncode not in (0, None):
                 raise UserError(f"{c.name} failed (exit {c.popen.returncode}):\n{c.tail()}")
