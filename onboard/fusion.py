@@ -70,6 +70,8 @@ class FusionConfig:
     ahead_accel_noise: float = 1.0    # std of the robot ahead's acceleration [m/s^2]
     gate_chi2: float = 9.0            # 3-sigma innovation gate
     lost_after_s: float = 0.6         # no usable gap reading for this long: sensing lost
+    range_margin_m: float = 0.05      # "no target" is believable once the estimate may be this near the reach
+    beyond_range_std_m: float = 0.05  # how firmly "nothing in range" pins the gap at the reach
     failing_after: int = 5            # consecutive rejected readings: sensor failing
 
     @classmethod
@@ -215,10 +217,39 @@ class Fusion:
                 self.last_gap_t = t
                 return True
             reason = "outlier"
+        elif reason == "no target" and self._beyond_range_consistent(mount):
+            self._clear_road(mount)
+            health.accepted += 1
+            health.consecutive_rejected = 0
+            health.last_reason = ""
+            self.last_gap_t = t
+            return True
         health.rejected += 1
         health.consecutive_rejected += 1
         health.last_reason = reason
         return False
+
+    def _beyond_range_consistent(self, mount: RangeMount) -> bool:
+        """Whether "nothing in range" agrees with where we expect the robot ahead.
+
+        A follower that fell back (braked, restarted) sees its robot ahead
+        leave the 0.9 m range: "no target" is then a real observation (the
+        road is clear for at least the range), not a failure. When the
+        estimate puts the robot ahead well inside the range, "no target"
+        contradicts it (a stuck sensor, a missed target) and is rejected.
+        The test uses the predicted *mean*: the uncertainty grows without
+        readings, so a test on it would end up believing a stuck sensor; the
+        mean only leaves the range when the readings before showed the robot
+        ahead pulling away.
+        """
+        reach = range_to_gap(mount.max_m, mount, self.cfg.front_x_m)
+        return float(self.x[2]) >= reach - self.cfg.range_margin_m
+
+    def _clear_road(self, mount: RangeMount) -> None:
+        """One-sided update: the gap is at least the sensor's reach."""
+        reach = range_to_gap(mount.max_m, mount, self.cfg.front_x_m)
+        H = np.array([0.0, 0.0, 1.0, 0.0])
+        self._update(H, max(float(self.x[2]), reach), self.cfg.beyond_range_std_m ** 2, gate=False)
 
     @staticmethod
     def _reject_reason(r: float, mount: RangeMount) -> str | None:

@@ -76,11 +76,13 @@ def build_runtime(args, robot, store, scenario) -> Runtime:
     fusion = Fusion(FusionConfig.from_robot(robot, leader=leader), t0=0.0)
     hard_min = 0.6 * ctl["d_safe_m"]
     if args.controller == "pmpc":
-        # As the fallback under the supervisor it must stop at the supervisor's hard
-        # minimum, not at d_safe / 2 below it: with d_stop = 0.25 m a follower whose
-        # robot ahead stopped dead (its stack killed, the watchdog braking it) ran
-        # into the 0.30 m floor at speed (min gap 0.285 m in the fault tests).
-        fallback = AutotracController(ctl["v_lead"], ctl["v_follow"], d_platoon=ctl["d_safe_m"], d_stop=hard_min)
+        # As the fallback under the supervisor it must stop *above* the supervisor's
+        # hard minimum: with d_stop = 0.25 m a follower whose robot ahead stopped dead
+        # (its stack killed, the watchdog braking it at 1.5 m/s^2) ran into the 0.30 m
+        # floor at speed (0.285 m in the fault tests); stopping exactly at it still
+        # undershot by a few mm (0.297 m). The margin is 0.1 d_safe.
+        fallback = AutotracController(ctl["v_lead"], ctl["v_follow"], d_platoon=ctl["d_safe_m"],
+                                      d_stop=hard_min + 0.1 * ctl["d_safe_m"])
     else:
         fallback = AutotracController.for_platoon(ctl["v_lead"], ctl["v_follow"], ctl["d_safe_m"])
     supervisor = Supervisor(SupervisorConfig(hard_min_gap_m=hard_min), leader=leader)

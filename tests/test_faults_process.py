@@ -33,10 +33,10 @@ def test_coordinator_and_onboard_killed_and_restarted(tmp_path):
     assert coord["recovered"], coord
     for name in ("r1", "r2", "r4"):  # the others notice r3 gone (degraded steps)
         assert onboard["robots"][name]["left_pmpc_after_s"] is not None, onboard
-    # the robots ahead of the restarted one are back in pmpc mode ...
-    assert all(onboard["robots"][n]["recovery_s"] is not None for n in ("r1", "r2")), onboard
-    # ... and the restarted stack rejoined the protocol (a mu every step again). Known gap:
-    # while it restarted, its robot stopped (watchdog) and r2 left the sensors' 0.9 m range,
-    # so r3 stays braked (sensing lost) and r4 holds behind it: see the README table.
+    # every robot is back in pmpc mode, the restarted one too: while it restarted its
+    # robot stopped (watchdog) and r2 left the sensors' 0.9 m range; "no target" is then a
+    # clear road (onboard.fusion), so r3 closes up again and r4 follows ...
+    assert onboard["recovered"], onboard
+    # ... and the restarted stack rejoined the protocol (a mu every step again)
     rows = [r for r in run.ticks["r3"] if r["t"] >= f["restart onboard-r3:done"] + 3.0]
     assert rows and all(r["link"] != "unreachable" for r in rows), rows[:3]

@@ -137,3 +137,26 @@ def test_covariance_stays_symmetric_positive():
     r = run(fail_rate=0.2, seed=5)
     P = r["fusion"].P
     assert np.allclose(P, P.T) and np.all(np.linalg.eigvalsh(P) > 0)
+
+
+def test_no_target_is_a_clear_road_when_the_robot_ahead_may_be_out_of_range():
+    """A follower that fell behind sees its robot ahead leave the 0.9 m range."""
+    f = Fusion(cfg(), t0=0.0, v0=0.0, gap0=0.5)
+    for k in range(1, 9):  # standing still; the robot ahead pulls away at 0.5 m/s
+        f.update_range(0.1 * k, "fl", 0.5 + 0.05 * k + (FRONT - MOUNT_L.x_m))
+    for k in range(9, 20):  # ... and leaves the range
+        f.update_range(0.1 * k, "fl", 8.19)
+        f.update_range(0.1 * k, "fr", 8.19)
+    e = f.estimate()
+    assert e.sensing_ok and f.failing_sensors() == []
+    reach = range_to_gap(MOUNT_L.max_m, MOUNT_L, FRONT)
+    assert e.gap >= reach - 0.05 and e.std_gap < 0.08
+
+
+def test_no_target_contradicting_a_close_robot_is_rejected():
+    f = Fusion(cfg(), t0=0.0, v0=0.5, gap0=0.5)
+    for k in range(1, 40):  # four seconds of a sensor pair stuck at "no target"
+        f.update_range(0.1 * k, "fl", 8.19)
+        f.update_range(0.1 * k, "fr", 8.19)
+    assert f.health["fl"].last_reason == "no target"
+    assert f.estimate().sensing_ok is False  # the supervisor brakes
