@@ -99,6 +99,19 @@ class TickRecord:
     cut: bool
 
 
+def preview_cap(cap: Callable[[float], float], t: float, dt: float, horizon: int) -> np.ndarray:
+    """The leader's speed cap over the horizon: coming reductions, but no coming rises.
+
+    A previewed stop lets the followers brake with the leader instead of
+    after it. A previewed *rise* would let them start before a standing
+    leader physically moves (its drive lags from standstill): that closed a
+    gap to 0.476 m when the tram scenario's platoon pulled away. So a rise
+    takes effect only once it is due.
+    """
+    now = cap(t)
+    return np.array([min(now, cap(t + (k + 1) * dt)) for k in range(horizon)])
+
+
 class OnboardService:
     """Runs the control loop of one robot (see the module docstring)."""
 
@@ -197,9 +210,8 @@ class OnboardService:
             return StepOutcome(LinkStatus.UNREACHABLE), None
         v_set = self.setpoint(t)
         v_cap = None
-        if self.speed_cap is not None:  # the leader previews its cap over the horizon
-            n = len(self.slice.F_vel)
-            v_cap = np.array([self.speed_cap(t + (k + 1) * self.cfg.dt) for k in range(n)])
+        if self.speed_cap is not None:
+            v_cap = preview_cap(self.speed_cap, t, self.cfg.dt, len(self.slice.F_vel))
         share = self.slice.contribution(self._local_state(est), v_set=v_set, v_cap=v_cap)
         budget = self.cfg.step_budget_s if self.cfg.clock == "realtime" else self.cfg.lockstep_budget_s
         try:

@@ -18,6 +18,7 @@ __all__ = ["replay_plaintext"]
 def replay_plaintext(run, fleet_path, solver_name: str, max_iter: int | None, setpoint=None,
                      speed_cap=None) -> dict:
     """Max |a_encrypted - a_plaintext| over the run's complete steps."""
+    from onboard.service import preview_cap
     from pmpc.control.dual import SOLVERS
     from pmpc.control.qp import build_qp
     from pmpc.provision import _load_fleet, _params
@@ -42,7 +43,7 @@ def replay_plaintext(run, fleet_path, solver_name: str, max_iter: int | None, se
             v_set = setpoint(t) if (i == 0 and setpoint is not None) else None
             v_cap = None
             if i == 0 and speed_cap is not None:
-                v_cap = np.array([speed_cap(t + (k + 1) * qp.params.dt) for k in range(qp.params.horizon)])
+                v_cap = preview_cap(speed_cap, t, qp.params.dt, qp.params.horizon)
             shares.append(sl.contribution(s, v_set=v_set, v_cap=v_cap))
         sol = solver.solve_qp(qp, np.sum(shares, axis=0), mu, max_iter, momentum=momentum)
         mu = sol.mu
