@@ -135,12 +135,17 @@ def summary_text(m: dict) -> str:
     lat_s = (f"step latency median {lat['median']:.1f} ms, p99 {lat['p99']:.1f} ms, max {lat['max']:.1f} ms"
              if lat.get("median") is not None else "no encrypted steps")
     fb = ", ".join(f"{k} {v:.1f}s" for k, v in m.get("fallback_s", {}).items() if v)
+    w = m.get("worst_step")
+    worst = ("" if not w else
+             f"\n  worst step {w['wall_ms']:.1f} ms ({w['status']}, {w['rounds']} rounds): coordinator compute "
+             f"{w['compute_ms']:.1f} ms, waiting for the robots' decryption and answers {w['wait_ms']:.1f} ms, "
+             f"contributions {w['contrib_ms']:.1f} ms, network {w['network_ms']:.1f} ms")
     return "\n".join([
         f"{m['controller']} / {m['scenario']} / {m['vehicles']} robots: {m['collisions']['count']} collisions, "
         f"min gap {m['min_gap_m']:.3f} m (d_safe {m['d_safe_m']:.3f} m)",
         f"  time gap medians: {tg}",
         f"  iterations {m['iterations_total']} (max {m['iterations_max']}/step, {m['steps_cut']} steps cut), "
         f"{m['deadline_misses']} deadline misses; {lat_s}",
-        f"  fallback: {fb or 'none'}; {m['simulated_s']:.1f} s simulated in {m['wall_s']:.1f} s wall",
+        f"  fallback: {fb or 'none'}; {m['simulated_s']:.1f} s simulated in {m['wall_s']:.1f} s wall" + worst,
     ])
 

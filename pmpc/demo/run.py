@@ -238,6 +238,27 @@ def _supervise(opts: DemoOptions, procs: ProcessSet, out: Path, robots: list[str
     procs.stop()
 
 
+def worst_coordinator_step(log: Path) -> dict | None:
+    """Where the slowest step's time went, from the coordinator's ``--metrics`` lines."""
+    worst = None
+    try:
+        lines = log.read_text(errors="replace").splitlines()
+    except OSError:
+        return None
+    for line in lines:
+        if not line.startswith("metrics "):
+            continue
+        fields = dict(kv.split("=", 1) for kv in line.split()[1:] if "=" in kv)
+        try:
+            row = {"step": int(fields["step"]), "status": fields["status"], "rounds": int(fields["rounds"]),
+                   **{k: float(fields[k]) for k in ("compute_ms", "network_ms", "wait_ms", "contrib_ms", "wall_ms")}}
+        except (KeyError, ValueError):
+            continue
+        if worst is None or row["wall_ms"] > worst["wall_ms"]:
+            worst = row
+    return worst
+
+
 def _score(opts: DemoOptions, out: Path, fleet, wall: float) -> dict:
     from plant_sim.trace import load_trace
 
@@ -253,5 +274,6 @@ def _score(opts: DemoOptions, out: Path, fleet, wall: float) -> dict:
     metrics["robot_cpu_factor"] = opts.robot_cpu_factor
     metrics["max_iter_per_step"] = opts.max_iter_per_step
     metrics["solver"] = opts.solver if opts.controller == "pmpc" else None
+    metrics["worst_step"] = worst_coordinator_step(out / "coordinator.log")
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     return metrics
