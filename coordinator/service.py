@@ -36,6 +36,7 @@ import ssl
 import sys
 from typing import Callable, Sequence
 
+from coordinator import audit
 from coordinator.bundle import FleetBundle
 from coordinator.fleet import FleetRunner, StepMetrics
 from pmpc.crypto.tls import TlsIdentityError, peer_identity
@@ -137,6 +138,7 @@ class CoordinatorService:
     # --- lifecycle -----------------------------------------------------------
     async def start(self) -> tuple[str, int]:
         """Bind and listen; returns the bound (host, port)."""
+        audit.install(asyncio.get_running_loop())  # opt-in privacy audit: no-op unless PMPC_COORDINATOR_AUDIT
         self._server = await asyncio.start_server(self._accept, self.host, self.port)
         host, port = self._server.sockets[0].getsockname()[:2]
         self.port = port
@@ -152,6 +154,7 @@ class CoordinatorService:
 
     async def shutdown(self) -> None:
         """Stop accepting, say Bye to every robot, wait for tasks, stop worker threads."""
+        audit.snapshot("exit")  # no-op unless the privacy audit is enabled
         if self._server is not None:
             self._server.close()
             await self._server.wait_closed()
@@ -266,6 +269,7 @@ class CoordinatorService:
                 data = await conn.reader.read(READ_CHUNK)
             except (OSError, ConnectionError, ssl.SSLError):
                 data = b""
+            audit.received(conn, data)  # no-op unless the privacy audit is enabled
             conn.side.receive_data(data)
 
     async def _serve(self, conn: Connection, runner: FleetRunner) -> None:

@@ -56,12 +56,14 @@ class Checker:
         self.file = file
         self.lines = lines or {}
         self.issues: list[ConfigIssue] = []
+        self._seen: set[ConfigIssue] = set()  # O(1) de-duplication: a file may hold thousands of issues
 
     def issue(self, path: str, reason: str) -> None:
         """Record a problem at ``path`` (the source line is appended when known)."""
         line = self.lines.get(path)
         found = ConfigIssue(self.file, path or "(top)", reason + (f" (line {line})" if line else ""))
-        if found not in self.issues:  # a shared default checked once per user is reported once
+        if found not in self._seen:  # a shared default checked once per user is reported once
+            self._seen.add(found)
             self.issues.append(found)
 
     def mapping(self, value: Any, path: str, required: Iterable[str], optional: Iterable[str] = ()) -> dict[str, Any] | None:

@@ -31,6 +31,7 @@ __all__ = ["MAX_BYTES", "MAX_DEPTH", "read_yaml", "parse_yaml"]
 
 MAX_BYTES = 1 << 20
 MAX_DEPTH = 24
+MAX_INT_CHARS = 100  # longest integer literal accepted (digits, sign, underscores)
 _MERGE_TAG = "tag:yaml.org,2002:merge"
 
 
@@ -97,6 +98,18 @@ class _StrictLoader(yaml.SafeLoader):
                                                       f"again at line {key_node.start_mark.line + 1})")
             seen[key] = key_node.start_mark.line + 1
         return super().construct_mapping(node, deep=deep)
+
+
+def _construct_int(loader: _StrictLoader, node: Any) -> int:
+    """Integers as SafeConstructor reads them, but refuse absurd lengths before ``int()``
+    does (CPython raises ValueError past 4300 digits; no config value needs 30)."""
+    if len(str(node.value)) > MAX_INT_CHARS:
+        raise _Reject(loader.node_paths.get(id(node), "(top)"),
+                      f"integer of {len(str(node.value))} characters is too large ({_where(node.start_mark)})")
+    return yaml.constructor.SafeConstructor.construct_yaml_int(loader, node)
+
+
+_StrictLoader.add_constructor("tag:yaml.org,2002:int", _construct_int)
 
 
 # YAML 1.2 floats without a dot ("1e-3") or with an unsigned exponent ("2.5e3").

@@ -156,8 +156,12 @@ def robot_model(doc: Mapping[str, Any]) -> RobotModel:
         mu_max = math.inf if doc.get("mu_max") is None else float(doc["mu_max"])
         if not mu_max > 0:
             raise ValueError("mu_max must be > 0")
-        return RobotModel(index, str(doc["fleet_id"]), names, str(doc["solver"]), float(doc["eta"]),
-                          float(ctl["delta"]), float(ctl["dt_s"]), mu_max, sl, layout, ctl)
+        eta, delta, dt = float(doc["eta"]), float(ctl["delta"]), float(ctl["dt_s"])
+        if not all(math.isfinite(v) and v > 0 for v in (eta, delta, dt)) \
+                or not all(np.all(np.isfinite(a)) for a in arrays.values()):  # NaN would only fail mid-run
+            raise ValueError("eta, delta and dt_s must be finite and > 0, the slice arrays finite")
+        return RobotModel(index, str(doc["fleet_id"]), names, str(doc["solver"]), eta, delta, dt, mu_max, sl,
+                          layout, ctl)
     except (KeyError, TypeError, ValueError, AttributeError, PackedError) as exc:
         raise UserError(f"robot model slice is malformed: {exc}") from None
 

@@ -158,8 +158,14 @@ def _tls13(ctx: ssl.SSLContext, ca: Path | str, cert: Path | str, key: Path | st
     ctx.minimum_version = ssl.TLSVersion.TLSv1_3
     ctx.maximum_version = ssl.TLSVersion.TLSv1_3
     ctx.verify_mode = ssl.CERT_REQUIRED
-    ctx.load_verify_locations(cafile=str(ca))
-    ctx.load_cert_chain(certfile=str(cert), keyfile=str(key))
+    try:  # a damaged or mismatched PEM is the operator's problem to fix: one clear line, no traceback
+        ctx.load_verify_locations(cafile=str(ca))
+        ctx.load_cert_chain(certfile=str(cert), keyfile=str(key))
+    except (ssl.SSLError, OSError) as exc:
+        from pmpc.errors import UserError
+
+        reason = getattr(exc, "reason", None) or getattr(exc, "strerror", None) or str(exc)
+        raise UserError(f"cannot load TLS material ({ca}, {cert}, {key}): {reason}") from None
     return ctx
 
 
