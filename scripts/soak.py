@@ -117,7 +117,7 @@ def one_run(i: int, out: Path, key_bits: int, rng: random.Random) -> dict:
     folder = out / f"run{i:02d}"
     folder.mkdir(parents=True, exist_ok=True)
     faults = random_faults(rng, 180.0, ["r1", "r2", "r3", "r4"])
-    (folder / "faults.json").write_text(json.dumps(faults, indent=1))
+    (folder / "faults.json").write_text(json.dumps({"faults": faults}, indent=1))
     sampler = MemorySampler()
     sampler.start()
     try:
