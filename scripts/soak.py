@@ -131,7 +131,14 @@ def one_run(i: int, out: Path, key_bits: int, rng: random.Random) -> dict:
             "wall_s": m["wall_s"]}
 
 
+def _interrupt(signum, frame):  # noqa: ARG001
+    raise KeyboardInterrupt  # unwind through run_demo, which stops its children and removes keys
+
+
 def main() -> int:
+    import signal
+
+    signal.signal(signal.SIGTERM, _interrupt)
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--minutes", type=float, default=30.0)
     ap.add_argument("--out", default="soak")
