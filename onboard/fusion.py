@@ -71,6 +71,7 @@ class FusionConfig:
     gate_chi2: float = 9.0            # 3-sigma innovation gate
     lost_after_s: float = 0.6         # no usable gap reading for this long: sensing lost
     range_margin_m: float = 0.05      # "no target" is believable once the estimate may be this near the reach
+    outliers_to_reset: int = 3        # this many gated-out valid readings in a row re-anchor the gap
     beyond_range_std_m: float = 0.05  # how firmly "nothing in range" pins the gap at the reach
     failing_after: int = 5            # consecutive rejected readings: sensor failing
 
@@ -136,6 +137,7 @@ class Fusion:
         self.a_cmd = 0.0
         self.last_gap_t = t0 if gap0 is not None else -math.inf
         self.health = {name: SensorHealth() for name in cfg.mounts}
+        self._outliers = 0
         self._odo_zero: float | None = None
         self._odo_var = (2 * math.pi / cfg.ticks_per_rev * cfg.wheel_radius_m) ** 2 / 12.0 + 1e-8
 
@@ -210,10 +212,23 @@ class Fusion:
         if reason is None:
             H = np.array([0.0, 0.0, 1.0, 0.0])
             gate = math.isfinite(self.last_gap_t) and (t - self.last_gap_t) < self.cfg.lost_after_s
-            if self._update(H, range_to_gap(r, mount, self.cfg.front_x_m), mount.noise_m**2, gate):
+            z = range_to_gap(r, mount, self.cfg.front_x_m)
+            if self._update(H, z, mount.noise_m**2, gate):
                 health.accepted += 1
                 health.consecutive_rejected = 0
                 health.last_reason = ""
+                self._outliers = 0
+                self.last_gap_t = t
+                return True
+            self._outliers += 1
+            if self._outliers >= self.cfg.outliers_to_reset:
+                # Valid readings that keep disagreeing are the truth moving faster
+                # than the model (the robot ahead braking hard), not noise: locking
+                # them out let the estimate lag a closing gap by 0.2 m. Re-anchor.
+                self._reanchor(z, mount.noise_m)
+                health.accepted += 1
+                health.consecutive_rejected = 0
+                health.last_reason = "re-anchored"
                 self.last_gap_t = t
                 return True
             reason = "outlier"
@@ -228,6 +243,18 @@ class Fusion:
         health.consecutive_rejected += 1
         health.last_reason = reason
         return False
+
+    def _reanchor(self, gap: float, noise_m: float) -> None:
+        """Restart the gap (and the robot ahead's speed) from a reading: forget the old belief."""
+        self.x[2] = gap
+        self.x[3] = self.x[1]
+        self.P[2, :] = 0.0
+        self.P[:, 2] = 0.0
+        self.P[3, :] = 0.0
+        self.P[:, 3] = 0.0
+        self.P[2, 2] = noise_m ** 2
+        self.P[3, 3] = 0.3 ** 2
+        self._outliers = 0
 
     def _beyond_range_consistent(self, mount: RangeMount) -> bool:
         """Whether "nothing in range" agrees with where we expect the robot ahead.

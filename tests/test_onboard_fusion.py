@@ -160,3 +160,25 @@ def test_no_target_contradicting_a_close_robot_is_rejected():
         f.update_range(0.1 * k, "fr", 8.19)
     assert f.health["fl"].last_reason == "no target"
     assert f.estimate().sensing_ok is False  # the supervisor brakes
+
+
+def _closing_error(outliers_to_reset: int) -> float:
+    from dataclasses import replace
+
+    f = Fusion(replace(cfg(), outliers_to_reset=outliers_to_reset), t0=0.0, v0=0.8, gap0=0.5)
+    for k in range(1, 6):
+        f.update_wheels(0.1 * k, [0.8 * 0.1 * k / RADIUS] * 4)
+        f.update_range(0.1 * k, "fl", 0.5 + (FRONT - MOUNT_L.x_m))
+    gap = 0.5
+    for k in range(6, 11):  # the robot ahead brakes hard: the gap closes at 0.6 m/s at once
+        t, gap = 0.1 * k, gap - 0.06
+        f.update_wheels(t, [0.8 * t / RADIUS] * 4)
+        f.update_range(t, "fl", gap + (FRONT - MOUNT_L.x_m))
+        f.update_range(t, "fr", gap + (FRONT - MOUNT_R.x_m))
+    return abs(f.estimate().gap - gap)
+
+
+def test_a_gap_closing_faster_than_the_model_is_not_locked_out():
+    """Valid readings the gate keeps rejecting re-anchor the estimate (soak run: 0.33 vs 0.10 m)."""
+    assert _closing_error(outliers_to_reset=3) < 0.01
+    assert _closing_error(outliers_to_reset=10**6) > 0.2  # without re-anchoring the filter lags
