@@ -140,3 +140,11 @@ def test_sigterm_mid_run_leaves_no_process_and_no_keys(tmp_path):
     assert _processes_mentioning(str(tmp_path)) == []
     work = re.search(r"keys into (\S+) \.\.\.", err).group(1)
     assert not Path(work).exists()
+
+
+def test_report_plots_a_bare_sim_trace(join_run, tmp_path):
+    out, _ = join_run
+    png = tmp_path / "sim.png"
+    proc = _pmpc("report", str(out / "sim-trace.jsonl"), "--out", str(png))
+    assert proc.returncode == 0, proc.stderr
+    assert png.read_bytes()[:4] == b"\x89PNG"

@@ -11,8 +11,9 @@ NAME = "report"
 HELP = "redraw report.png (and metrics) of a demo run from its traces"
 DESCRIPTION = """\
 TRACE is a demo's output folder (holding sim-trace.jsonl and onboard-*.jsonl),
-or a --compare folder holding one such folder per controller. The picture goes
-to TRACE/report.png unless --out says otherwise.
+a --compare folder holding one such folder per controller, or a bare simulator
+trace file (`pmpc sim --trace FILE`). The picture goes to TRACE/report.png
+(or FILE.png) unless --out says otherwise.
 """
 
 
@@ -25,8 +26,13 @@ def run(args: argparse.Namespace) -> int:
     from pmpc.demo.report import draw_report, load_run
 
     folder = Path(args.trace)
+    if folder.is_file():  # a bare `pmpc sim --trace FILE`
+        out = Path(args.out) if args.out else folder.with_suffix(".png")
+        draw_report([load_run(folder)], out)
+        print(f"report: {out}")
+        return 0
     if not folder.is_dir():
-        raise UserError(f"{folder}: not a folder (expected a demo output folder)")
+        raise UserError(f"{folder}: no such file or folder (expected a demo folder or a sim trace)")
     folders = [folder] if (folder / "sim-trace.jsonl").exists() else sorted(
         p for p in folder.iterdir() if (p / "sim-trace.jsonl").exists())
     if not folders:

@@ -30,10 +30,20 @@ class Run:
 
 
 def load_run(folder: Path | str) -> Run:
-    """Read ``sim-trace.jsonl``, ``onboard-<robot>.jsonl`` and ``metrics.json`` of a run."""
+    """Read ``sim-trace.jsonl``, ``onboard-<robot>.jsonl`` and ``metrics.json`` of a run.
+
+    ``folder`` may also be a bare simulator trace (``pmpc sim --trace FILE``):
+    then only the physical panels have data.
+    """
     from plant_sim.trace import load_trace
 
     folder = Path(folder)
+    if folder.is_file():
+        trace = load_trace(folder)
+        metrics = {"scenario": trace.header.get("scenario", "?"), "controller": "sim trace",
+                   "vehicles": len(trace.robots), "collisions": {"count": len(trace.collisions)},
+                   "min_gap_m": float(trace.gap.min()) if trace.gap.size else None}
+        return Run(folder.parent, trace, {name: [] for name in trace.robots}, metrics)
     trace = load_trace(folder / "sim-trace.jsonl")
     onboard = {}
     for name in trace.robots:
