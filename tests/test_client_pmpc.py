@@ -9,8 +9,6 @@ import time
 import numpy as np
 import pytest
 
-from coordinator.bundle import load_fleet_bundle
-from coordinator.service import CoordinatorService
 from hw_config import bundled
 from onboard.pmpc_client import PmpcClient, parse_address
 from onboard.supervisor import LinkStatus
@@ -48,42 +46,20 @@ def test_unreachable_at_once_then_reconnects_with_backoff(fleet):
         t0 = time.monotonic()
         out = client.step(0, np.zeros(19), time.monotonic() + 5)
         assert out.status is LinkStatus.UNREACHABLE and time.monotonic() - t0 < 1.0
-        first = _start_on(fleet, port)
+        first = ServiceThread([fleet.coordinator_dir], port=port)
         assert client.wait_connected(10) and client.connects == 1
         first.stop()
         deadline = time.monotonic() + 10
         while client.connected and time.monotonic() < deadline:
             time.sleep(0.02)
         assert client.step(1, np.zeros(19), time.monotonic() + 5).status is LinkStatus.UNREACHABLE
-        second = _start_on(fleet, port)
+        second = ServiceThread([fleet.coordinator_dir], port=port)  # restarted on the same port
         try:
             assert client.wait_connected(10) and client.connects == 2
         finally:
             second.stop()
     finally:
         client.close()
-
-
-def _start_on(fleet, port):
-    svc = ServiceThread.__new__(ServiceThread)
-    svc.metrics = []
-    import threading
-
-    svc.service = CoordinatorService([load_fleet_bundle(fleet.coordinator_dir)], "127.0.0.1", port)
-    svc.loop = asyncio.new_event_loop()
-    ready = threading.Event()
-
-    def main():
-        asyncio.set_event_loop(svc.loop)
-        svc._stop = asyncio.Event()
-        svc.loop.run_until_complete(svc.service.start())
-        ready.set()
-        svc.loop.run_until_complete(svc.service.serve(svc._stop))
-
-    svc.thread = threading.Thread(target=main, daemon=True)
-    svc.thread.start()
-    assert ready.wait(10)
-    return svc
 
 
 def test_late_when_deadline_passes_then_degraded_from_coordinator(fleet):

@@ -43,9 +43,9 @@ FLEET2 = bundled("fleets/platoon2-robot.yaml")
 class ServiceThread:
     """A CoordinatorService on its own loop in a daemon thread."""
 
-    def __init__(self, bundles, **kw) -> None:
+    def __init__(self, bundles, port: int = 0, **kw) -> None:
         self.metrics = []
-        self.service = CoordinatorService([load_fleet_bundle(b) for b in bundles], "127.0.0.1", 0,
+        self.service = CoordinatorService([load_fleet_bundle(b) for b in bundles], "127.0.0.1", port,
                                           on_metrics=self.metrics.append, **kw)
         self.loop = asyncio.new_event_loop()
         self._stop = None
