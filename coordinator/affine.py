@@ -11,20 +11,16 @@ control step from the robots' fresh contributions. The coordinator only
 ever raises *its own static columns* to *public* exponents; it never sees a
 ciphertext together with a power of it by a private number.
 
-Speed (DESIGN.md lever 3): each static column gets a fixed-base table of
-``col^(+-d 2^(w i))`` for ``1 <= d <= 2^(w-1)`` (so negative ``y``, which
-FISTA produces, costs nothing extra). Each ``k_j`` is recoded into signed
-``w``-bit digits, and every non-zero digit costs exactly one modular
-multiplication: about ``ceil(bits/w)`` per non-zero ``y_j`` and block,
-against ``~1.5 bits`` for a plain exponentiation. Zero ``y_j`` (inactive
-duals, the common case) cost nothing. Factors are multiplied in pairs
-before each reduction (one 8192-bit reduction instead of two 4096-bit
-ones). Memory: ``2^w`` ciphertexts per digit position and column, about
-28 MB for 4 robots and 77 MB for 10 at ``w = 6``. (Bucket accumulation with
-tables of ``col^(2^(w i))`` only would need ``2^w`` fewer entries but about
-``2^w`` extra multiplications per block to combine the buckets; measured
-slower here.) Blocks are independent and can be spread over worker threads
-whose gmpy2 contexts release the GIL.
+Speed: the column powers come from fixed-base window tables
+(:mod:`coordinator.column_tables`): one modular multiplication per
+non-zero signed digit of ``k_j``, zero ``y_j`` (inactive duals, the common
+case) cost nothing. The window is the widest whose tables fit a memory
+budget (8 bits, ~85 MB, for 4 robots; 7 for 10). With ``workers > 1`` the
+columns of every block are shared out between this process and
+``workers - 1`` worker processes (:mod:`coordinator.part_worker`), each
+holding the tables of its share and answering with partial products; a
+worker that dies is replaced by tables built here, so the map keeps giving
+exact results.
 
 This module imports nothing that holds a plaintext model: it sees only the
 public layout, the public key's ``n`` and ciphertexts.
@@ -32,64 +28,48 @@ public layout, the public key's ``n`` and ciphertexts.
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
+import logging
+import os
 from typing import Mapping, Sequence
 
-import gmpy2
 from gmpy2 import mpz
 
+from coordinator.column_tables import DEFAULT_TABLE_BUDGET, ColumnPart, choose_window
+from pmpc.crypto.fixed_base import digit_positions, signed_digits
+from coordinator.part_worker import PartWorkerError, RemotePart, encode_exponents
 from pmpc.wire.packed import PackedLayout
 
-__all__ = ["FixedBaseTable", "EncryptedAffineMap", "signed_digits"]
+__all__ = ["EncryptedAffineMap", "auto_workers", "split_columns", "signed_digits"]
+
+log = logging.getLogger("pmpc.coordinator.affine")
 
 
-def _release_gil() -> None:
-    gmpy2.get_context().allow_release_gil = True
+#: Below this many column ciphertexts an iteration is too short (~0.3 ms) for a
+#: second process to pay for its two pipe messages (~0.1 ms): measured V = 2
+#: (38 columns) slower with two processes, V = 4 (92) and V = 10 faster.
+AUTO_WORKERS_MIN_COLUMNS = 64
 
 
-def signed_digits(k: int, window: int) -> list[tuple[int, int]]:
-    """``k = sum d_i 2^(window i)`` with ``-2^(w-1) < d_i <= 2^(w-1)``; non-zero ``(i, d_i)`` only."""
-    out = []
-    full, half = 1 << window, 1 << (window - 1)
-    i = 0
-    while k:
-        d = k & (full - 1)
-        if d > half:
-            d -= full
-        if d:
-            out.append((i, d))
-        k = (k - d) >> window
-        i += 1
-    return out
+def auto_workers(n_columns: int) -> int:
+    """Processes for a map with ``n_columns`` column ciphertexts: 2 if it pays and there are cores."""
+    return 2 if n_columns >= AUTO_WORKERS_MIN_COLUMNS and (os.cpu_count() or 1) >= 2 else 1
 
 
-class FixedBaseTable:
-    """``base^(d 2^(w i))`` and ``base^(-d 2^(w i))`` for ``1 <= d <= 2^(w-1)``, ``i < digits``.
+def split_columns(keys: Sequence[tuple[int, int]], parts: int) -> list[dict[int, list[int]]]:
+    """Deal every block's columns round-robin over ``parts`` (balanced shares per block).
 
-    With signed digits any exponent below ``2^(w (digits-1))`` in absolute
-    value is a product of one entry per non-zero digit. Built with
-    ``2^(w-1)`` multiplications per position and sign, plus one squaring to
-    reach the next position (``base^(2^(w(i+1))) = (base^(2^(w-1) 2^(w i)))^2``).
+    Part 0 is this process, which also quantizes ``y``, encodes the public
+    term and folds the partial products, so it is dealt to last (it gets
+    the smaller share when a block's columns do not divide evenly).
     """
-
-    __slots__ = ("pos", "neg")
-
-    def __init__(self, base: int, n2: mpz, window: int, digits: int) -> None:
-        half = 1 << (window - 1)
-        b = mpz(base) % n2
-        self.pos = self._chain(b, n2, half, digits)
-        self.neg = self._chain(gmpy2.invert(b, n2), n2, half, digits)
-
-    @staticmethod
-    def _chain(b: mpz, n2: mpz, half: int, digits: int) -> list[list[mpz]]:
-        rows = []
-        for _ in range(digits):
-            row = [mpz(1), b]
-            for _ in range(half - 1):
-                row.append(row[-1] * b % n2)
-            rows.append(row)
-            b = row[half] * row[half] % n2
-        return rows
+    by_block: dict[int, list[int]] = {}
+    for b, j in keys:
+        by_block.setdefault(b, []).append(j)
+    out: list[dict[int, list[int]]] = [{} for _ in range(parts)]
+    for b, cols in by_block.items():
+        for t, j in enumerate(sorted(cols)):
+            out[(t + 1) % parts].setdefault(b, []).append(j)
+    return out
 
 
 class EncryptedAffineMap:
@@ -99,41 +79,68 @@ class EncryptedAffineMap:
     every ``j`` in ``layout.blocks[b].cols``. Building the tables is the
     offline cost; call :meth:`begin_step` once per control step with the
     robots' contributions, then :meth:`apply` once per iteration.
+
+    Args:
+        window: fixed-base window bits; ``None`` picks the widest that fits
+            ``table_budget`` bytes.
+        workers: processes sharing the multiplications (this one
+            included); ``None`` picks with :func:`auto_workers`.
     """
 
     def __init__(self, layout: PackedLayout, n: int, columns: Mapping[tuple[int, int], int],
-                 window: int = 6, workers: int = 2) -> None:
-        if not 2 <= window <= 12:
-            raise ValueError(f"window must be 2..12 bits, got {window}")
-        self.layout = layout
-        self.n = mpz(n)
-        self.n2 = self.n * self.n
-        self.window = window
-        self.digits = (layout.exponent_bits + window - 1) // window + 1
-        self._executor = (ThreadPoolExecutor(workers, thread_name_prefix="pmpc-coord",
-                                             initializer=_release_gil) if workers > 1 else None)
+                 window: int | None = None, workers: int | None = 1,
+                 table_budget: int = DEFAULT_TABLE_BUDGET) -> None:
         keys = [(b, j) for b, blk in enumerate(layout.blocks) for j in blk.cols]
         missing = [k for k in keys if k not in columns]
         if missing:
             raise ValueError(f"missing column ciphertexts for (block, column) {missing[:3]}")
-        tables = self._map(lambda k: FixedBaseTable(columns[k], self.n2, window, self.digits), keys)
-        self._tables: list[list[tuple[int, FixedBaseTable]]] = [[] for _ in layout.blocks]
-        for (b, j), t in zip(keys, tables):
-            self._tables[b].append((j, t))
+        if window is None:
+            window = choose_window(len(keys), layout.exponent_bits, layout.key_bits, table_budget)
+        if not 2 <= window <= 12:
+            raise ValueError(f"window must be 2..12 bits, got {window}")
+        if workers is None:
+            workers = auto_workers(len(keys))
+        if workers < 1:
+            raise ValueError(f"workers must be >= 1, got {workers}")
+        self.layout = layout
+        self.n = mpz(n)
+        self.n2 = self.n * self.n
+        self.window = window
+        # One bit more than |k| needs: differences of two exponents must fit too.
+        self.positions = digit_positions(layout.exponent_bits + 1, window)
+        nb = len(layout.blocks)
+        shares = [{(b, j): columns[(b, j)] for b, cols in share.items() for j in cols}
+                  for share in split_columns(keys, workers)]
+        self._remote = [RemotePart(window, self.positions, int(n), nb, share) for share in shares[1:]]
+        self._local = [ColumnPart(self.n2, nb, shares[0], window, self.positions)]
+        for part in list(self._remote):
+            try:
+                part.wait_ready()
+            except PartWorkerError as exc:
+                self._replace(part, exc)
         self._base: list[mpz] | None = None
 
-    def close(self) -> None:
-        if self._executor is not None:
-            self._executor.shutdown(wait=True)
-            self._executor = None
+    @property
+    def workers(self) -> int:
+        """Worker processes still running (0 once all were replaced or closed)."""
+        return len(self._remote)
 
-    def _map(self, fn, items):
-        if self._executor is None:
-            return [fn(x) for x in items]
-        return list(self._executor.map(fn, items))
+    def close(self) -> None:
+        for part in self._remote:
+            part.close()
+        self._remote = []
+
+    def _replace(self, part: RemotePart, exc: Exception) -> None:
+        """A worker failed: build its tables here and carry on without it."""
+        log.warning("event=coord_worker_lost pid=%s reason=%s (its columns move into this process)",
+                    part.proc.pid, exc)
+        self._remote.remove(part)
+        part.close(timeout=0.5)
+        self._local.append(ColumnPart(self.n2, len(self.layout.blocks), part.columns, self.window,
+                                      self.positions))
 
     def begin_step(self, contributions: Mapping[int, Sequence[int]]) -> None:
-        """Fold this step's contributions (block -> ciphertexts) and the offset."""
+        """Fold this step's contributions (block -> ciphertexts)."""
         base = []
         for b, blk in enumerate(self.layout.blocks):
             got = list(contributions.get(b, ()))
@@ -151,21 +158,33 @@ class EncryptedAffineMap:
         if self._base is None:
             raise RuntimeError("begin_step() must be called before apply()")
         k = self.layout.quantize_y(y)
-        digits = {j: signed_digits(kj, self.window) for j, kj in enumerate(k) if kj}
-        return self._map(lambda b: self._block(b, k, digits), range(len(self.layout.blocks)))
-
-    def _block(self, b: int, k: Sequence[int], digits: Mapping[int, list]) -> mpz:
-        n2 = self.n2
-        plain = self.layout.encode_public(b, k) % self.n
-        terms = [self._base[b], 1 + plain * self.n]
-        for j, table in self._tables[b]:
-            for i, d in digits.get(j, ()):
-                terms.append(table.pos[i][d] if d > 0 else table.neg[i][-d])
-        # One reduction per *pair* of factors: a 4096 x 4096-bit product and
-        # one 8192-bit reduction beat two reductions (measured ~25% faster).
-        acc = terms[0] * terms[1] % n2
-        for t in range(2, len(terms) - 1, 2):
-            acc = acc * (terms[t] * terms[t + 1]) % n2
-        if len(terms) % 2:
-            acc = acc * terms[-1] % n2
+        sent = []
+        if self._remote:
+            frame = encode_exponents(k)
+            for part in list(self._remote):
+                try:
+                    part.send(frame)
+                    sent.append(part)
+                except PartWorkerError as exc:
+                    self._replace(part, exc)
+        acc = self._plain_and_base(k)
+        for part in self._local[:]:
+            self._fold(acc, part.partials(k))
+        for part in sent:
+            try:
+                got = part.receive()
+            except PartWorkerError as exc:
+                self._replace(part, exc)
+                got = self._local[-1].partials(k)
+            self._fold(acc, got)
         return acc
+
+    def _plain_and_base(self, k: Sequence[int]) -> list[mpz]:
+        n, n2 = self.n, self.n2
+        return [self._base[b] * (1 + self.layout.encode_public(b, k) % n * n) % n2
+                for b in range(len(self.layout.blocks))]
+
+    def _fold(self, acc: list[mpz], partials: Sequence[int]) -> None:
+        for b, v in enumerate(partials):
+            if v != 1:
+                acc[b] = acc[b] * v % self.n2

@@ -112,7 +112,8 @@ class FleetRunner:
     """The protocol engine of one fleet (see the module docstring)."""
 
     def __init__(self, fleet: FleetBundle, *, step_budget_ms: int = 80, max_iter_per_step: int = 0,
-                 window: int = 6, on_metrics: Callable[[StepMetrics], None] | None = None) -> None:
+                 window: int | None = None, on_metrics: Callable[[StepMetrics], None] | None = None,
+                 workers: int = 1) -> None:
         self.fleet = fleet
         self.budget_s = step_budget_ms / 1e3
         self.step_budget_ms = step_budget_ms
@@ -120,7 +121,7 @@ class FleetRunner:
         self.on_metrics = on_metrics
         n = int(fleet.bundle.public_key.n)
         self.width = ciphertext_width(n)
-        self.amap = EncryptedAffineMap(fleet.layout, n, fleet.columns, window=window, workers=1)
+        self.amap = EncryptedAffineMap(fleet.layout, n, fleet.columns, window=window, workers=workers)
         self.executor = ThreadPoolExecutor(1, thread_name_prefix=f"pmpc-{fleet.fleet_id}",
                                            initializer=release_gil_in_this_thread)
         self.conns: dict[int, Conn] = {}
@@ -296,13 +297,14 @@ class FleetRunner:
         left = max(0, int((step.deadline - time.monotonic()) * 1e3))
         lay = self.fleet.layout
         t0 = time.monotonic()
-        for i, g in enumerate(self.fleet.groups):
+        y_all = tuple(float(v) for v in y)  # the whole point: robots check their results against it
+        for i in range(len(self.fleet.groups)):
             conn = self.conns.get(i)
             if conn is None:
                 raise self._abort(f"robot {self._names[i]} disconnected", mu, r - 1)
             req = RoundRequest(fleet_id=self.fleet.fleet_id, step=step.k, round=r, width=self.width,
                                ciphertexts=tuple(int(results[b]) for b in lay.blocks_of(i)),
-                               y=tuple(float(v) for v in y[list(g)]), deadline_ms=min(left, 3_600_000))
+                               y=y_all, deadline_ms=min(left, 3_600_000))
             conn.send(req)
         try:
             await self._wait(step, lambda: len(step.answers) == len(self.fleet.groups), "answers")

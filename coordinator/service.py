@@ -118,13 +118,14 @@ class CoordinatorService:
 
     def __init__(self, fleets: Sequence[FleetBundle], host: str = "127.0.0.1", port: int = 0, *,
                  step_budget_ms: int = 80, max_iter_per_step: int = 0,
-                 on_metrics: Callable[[StepMetrics], None] | None = None) -> None:
+                 on_metrics: Callable[[StepMetrics], None] | None = None, workers: int = 1) -> None:
         ids = [f.fleet_id for f in fleets]
         if not fleets or len(set(ids)) != len(ids):
             raise ValueError("need at least one bundle, with distinct fleet ids")
         self.host, self.port = host, port
         self.runners = {f.fleet_id: FleetRunner(f, step_budget_ms=step_budget_ms,
-                                                max_iter_per_step=max_iter_per_step, on_metrics=on_metrics)
+                                                max_iter_per_step=max_iter_per_step, on_metrics=on_metrics,
+                                                workers=workers)
                         for f in fleets}
         self._contexts = {f.fleet_id: f.ssl_context() for f in fleets}
         self._by_sni = {f.server_name: f.fleet_id for f in fleets}

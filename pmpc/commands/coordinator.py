@@ -34,6 +34,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        help="iteration budget per step, 0 = none (default 0)")
     serve.add_argument("--metrics", action="store_true", help="print one metrics line per step on stdout")
     serve.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+    serve.add_argument("--workers", type=int, default=1, metavar="N",
+                       help="processes sharing each fleet's encrypted multiplications (default 1; "
+                            "2+ on a dedicated multi-core host shortens every round)")
 
 
 def _listen(text: str) -> tuple[str, int]:
@@ -55,6 +58,8 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--step-budget-ms must be 1..3600000, got {args.step_budget_ms}")
     if not 0 <= args.max_iter_per_step <= 65535:
         raise UserError(f"--max-iter-per-step must be 0..65535, got {args.max_iter_per_step}")
+    if not 1 <= args.workers <= 64:
+        raise UserError(f"--workers must be 1..64, got {args.workers}")
     configure_logging(getattr(logging, args.log_level.upper()))
     fleets = [load_fleet_bundle(d) for d in args.bundle]
     if len({f.fleet_id for f in fleets}) != len(fleets):
@@ -66,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
     async def main() -> None:
         service = CoordinatorService(fleets, host, port, step_budget_ms=args.step_budget_ms,
                                      max_iter_per_step=args.max_iter_per_step,
-                                     on_metrics=metrics if args.metrics else None)
+                                     on_metrics=metrics if args.metrics else None, workers=args.workers)
         stop = asyncio.Event()
         install_signal_handlers(stop)
         try:

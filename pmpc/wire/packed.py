@@ -139,7 +139,10 @@ def quantize(x: np.ndarray | Sequence[float], frac_bits: int, int_bits: int, wha
     big = np.abs(arr) >= 2.0 ** int_bits
     if np.any(big):
         raise EncodeRangeError(f"{what}: |{float(arr[big][0])!r}| >= 2**{int_bits} (layout bound)")
-    return [int(v) for v in np.rint(np.ldexp(arr, frac_bits))]
+    scaled = np.rint(np.ldexp(arr, frac_bits))
+    if frac_bits + int_bits < 63:  # exact in int64: one C-level conversion
+        return scaled.astype(np.int64).tolist()
+    return [int(v) for v in scaled]
 
 
 # --- layout ------------------------------------------------------------------
