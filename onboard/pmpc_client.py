@@ -46,7 +46,7 @@ from typing import Any
 
 import numpy as np
 
-from onboard.rounds import RobotRounds
+from onboard.rounds import RobotRounds, own_columns
 from onboard.service import StepOutcome
 from onboard.supervisor import LinkStatus
 from pmpc.crypto.paillier_raw import RawPrivateKey, release_gil_in_this_thread
@@ -115,7 +115,8 @@ class PmpcClient:
         self.pool = ObfuscatorPool(self.key, pool_size)
         self.pool.fill()
         m = self.model
-        self.rounds = RobotRounds(m.index, m.layout, self.key, m.eta * m.slice.G, self.pool)
+        self.rounds = RobotRounds(m.index, m.layout, self.key, m.eta * m.slice.G, self.pool,
+                                  columns=own_columns(m, store.public_key))
         self.tol = m.eta * m.delta
         self.width = ciphertext_width(int(store.public_key.n))
         self.connects = 0
@@ -307,21 +308,26 @@ class PmpcClient:
     async def _answer(self, conn: _Conn, req: RoundRequest) -> None:
         t = time.perf_counter()
         cpu0 = time.thread_time()
-        own = self.rounds.own_blocks
-        if len(req.ciphertexts) != len(own) or len(req.y) != sum(len(self.model.layout.blocks[b].rows) for b in own):
+        own, lay = self.rounds.own_blocks, self.model.layout
+        if len(req.ciphertexts) != len(own) or len(req.y) != lay.n_mu:
             conn.writer.write(error_frame("invalid_field", "round request does not match this robot's blocks"))
             raise _Refuse("round request does not match this robot's blocks")
         try:
             for c in req.ciphertexts:
                 validate_ciphertext(c, self.store.public_key)
-            mu_tilde = np.concatenate([self.rounds.decrypt_block(b, c) for b, c in zip(own, req.ciphertexts)])
-        except PackedError as exc:  # bad ciphertext or a slot overflow: never act on it
+            k = lay.quantize_y(req.y)
+            # (connection, step) keys the trackers: a new session or step resynchronises.
+            step_key = (self.connects, req.step)
+            mu_tilde = np.concatenate([self.rounds.decrypt_block(b, c, k, step_key)
+                                       for b, c in zip(own, req.ciphertexts)])
+        except PackedError as exc:  # bad ciphertext, a slot overflow or a result that is not
+            # the honest one at the point sent: never act on it
             conn.writer.write(error_frame("bad_ciphertext", str(exc)))
             raise _Refuse(f"round {req.round}: {exc}") from None
         # Stretch by the CPU time the crypto took on this thread, not wall time:
         # on a shared machine wall time already includes waiting for a core.
         await self._stretch(time.thread_time() - cpu0)
-        y = np.asarray(req.y)
+        y = np.asarray(req.y)[self.rounds.own_rows]
         mu_prev = y if req.round == 1 or conn.mu_plus is None else conn.mu_plus
         upd = robot_update(mu_tilde, y, mu_prev, self.tol, self.model.mu_max)
         conn.mu_plus = upd.mu_plus

@@ -100,6 +100,9 @@ class RobotModel:
     slice: Any           # pmpc.control.qp.RobotSlice
     layout: Any          # pmpc.wire.packed.PackedLayout
     controller: dict[str, Any]
+    #: Wire records of the column ciphertexts of this robot's own blocks
+    #: (validated against the key when used; empty in stores made before them).
+    column_records: tuple[bytes, ...] = ()
 
     @property
     def vehicles(self) -> int:
@@ -118,7 +121,22 @@ class RobotModel:
         return np.array([float(gap), float(speed), 1.0])
 
 
-def _model_doc(qp, index: int, fleet, solver: str, layout) -> dict[str, Any]:
+def _own_column_records(layout, index: int, records: Sequence[bytes]) -> list[str]:
+    """Base64 of the column records of robot ``index``'s own blocks (``records`` in layout order).
+
+    The robot decrypts its results by tracking their randomness
+    (:mod:`pmpc.crypto.tracked`), which needs the ciphertexts the
+    coordinator raises to public powers; they hold nothing the robot could
+    not compute with its key.
+    """
+    import base64
+
+    jobs = [(b, j) for b, blk in enumerate(layout.blocks) for j in blk.cols]
+    own = set(layout.blocks_of(index))
+    return [base64.b64encode(rec).decode() for (b, _), rec in zip(jobs, records) if b in own]
+
+
+def _model_doc(qp, index: int, fleet, solver: str, layout, records: Sequence[bytes] = ()) -> dict[str, Any]:
     sl = qp.robot_slice(index)
     return {"format": MODEL_FORMAT, "version": 1, "index": index, "fleet_id": fleet.name,
             "names": list(fleet.robots), "vehicles": fleet.vehicles, "solver": solver,
@@ -126,11 +144,14 @@ def _model_doc(qp, index: int, fleet, solver: str, layout) -> dict[str, Any]:
             "slice": {"G": sl.G.tolist(), "H_inv": sl.H_inv.tolist(), "E_cols": sl.E_cols.tolist(),
                       "F_vel": sl.F_vel.tolist(), "v_set": sl.v_set,
                       "cap_rows": None if sl.cap_rows is None else sl.cap_rows.tolist(), "v_cap": sl.v_cap},
-            "layout": layout.to_dict()}
+            "layout": layout.to_dict(), "columns": _own_column_records(layout, index, records)}
 
 
 def robot_model(doc: Mapping[str, Any]) -> RobotModel:
     """Parse a key store's model slice; :class:`UserError` on a malformed one."""
+    import base64
+    import binascii
+
     from pmpc.control.qp import RobotSlice
     from pmpc.wire.packed import PackedError, PackedLayout
 
@@ -160,9 +181,10 @@ def robot_model(doc: Mapping[str, Any]) -> RobotModel:
         if not all(math.isfinite(v) and v > 0 for v in (eta, delta, dt)) \
                 or not all(np.all(np.isfinite(a)) for a in arrays.values()):  # NaN would only fail mid-run
             raise ValueError("eta, delta and dt_s must be finite and > 0, the slice arrays finite")
+        records = tuple(base64.b64decode(str(r), validate=True) for r in doc.get("columns") or ())
         return RobotModel(index, str(doc["fleet_id"]), names, str(doc["solver"]), eta, delta, dt, mu_max, sl,
-                          layout, ctl)
-    except (KeyError, TypeError, ValueError, AttributeError, PackedError) as exc:
+                          layout, ctl, records)
+    except (KeyError, TypeError, ValueError, AttributeError, PackedError, binascii.Error) as exc:
         raise UserError(f"robot model slice is malformed: {exc}") from None
 
 
@@ -263,7 +285,7 @@ def provision(fleet_path: Path | str, out: Path | str, *, key_bits: int = 2048,
     for i, name in enumerate(fleet.robots):
         robot_dirs[name] = out / "robots" / name
         write_robot_store(robot_dirs[name], sk, robot=name, fleet_id=fleet.name,
-                          model=_model_doc(qp, i, fleet, solver, layout), passphrase=passphrase,
+                          model=_model_doc(qp, i, fleet, solver, layout, columns), passphrase=passphrase,
                           tls=robot_tls[name])
     (out / "ca").mkdir(parents=True, exist_ok=True, mode=0o700)
     atomic_write(out / "ca" / "ca.pem", pem["ca"], mode=0o644)

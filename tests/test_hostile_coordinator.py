@@ -88,7 +88,7 @@ class CryptoRobot(RawRobot):
     def answer(self, req: RoundRequest) -> RoundAnswer:
         own = self.rounds.own_blocks
         mu_tilde = np.concatenate([self.rounds.decrypt_block(b, c) for b, c in zip(own, req.ciphertexts)])
-        y = np.asarray(req.y)
+        y = np.asarray(req.y)[self.rounds.own_rows]
         upd = robot_update(mu_tilde, y, y, self.model.eta * self.model.delta, self.model.mu_max)
         return RoundAnswer(fleet_id=req.fleet_id, step=req.step, round=req.round,
                            mu_plus=tuple(map(float, upd.mu_plus)), s=upd.restart_share, converged=upd.converged)

@@ -21,6 +21,7 @@ from pmpc.wire.messages import (
 from tests.conftest import fuzz_examples
 
 FLEET = "platoon4"
+V = PROTOCOL_VERSION
 FP = bytes(range(32))
 WIDTH = 64  # a toy n**2 of 512 bits keeps frames small; the codec does not care
 SLOTS = (10, 9, 9, 9)
@@ -138,7 +139,7 @@ def test_body_layout_matches_spec() -> None:
     """docs/protocol.md: body = msgpack [version, type, fields in order]; ciphertexts fixed width."""
     msg = Contribution(fleet_id="f", step=5, width=4, ciphertexts=(1, 0x01020304))
     frame = encode_frame(encode_message(msg))
-    body = msgpack.packb([1, 3, "f", 5, 4, [b"\x00\x00\x00\x01", b"\x01\x02\x03\x04"]], use_bin_type=True)
+    body = msgpack.packb([PROTOCOL_VERSION, 3, "f", 5, 4, [b"\x00\x00\x00\x01", b"\x01\x02\x03\x04"]], use_bin_type=True)
     assert frame == struct.pack(">I", len(body)) + body
 
 
@@ -170,18 +171,19 @@ def test_ciphertexts_must_fit_width_and_be_nonempty() -> None:
 
 
 @pytest.mark.parametrize("body, code", [
-    ([1, 5, FLEET, 1, 1, [0.0], float("nan"), False], "invalid_field"),    # NaN on the wire
-    ([1, 5, FLEET, 1, 1, [float("inf")], 0.0, False], "invalid_field"),
-    ([2, 8, ""], "version"),
+    ([V, 5, FLEET, 1, 1, [0.0], float("nan"), False], "invalid_field"),    # NaN on the wire
+    ([V, 5, FLEET, 1, 1, [float("inf")], 0.0, False], "invalid_field"),
+    ([PROTOCOL_VERSION + 1, 8, ""], "version"),
+    ([1, 8, ""], "version"),                                                # version 1 robots
     ([True, 8, ""], "version"),
-    ([1, 99, ""], "unknown_type"),
-    ([1, 8], "malformed"),                                                  # missing field
-    ([1, 8, "", "extra"], "malformed"),
-    ([1, 3, FLEET, 0, 4, [b"\x00\x01\x02"]], "invalid_field"),              # short ciphertext
-    ([1, 3, FLEET, 0, 4, [b"\x00\x01\x02\x03\x04"]], "invalid_field"),      # long ciphertext
-    ([1, 3, FLEET, 0, 4, ["abcd"]], "invalid_field"),                       # str, not bytes
-    ([1, 6, FLEET, 0, [], 0, "fine", ""], "invalid_field"),                 # unknown status
-    ([1, 7, "x", "caf\u00e9"], "invalid_field"),                            # non-ASCII text
+    ([V, 99, ""], "unknown_type"),
+    ([V, 8], "malformed"),                                                  # missing field
+    ([V, 8, "", "extra"], "malformed"),
+    ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02"]], "invalid_field"),              # short ciphertext
+    ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02\x03\x04"]], "invalid_field"),      # long ciphertext
+    ([V, 3, FLEET, 0, 4, ["abcd"]], "invalid_field"),                       # str, not bytes
+    ([V, 6, FLEET, 0, [], 0, "fine", ""], "invalid_field"),                 # unknown status
+    ([V, 7, "x", "caf\u00e9"], "invalid_field"),                            # non-ASCII text
     ({"v": 1}, "malformed"),
 ])
 def test_decoder_rejects_bad_bodies(body: object, code: str) -> None:
@@ -191,7 +193,7 @@ def test_decoder_rejects_bad_bodies(body: object, code: str) -> None:
 
 
 def test_decoder_maps_raw_garbage() -> None:
-    for raw in (b"\xc1", b"\x93\x01", b"\xd9", b"\x91" * 5000 + b"\x01", msgpack.packb([1, 8, ""]) + b"\x00",
+    for raw in (b"\xc1", b"\x93\x01", b"\xd9", b"\x91" * 5000 + b"\x01", msgpack.packb([V, 8, ""]) + b"\x00",
                 b"\xd4\x01\x00", b"\xa3\xff\xfe\xfd"):
         with pytest.raises(RemoteProtocolError):
             decode_message(raw)
@@ -540,4 +542,4 @@ def test_valid_streams_used_by_the_fuzzer_are_accepted() -> None:
     assert len(coordinator_reading([VALID_R2C, b""])) == 6
     _robot_reading(VALID_C2R, 5)
     assert decode_message(VALID_C2R[4:4 + struct.unpack(">I", VALID_C2R[:4])[0]]) == welcome()
-    assert PROTOCOL_VERSION == 1
+    assert PROTOCOL_VERSION == 2

@@ -48,7 +48,7 @@ __all__ = [
     "RobotSide", "CoordinatorSide",
 ]
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
 MAX_ROBOTS = 256
 MAX_DUALS = 4096          # floats in one vector (a whole fleet's mu)
 MAX_CIPHERTEXTS = 256     # ciphertexts in one message
@@ -258,9 +258,12 @@ class Contribution(Message):
 class RoundRequest(Message):
     """Coordinator -> robot: ``[[mu~_i]]`` of one round.
 
-    ``y`` is robot i's slice of the public point the round was evaluated at
-    (needed for the stop test and the restart partial; public anyway), and
-    ``deadline_ms`` the time left in the step when the request was sent.
+    ``y`` is the whole public point the round was evaluated at (public
+    anyway): the robot needs its own slice for the stop test and the
+    restart partial, and the entries of its blocks' columns to check and
+    decrypt the result by tracking its randomness (version 2; version 1 sent
+    the robot's slice only). ``deadline_ms`` is the time left in the step
+    when the request was sent.
     """
 
     fleet_id: str
