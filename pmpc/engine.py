@@ -125,22 +125,25 @@ class Engine:
         qp: a :class:`pmpc.control.qp.PlatoonQP`.
         public_key, private_key: phe key objects.
         window: fixed-base window bits at the coordinator.
-        coord_workers: coordinator threads (blocks in parallel). 1 by
-            default: on this shared 2-core machine a second thread measured
-            no faster (the per-multiplication GIL hand-offs eat the gain).
+        coord_workers: coordinator processes sharing the multiplications
+            (:class:`coordinator.affine.EncryptedAffineMap`; ``None``: as many
+            as pay for themselves).
         offline_workers: threads for the offline column encryptions.
         pool_size: obfuscators each robot keeps ready; ``background=True``
             refills them from a thread (off the critical path).
         robot_workers: threads for the robots' decryptions (they run on
             separate boards in reality; > 1 shortens a one-machine run, 1
             gives clean per-robot timings).
+        track: robots decrypt by tracking the results' randomness (one half
+            decryption per step, :mod:`pmpc.crypto.tracked`); ``False``
+            gives every result its own half decryption.
     """
 
     def __init__(self, qp, public_key, private_key, *, h_frac_bits: int = 46, y_frac_bits: int = 34,
                  int_bits: int | None = None, guard_bits: int = 8, mode: str = "auto",
-                 window: int = 6, coord_workers: int = 1, pool_size: int = 8,
+                 window: int | None = None, coord_workers: int | None = 1, pool_size: int = 8,
                  background: bool = False, robot_workers: int = 1,
-                 offline_workers: int = 2) -> None:
+                 offline_workers: int = 2, track: bool = True) -> None:
         t0 = time.perf_counter()
         self.qp = qp
         self.public_key = public_key
@@ -160,7 +163,9 @@ class Engine:
             pool.fill()
             if background:
                 pool.start()
-            self.robots.append(RobotRounds(i, self.layout, self.key, qp.eta * np.asarray(G), pool))
+            own = {(b, j): columns[(b, j)] for b in self.layout.blocks_of(i) for j in self.layout.blocks[b].cols}
+            self.robots.append(RobotRounds(i, self.layout, self.key, qp.eta * np.asarray(G), pool,
+                                           columns=own if track else None))
         self.stats.pool_fill_s = time.perf_counter() - t1
         self._iteration = 0
         self._robot_pool = (ThreadPoolExecutor(robot_workers, thread_name_prefix="pmpc-robot",
@@ -217,7 +222,7 @@ class Engine:
         def robot_round(robot: RobotRounds) -> tuple[list[int], np.ndarray, float]:
             t0 = time.perf_counter()
             got = {b: receive(wire[b], self.public_key, lay, KIND_RESULT) for b in robot.own_blocks}
-            values = robot.decrypt(got)
+            values = robot.decrypt(got, y)
             rows = [r for b in robot.own_blocks for r in lay.blocks[b].rows]
             return rows, values, time.perf_counter() - t0
 

@@ -20,6 +20,7 @@ def test_bench_packed_json(capsys, tmp_path):
     assert doc["key_bits"] == 512 and doc["keygen_s"] > 0 and doc["gmpy2"] and doc["cpu"]
     assert row["speedup"] == row["baseline_iter_s"] / row["engine_iter_s"]
     assert row["n_mu"] == 19 and row["layout"]["blocks"] >= 2
+    assert row["engine_decrypt_first_s"] > 0 and row["baseline_points"] == 1
     text = capsys.readouterr().out
     assert "V=2" in text and "speedup" in text and "keygen_s" in text
 
@@ -32,6 +33,7 @@ def test_bench_decrypt_stdout_json(capsys):
     row = doc["results"]["2"]
     assert doc["bench"] == "decrypt"
     assert {"half_s", "crt_parallel_s", "crt_serial_s", "phe_raw_decrypt_s"} <= row.keys()
+    assert ("tracked_s" in row) == (row["layout_mode"] == "half")  # 512-bit keys: full mode, no tracking
 
 
 def test_bench_user_errors(capsys):

@@ -2,10 +2,15 @@
 
 Both run in the same process on identical problems: the reference scenario's
 QP (thesis start, full scale unless ``--robot-scale``), the same key, and the
-same sequence of public points ``y`` (the first iterations of the plaintext
-FISTA run, so the sparsity of ``y`` is the real one). An engine iteration is
-the coordinator's map plus the slowest robot's validate-decrypt-decode; the
-robots' projection is plaintext vector work and is included in neither side.
+same public points ``y``: the iterations of the plaintext FISTA run's
+hardest step (the join transient), in solver order, so the sparsity and the
+step-to-step moves of ``y`` are the real ones. An engine iteration is the
+coordinator's map plus the slowest robot's validate-decrypt-decode (the
+first of a step with a half decryption, the others by tracking, see
+:mod:`pmpc.crypto.tracked`); the robots' projection is plaintext vector
+work and is included in neither side. The baseline runs at points spread
+over the step, interleaved with the engine's same points so both see the
+same machine state; ``speedup`` compares them there.
 ``engine_dense_iter_s`` / ``baseline_dense_iter_s`` repeat both at dense
 points ``y`` (every entry non-zero, mixed signs, the real magnitude): the
 worst case for the engine (zero ``y_j`` cost it nothing), ``speedup_dense``.
@@ -21,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import time
@@ -37,16 +43,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--vehicles", default="2,4,10", help="comma-separated platoon sizes (default 2,4,10)")
     parser.add_argument("--key-bits", type=int, default=2048, help="Paillier modulus size (default 2048)")
     parser.add_argument("--json", metavar="PATH|-", help="also write the results as JSON ('-' = stdout)")
-    parser.add_argument("--iters", type=int, default=20, help="engine iterations measured per V (default 20)")
+    parser.add_argument("--iters", type=int, default=40,
+                        help="public points y per V: the hardest step's iterations (default 40)")
     parser.add_argument("--baseline-iters", type=int, default=None,
-                        help="baseline iterations per V (default 3, 1 for V > 4)")
+                        help="points (spread over the --iters) where the baseline runs too "
+                             "(default 8 for V=2, 6 for V<=4, 3 beyond)")
     parser.add_argument("--baseline-offline-sample", type=int, default=None,
                         help="encrypt only this many baseline entries with obfuscation and extrapolate "
                              "(default: all for V <= 4, 256 beyond)")
     parser.add_argument("--no-baseline", action="store_true", help="skip the element-wise baseline")
     parser.add_argument("--robot-scale", action="store_true", help="use the 1/20 robot-scale QP")
-    parser.add_argument("--window", type=int, default=6, help="coordinator fixed-base window bits")
-    parser.add_argument("--workers", type=int, default=1, help="coordinator threads (default 1)")
+    parser.add_argument("--window", type=int, default=None,
+                        help="coordinator fixed-base window bits (default: widest that fits 192 MB)")
+    parser.add_argument("--workers", type=int, default=None,
+                        help="coordinator processes sharing the multiplications (default: 2 where it "
+                             "pays, V >= 4 on 2+ cores); the single-process figure is printed too")
     parser.add_argument("--reps", type=int, default=50, help="repetitions for --decrypt (default 50)")
     which = parser.add_mutually_exclusive_group()
     which.add_argument("--fusion", action="store_true",
@@ -85,7 +96,6 @@ def _environment() -> dict:
                     break
     except OSError:
         pass
-    import os
     return {"cpu": cpu, "cores": os.cpu_count(), "python": platform.python_version(),
             "gmpy2": gmpy2.version(), "phe": getattr(phe, "__version__", "1.5"),
             "load_avg_1m": os.getloadavg()[0] if hasattr(os, "getloadavg") else None}
@@ -139,90 +149,155 @@ def _dense_points(ys, count: int):
     return [rng.uniform(-peak, peak, len(ys[0])) for _ in range(count)]
 
 
-def _bench_engine(qp, keys, states, ys, args) -> dict:
-    import numpy as np
+def _sample_indices(total: int, count: int) -> list[int]:
+    """``count`` indices spread evenly over ``range(total)`` (first and last included)."""
+    if count >= total:
+        return list(range(total))
+    if count == 1:
+        return [0]
+    return sorted({round(i * (total - 1) / (count - 1)) for i in range(count)})
+
+
+def _engine_pass(eng, ys) -> list[tuple[float, float]]:
+    """(coordinator, slowest robot's decrypt) per point, the points taken in solver order.
+
+    In order, because the coordinator reuses the previous point's products
+    where the difference is cheaper (as it does in a real solve).
+    """
+    start = len(eng.stats.coord_s)
+    for y in ys:
+        eng.affine(y)
+    return list(zip(eng.stats.coord_s[start:], eng.stats.decrypt_s[start:]))
+
+
+def _engine(qp, keys, states, args, workers: int):
     from pmpc.engine import Engine
 
     pk, sk = keys
-    eng = Engine(qp, pk, sk, window=args.window, coord_workers=args.workers, pool_size=8)
-    try:
-        eng.begin_step(states)
-        for y in ys:
-            eng.affine(y)
-        coord, dec = np.array(eng.stats.coord_s), np.array(eng.stats.decrypt_s)
-        start = len(eng.stats.coord_s)
-        for y in _dense_points(ys, max(3, len(ys) // 4)):
-            eng.affine(y)
-        dense = np.array(eng.stats.coord_s[start:]) + np.array(eng.stats.decrypt_s[start:])
-        return {
-            "engine_iter_s": float(np.mean(coord + dec)),
-            "engine_coord_iter_s": float(np.mean(coord)),
-            "engine_decrypt_iter_s": float(np.mean(dec)),
-            "engine_dense_iter_s": float(np.mean(dense)),
-            "engine_offline_s": eng.stats.offline_s,
-            "engine_pool_fill_s": eng.stats.pool_fill_s,
-            "engine_contrib_step_s": eng.stats.contrib_s[0],
-            "y_nonzero_fraction": float(np.mean([np.count_nonzero(y) / y.size for y in ys])),
-            "layout": {"mode": eng.layout.mode, "slot_bits": eng.layout.slot_width,
-                       "blocks": len(eng.layout.blocks),
-                       "column_ciphertexts": sum(len(b.cols) for b in eng.layout.blocks),
-                       "h_frac_bits": eng.layout.h_frac_bits, "y_frac_bits": eng.layout.y_frac_bits,
-                       "int_bits": eng.layout.int_bits, "guard_bits": eng.layout.guard_bits},
-        }
-    finally:
-        eng.close()
+    eng = Engine(qp, pk, sk, window=args.window, coord_workers=workers, pool_size=8)
+    eng.begin_step(states)
+    return eng
 
 
-def _bench_baseline(qp, keys, c_mu, ys, V: int, args) -> dict:
-    import numpy as np
-    from pmpc.baseline_phe import ElementwiseBaseline
+def _layout_facts(eng) -> dict:
+    lay = eng.layout
+    return {"mode": lay.mode, "slot_bits": lay.slot_width, "blocks": len(lay.blocks),
+            "column_ciphertexts": sum(len(b.cols) for b in lay.blocks), "h_frac_bits": lay.h_frac_bits,
+            "y_frac_bits": lay.y_frac_bits, "int_bits": lay.int_bits, "guard_bits": lay.guard_bits,
+            "window": eng.coordinator.window, "coord_processes": 1 + eng.coordinator.workers}
 
-    pk, sk = keys
-    sample = args.baseline_offline_sample
-    if sample is None and V > 4:
-        sample = 256
-    base = ElementwiseBaseline(qp, pk, sk, offline_sample=sample)
-    contrib = base.begin_step(c_mu)
-    k = args.baseline_iters if args.baseline_iters is not None else (3 if V <= 4 else 1)
-    runs = [base.iteration(y) for y in ys[:max(1, k)]]
-    dense = base.iteration(_dense_points(ys, 1)[0])
-    return {"baseline_dense_iter_s": dense.iter_s,"baseline_iter_s": float(np.mean([r.iter_s for r in runs])),
-            "baseline_coord_iter_s": float(np.mean([r.coord_s for r in runs])),
-            "baseline_decrypt_iter_s": float(np.mean([r.decrypt_s for r in runs])),
-            "baseline_offline_s": base.offline_s,
-            "baseline_offline_extrapolated": base.offline_extrapolated,
-            "baseline_contrib_step_s": contrib, "baseline_iters_measured": len(runs)}
+
+def _default_baseline_points(V: int) -> int:
+    return 8 if V <= 2 else 6 if V <= 4 else 3
 
 
 def bench_packed(args, keys) -> dict:
-    """Engine vs element-wise baseline per platoon size."""
+    """Engine vs element-wise baseline per platoon size, interleaved on identical points.
+
+    At every sampled point the baseline iteration runs and, right after it,
+    the engine's (median of 3), so both see the same machine state (this
+    shared VM's speed drifts by tens of percent within a minute). The engine
+    runs twice: with ``--workers`` coordinator processes (the configured
+    figure, ``speedup``) and with one (``speedup_single_process``).
+    """
     out = {}
     for V in _parse_vehicles(args.vehicles):
         qp, states, c_mu, ys = _problem(V, args.robot_scale, max(1, args.iters))
-        row = {"n_mu": qp.n_mu}
-        row.update(_bench_engine(qp, keys, states, ys, args))
-        if not args.no_baseline:
-            row.update(_bench_baseline(qp, keys, c_mu, ys, V, args))
-            row["speedup"] = row["baseline_iter_s"] / row["engine_iter_s"]
-            row["speedup_dense"] = row["baseline_dense_iter_s"] / row["engine_dense_iter_s"]
+        engines = {"configured": _engine(qp, keys, states, args, args.workers)}
+        if engines["configured"].coordinator.workers:
+            engines["single"] = _engine(qp, keys, states, args, 1)
+        try:
+            row = _measure(V, qp, keys, states, c_mu, ys, engines, args)
+        finally:
+            for eng in engines.values():
+                eng.close()
         out[str(V)] = row
         _print_row(V, row)
     return out
 
 
+def _measure(V: int, qp, keys, states, c_mu, ys, engines: dict, args) -> dict:
+    import numpy as np
+    from pmpc.baseline_phe import ElementwiseBaseline
+
+    pk, sk = keys
+    eng = engines["configured"]
+    row = {"n_mu": qp.n_mu, "engine_offline_s": eng.stats.offline_s,
+           "engine_pool_fill_s": eng.stats.pool_fill_s, "engine_contrib_step_s": eng.stats.contrib_s[0],
+           "y_nonzero_fraction": float(np.mean([np.count_nonzero(y) / y.size for y in ys]))}
+    k = args.baseline_iters if args.baseline_iters is not None else _default_baseline_points(V)
+    sample = set() if args.no_baseline else set(_sample_indices(len(ys), max(1, k)))
+    base = None
+    if sample:
+        offline = args.baseline_offline_sample
+        base = ElementwiseBaseline(qp, pk, sk, offline_sample=256 if offline is None and V > 4 else offline)
+        row["baseline_contrib_step_s"] = base.begin_step(c_mu)
+    # Three passes over the solve's points, each a fresh control step (new
+    # contributions, so the robots' first decryption of a pass is a full
+    # one); the baseline runs during the middle pass, each of its points
+    # right before the engines' same point.
+    passes: dict[str, list] = {name: [] for name in engines}
+    base_t = []
+    for p in range(3):
+        runs: dict[str, list] = {name: [] for name in engines}
+        for e in engines.values():
+            e.begin_step(states)
+        for i, y in enumerate(ys):
+            if p == 1 and i in sample:
+                base_t.append(base.iteration(y).iter_s)
+            for name, e in engines.items():
+                runs[name] += _engine_pass(e, [y])
+        for name in engines:
+            passes[name].append(runs[name])
+    per_point = {name: np.median(np.array(v), axis=0) for name, v in passes.items()}  # (points, 2)
+    all_c, all_d = per_point["configured"].T
+    row.update({"engine_iter_all_s": float(np.mean(all_c + all_d)),
+                "engine_coord_iter_s": float(np.mean(all_c)), "engine_decrypt_iter_s": float(np.mean(all_d)),
+                "engine_decrypt_first_s": float(all_d[0]),
+                "engine_decrypt_tracked_s": float(np.median(all_d[1:])) if len(all_d) > 1 else None})
+    idx = sorted(sample)
+    dense_pts = _dense_points(ys, 2)
+    dense_eng = float(np.median([c + d for c, d in _engine_pass(eng, dense_pts * 3)]))
+    row["engine_dense_iter_s"] = dense_eng
+    if base is None:
+        row["engine_iter_s"] = row["engine_iter_all_s"]
+    else:
+        bd = base.iteration(dense_pts[0]).iter_s
+        paired = {name: float(np.mean(per_point[name][idx].sum(axis=1))) for name in engines}
+        row.update({"engine_iter_s": paired["configured"],
+                    "baseline_iter_s": float(np.mean(base_t)), "baseline_points": len(base_t),
+                    "baseline_dense_iter_s": bd, "baseline_offline_s": base.offline_s,
+                    "baseline_offline_extrapolated": base.offline_extrapolated})
+        row["speedup"] = row["baseline_iter_s"] / row["engine_iter_s"]
+        if "single" in engines:
+            row["engine_single_process_iter_s"] = paired["single"]
+            row["speedup_single_process"] = row["baseline_iter_s"] / paired["single"]
+        row["speedup_dense"] = bd / dense_eng
+    row["layout"] = _layout_facts(eng)
+    return row
+
+
 def bench_decrypt(args, keys) -> dict:
-    """Robot-side decryption of one iteration's result block: half vs CRT vs phe."""
+    """Robot-side decryption of one iteration's result block: tracked vs half vs CRT vs phe.
+
+    ``tracked_s``: the mean cost of the results after the first of a step
+    (:mod:`pmpc.crypto.tracked`), measured over the hardest step's
+    iterations in order; ``half_s``: one half decryption (the first result
+    of every step, and every result without tracking).
+    """
     import numpy as np
     from pmpc.engine import Engine
 
     V = _parse_vehicles(args.vehicles)[0]
-    qp, states, _, ys = _problem(V, args.robot_scale, 2)
+    qp, states, _, ys = _problem(V, args.robot_scale, 40)
     pk, sk = keys
     eng = Engine(qp, pk, sk, coord_workers=1, pool_size=4)
     try:
         eng.begin_step(states)
-        c = eng.coordinator.apply(ys[-1])[eng.robots[-1].own_blocks[0]]
-        robot, key, b = eng.robots[-1], eng.key, eng.robots[-1].own_blocks[0]
+        robot, key = eng.robots[-1], eng.key
+        b = robot.own_blocks[0]
+        results = [(eng.coordinator.apply(y)[b], eng.layout.quantize_y(y)) for y in ys]
+        c = results[-1][0]
         cases: dict[str, Callable[[], object]] = {
             "half_s": lambda: key.decrypt_half(c),
             "crt_parallel_s": lambda: key.decrypt_crt(c, parallel=True),
@@ -237,6 +312,18 @@ def bench_decrypt(args, keys) -> dict:
             for _ in range(args.reps):
                 fn()
             row[name] = (time.perf_counter() - t0) / args.reps
+        tracker = robot.trackers.get(b)
+        if tracker is not None:
+            runs = []
+            for _ in range(max(1, args.reps // 10)):
+                tracker.reset()
+                tracker.decrypt(*results[0])
+                t0 = time.perf_counter()
+                for ct, k in results[1:]:
+                    tracker.decrypt(ct, k)
+                runs.append((time.perf_counter() - t0) / max(1, len(results) - 1))
+            row["tracked_s"] = float(np.median(runs))
+            row["tracked_vs_half"] = row["half_s"] / row["tracked_s"]
         _print_row(V, row)
         return {str(V): row}
     finally:
@@ -295,6 +382,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.key_bits < 256 or args.key_bits % 2:
         raise UserError(f"--key-bits must be an even number >= 256, got {args.key_bits}")
+    if args.workers is not None and not 1 <= args.workers <= 64:
+        raise UserError(f"--workers must be 1..64, got {args.workers}")
     if args.iters < 1 or args.reps < 1:
         raise UserError("--iters and --reps must be >= 1")
     _parse_vehicles(args.vehicles)
