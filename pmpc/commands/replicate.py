@@ -124,7 +124,7 @@ def _encrypted(args, qp, solver, scale, plain) -> dict:
     t0 = time.perf_counter()
     public_key, private_key = paillier.generate_paillier_keypair(n_length=args.key_bits)
     keygen_s = time.perf_counter() - t0
-    engine = Engine(qp, public_key, private_key, background=True, robot_workers=2)
+    engine = Engine(qp, public_key, private_key, background=True, robot_workers=2, coord_workers=None)
     try:
         print(f"offline set-up {engine.stats.offline_s:.2f} s; running {args.steps} encrypted steps ...",
               file=sys.stderr)
