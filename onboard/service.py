@@ -252,7 +252,7 @@ class OnboardService:
         outcome, accel = self._solve(est, t)
         closing = 0.0 if est.v_ahead is None else est.v - est.v_ahead
         mode = self.supervisor.update(t, est.gap, est.std_gap, est.sensing_ok, self._supervised_link(outcome),
-                                      closing_mps=closing)
+                                      closing_mps=closing, speed_mps=est.v)
         v_cmd = self._command(mode, accel, est, t)
         self.fusion.set_command(float(np.clip((v_cmd - est.v) / self.cfg.dt, -self.cfg.ramp, self.cfg.ramp)))
         self.link.send_velocity(v_cmd)

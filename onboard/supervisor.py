@@ -78,19 +78,14 @@ class Supervisor:
     _last_t: float | None = None
 
     def update(self, t: float, gap: float | None, gap_std: float | None, sensing_ok: bool,
-               link: LinkStatus, closing_mps: float = 0.0) -> Mode:
+               link: LinkStatus, closing_mps: float = 0.0, speed_mps: float | None = None) -> Mode:
         """Decide the mode for this tick from the estimate and the link status.
 
-        ``closing_mps`` (own speed minus the robot ahead's, estimated) makes the
-        gap floor look ahead: braking at the ramp limit from now on, the gap still
-        shrinks by the reaction distance plus ``closing^2 / (2 a)``, so the brake
-        must start before the gap itself reaches the hard minimum (found by the
-        fault tests: a robot ahead stopped by its watchdog took a follower in
-        pmpc mode to 0.23 m).
+        The gap floor looks ahead (:meth:`worst_case_gap`): the brake must
+        start before the gap itself reaches the hard minimum.
         """
-        if gap is not None and closing_mps > 0:
-            c = self.cfg
-            gap = gap - closing_mps * c.reaction_s - closing_mps ** 2 / (2 * c.brake_decel_mps2)
+        if gap is not None:
+            gap = self.worst_case_gap(gap, closing_mps, speed_mps)
         if self._last_t is not None:
             self.time_in_mode[self.mode.value] += max(0.0, t - self._last_t)
         self._last_t = t
@@ -102,6 +97,27 @@ class Supervisor:
             log.info("mode %s -> %s at t=%.2f: %s", self.mode.value, new.value, t, reason)
             self.mode = new
         return self.mode
+
+    def worst_case_gap(self, gap: float, closing_mps: float, speed_mps: float | None) -> float:
+        """The gap left if the robot ahead braked as hard as it can from now on.
+
+        We react one period later and brake at the ramp limit: we travel
+        ``v t_r + v^2 / (2 a)``, the robot ahead ``v_a^2 / (2 a)``. Without our
+        own speed only the closing speed is known and the robot ahead is
+        assumed to keep its speed (``closing t_r + closing^2 / (2 a)``).
+        Found by the fault tests (a robot ahead stopped by its watchdog took a
+        follower in pmpc mode to 0.23 m) and the soak (one whose front
+        sensors failed braked to a stop from 0.7 m/s, and its follower, which
+        only looked at the closing speed, started braking 0.2 s late and
+        reached 0.27 m).
+        """
+        c = self.cfg
+        if speed_mps is None:
+            closing = max(0.0, closing_mps)
+            return gap - closing * c.reaction_s - closing ** 2 / (2 * c.brake_decel_mps2)
+        v = max(0.0, speed_mps)
+        v_ahead = min(v, max(0.0, speed_mps - closing_mps))
+        return gap - v * c.reaction_s - (v * v - v_ahead * v_ahead) / (2 * c.brake_decel_mps2)
 
     def _count_link(self, link: LinkStatus) -> None:
         if link is LinkStatus.OK:

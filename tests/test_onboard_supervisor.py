@@ -49,6 +49,29 @@ def test_brakes_below_hard_minimum_and_releases_with_margin():
     assert feed(sup, [OK], gap=0.36) == [Mode.PMPC]
 
 
+def test_brakes_early_when_the_robot_ahead_brakes_hard():
+    """The soak's case: 0.44 m behind a robot slowing from 0.7 to 0.23 m/s, at 0.65 m/s.
+
+    Looking only at the closing speed (0.42 m/s) the gap left after our own
+    brake seems 0.34 m; if the robot ahead keeps braking to a stop it is
+    0.44 - 0.065 - (0.65^2 - 0.23^2) / 3 = 0.25 m: brake now.
+    """
+    cfg = SupervisorConfig(hard_min_gap_m=0.3, brake_decel_mps2=1.5, reaction_s=0.1, ok_steps_to_return=1)
+    closing_only, with_speed = Supervisor(cfg), Supervisor(cfg)
+    for sup in (closing_only, with_speed):
+        feed(sup, [OK])
+    assert closing_only.update(1.0, 0.437, 0.01, True, OK, closing_mps=0.42) is Mode.PMPC
+    assert with_speed.update(1.0, 0.437, 0.01, True, OK, closing_mps=0.42, speed_mps=0.65) is Mode.BRAKE
+    assert with_speed.worst_case_gap(0.437, 0.42, 0.65) == pytest.approx(0.437 - 0.065 - (0.65**2 - 0.23**2) / 3)
+    # cruising together at 0.7 m/s, 0.5 m apart: only the reaction distance counts, no brake
+    sup = Supervisor(cfg)
+    feed(sup, [OK])
+    assert sup.update(1.0, 0.5, 0.01, True, OK, closing_mps=0.0, speed_mps=0.7) is Mode.PMPC
+    assert sup.worst_case_gap(0.5, 0.0, 0.7) == pytest.approx(0.43)
+    # the robot ahead pulling away never makes the gap look larger than it is minus the reaction
+    assert sup.worst_case_gap(0.5, -0.3, 0.7) == pytest.approx(0.43)
+
+
 def test_sensing_lost_or_uncertain_brakes():
     sup = Supervisor(SupervisorConfig())
     assert feed(sup, [OK], sensing=False) == [Mode.BRAKE]
