@@ -168,6 +168,20 @@ def _step(rig) -> list:
     return outs
 
 
+def _errors(mitm, timeout_s: float = 5.0) -> list:
+    """The Error frames r2 sent, waiting for the first to cross the proxy.
+
+    r2's control loop learns of the refusal when its connection drops, which
+    can be before the proxy has relayed the Error frame written just before.
+    """
+    deadline = time.monotonic() + timeout_s
+    while True:
+        errors = [m for m in mitm.from_robot if isinstance(m, Error)]
+        if errors or time.monotonic() > deadline:
+            return errors
+        time.sleep(0.02)
+
+
 def _ready(rig) -> None:
     """Both robots joined and ready for the next step (r2 reconnects after a refusal)."""
     assert all(c.wait_connected(10) for c in rig["clients"])
@@ -198,7 +212,7 @@ def test_tampered_round_ciphertext_is_refused_and_never_acted_on(rig, mode):
     r1, r2 = outs
     assert r2.status is not LinkStatus.OK and r2.mu is None  # the control loop gets nothing to apply
     assert r1.status is LinkStatus.DEGRADED and "r2" in r1.timings["reason"]
-    errors = [m for m in mitm.from_robot if isinstance(m, Error)]
+    errors = _errors(mitm)
     assert errors and errors[0].code == "bad_ciphertext", mitm.from_robot
     assert not [m for m in mitm.from_robot if isinstance(m, RoundAnswer) and m.step == bad.step]
     _ready(rig)  # the coordinator kept serving: r2 rejoins, both ok again
@@ -215,7 +229,7 @@ def test_replayed_round_request_is_refused_by_the_robot(rig):
     assert r1.status in (LinkStatus.OK, LinkStatus.DEGRADED)
     answers = [m for m in mitm.from_robot if isinstance(m, RoundAnswer) and m.step == req.step]
     assert len(answers) == 1  # the original was answered, the copy never
-    errors = [m for m in mitm.from_robot if isinstance(m, Error)]
+    errors = _errors(mitm)
     assert errors and errors[0].code == "replay", mitm.from_robot
     _ready(rig)
 
