@@ -35,8 +35,8 @@ from typing import Mapping, Sequence
 from gmpy2 import mpz
 
 from coordinator.column_tables import DEFAULT_TABLE_BUDGET, ColumnPart, choose_window
-from pmpc.crypto.fixed_base import digit_positions, signed_digits
 from coordinator.part_worker import PartWorkerError, RemotePart, encode_exponents
+from pmpc.crypto.fixed_base import digit_positions, signed_digits
 from pmpc.wire.packed import PackedLayout
 
 __all__ = ["EncryptedAffineMap", "auto_workers", "split_columns", "signed_digits"]
@@ -102,6 +102,8 @@ class EncryptedAffineMap:
             workers = auto_workers(len(keys))
         if workers < 1:
             raise ValueError(f"workers must be >= 1, got {workers}")
+        if layout.exponent_bits > 62:  # the pipe carries exponents as int64
+            workers = 1
         self.layout = layout
         self.n = mpz(n)
         self.n2 = self.n * self.n
