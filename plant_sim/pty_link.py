@@ -35,6 +35,16 @@ __all__ = ["PtyLink", "LinkLoop"]
 READ_CHUNK = 4096
 
 
+def _open_raw_pty() -> tuple[int, str]:
+    """A fresh pty in raw mode: the non-blocking master and the slave's path (the host opens it)."""
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    path = os.ttyname(slave)
+    os.close(slave)
+    os.set_blocking(master, False)
+    return master, path
+
+
 class PtyLink:
     """One robot's pty: master end for the simulator, slave path for the host.
 
@@ -45,12 +55,7 @@ class PtyLink:
     def __init__(self, name: str, link: str | Path | None = None, bytes_per_s: float | None = None,
                  max_buffer: int = 65536):
         self.name = name
-        master, slave = os.openpty()
-        tty.setraw(slave)
-        self.path = os.ttyname(slave)
-        os.close(slave)
-        os.set_blocking(master, False)
-        self.fd = master
+        self.fd, self.path = _open_raw_pty()
         self.is_open = False
         self.bytes_per_s = bytes_per_s
         self.max_buffer = max_buffer
@@ -163,12 +168,7 @@ class PtyLink:
         """A fresh pty appears at the same link path (the device was plugged back in)."""
         if self.fd >= 0:
             return
-        master, slave = os.openpty()
-        tty.setraw(slave)
-        self.path = os.ttyname(slave)
-        os.close(slave)
-        os.set_blocking(master, False)
-        self.fd = master
+        self.fd, self.path = _open_raw_pty()
         self._out.clear()
         self._budget, self._budget_at = 0.0, None
         if self.link is not None:
