@@ -18,8 +18,8 @@ from onboard.supervisor import Supervisor, SupervisorConfig
 
 __all__ = ["Runtime", "build_runtime", "HARD_MIN_FRACTION"]
 
-#: The supervisor brakes below this fraction of d_safe (0.25 m at robot scale).
-HARD_MIN_FRACTION = 0.5
+#: The supervisor brakes below this fraction of d_safe (0.30 m at robot scale).
+HARD_MIN_FRACTION = 0.6
 
 log = logging.getLogger("pmpc.onboard")
 
@@ -74,7 +74,7 @@ def build_runtime(args, robot, store, scenario) -> Runtime:
     link = Core2Link(args.port or robot.serial_device, args.baud or robot.serial_baud,
                      enable_joint_states=True, silence_timeout_s=silence)
     fusion = Fusion(FusionConfig.from_robot(robot, leader=leader), t0=0.0)
-    hard_min = 0.6 * ctl["d_safe_m"]
+    hard_min = HARD_MIN_FRACTION * ctl["d_safe_m"]
     if args.controller == "pmpc":
         # As the fallback under the supervisor it must stop *above* the supervisor's
         # hard minimum: with d_stop = 0.25 m a follower whose robot ahead stopped dead
