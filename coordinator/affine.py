@@ -36,10 +36,10 @@ from gmpy2 import mpz
 
 from coordinator.column_tables import DEFAULT_TABLE_BUDGET, ColumnPart, choose_window
 from coordinator.part_worker import PartWorkerError, RemotePart, encode_exponents
-from pmpc.crypto.fixed_base import digit_positions, signed_digits
+from pmpc.crypto.fixed_base import digit_positions
 from pmpc.wire.packed import PackedLayout
 
-__all__ = ["EncryptedAffineMap", "auto_workers", "split_columns", "signed_digits"]
+__all__ = ["EncryptedAffineMap", "auto_workers", "split_columns"]
 
 log = logging.getLogger("pmpc.coordinator.affine")
 

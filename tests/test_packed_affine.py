@@ -10,7 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from coordinator.affine import EncryptedAffineMap, signed_digits
+from coordinator.affine import EncryptedAffineMap
+from pmpc.crypto.fixed_base import signed_digits
 from pmpc.crypto.paillier_raw import RawPrivateKey
 from pmpc.wire.packed import SlotOverflowError, plan_layout, quantize, unpack_slots
 from tests.conftest import fuzz_examples
