@@ -124,15 +124,18 @@ class BlockTracker:
         if x % self.p != 1:
             raise TrackingError("result does not match the public point (tampered, or not this "
                                 "block's result for this step)")
-        self._inverse = inverse
-        self._k = {j: int(k[j]) for j in self.columns}
+        self._commit(inverse, k)
         self.tracked += 1
         return (x - 1) // self.p * self.q_inv % self.p
 
     def _resync(self, cp: mpz, k: Sequence[int]) -> mpz:
         m = self.key.decrypt_half(cp)
         # R = c / (1 + m n); keep R^-1 = (1 + m n) / c.
-        self._inverse = (1 + m * self.key.n) % self.p2 * gmpy2.invert(cp, self.p2) % self.p2
-        self._k = {j: int(k[j]) for j in self.columns}
+        self._commit((1 + m * self.key.n) % self.p2 * gmpy2.invert(cp, self.p2) % self.p2, k)
         self.full += 1
         return m
+
+    def _commit(self, inverse: mpz, k: Sequence[int]) -> None:
+        """Remember ``R(k)^-1`` and ``k``: the point the next result is tracked from."""
+        self._inverse = inverse
+        self._k = {j: int(k[j]) for j in self.columns}
