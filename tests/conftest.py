@@ -24,3 +24,20 @@ def fuzz_examples(n: int) -> int:
     """Number of fuzz cases to run: ``n`` scaled by PMPC_FUZZ_SCALE (never below 100)."""
     scale = float(os.environ.get("PMPC_FUZZ_SCALE", "1"))
     return max(100, int(n * scale))
+
+
+def int_byte_forms(v: int) -> list[bytes]:
+    """``v`` as 8- and 16-byte signed integers in both byte orders (how a fixed-point value
+    could sit in memory or on the wire); widths it does not fit are left out.
+
+    Shared by the searches for leaked private values (coordinator heap and
+    frames, the coordinator bundle).
+    """
+    out = []
+    for nbytes in (8, 16):
+        for order in ("big", "little"):
+            try:
+                out.append(v.to_bytes(nbytes, order, signed=True))
+            except OverflowError:
+                pass
+    return out

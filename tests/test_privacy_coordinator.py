@@ -52,6 +52,7 @@ from pmpc.crypto.paillier_raw import RawPrivateKey
 from pmpc.provision import _params, provision, robot_model
 from pmpc.wire.framing import FrameDecoder
 from pmpc.wire.messages import Contribution, Join, RoundAnswer, decode_message
+from tests.conftest import int_byte_forms
 from tests.test_packed_crypto import fixed_key
 
 FLEET4 = bundled("fleets/platoon4-robot.yaml")
@@ -166,12 +167,7 @@ def _fixed_points(x: float, sc: Scales) -> set[int]:
 def _binary_encodings(x: float, sc: Scales) -> list[bytes]:
     out = [struct.pack("<d", x), struct.pack(">d", x)]
     for v in _fixed_points(x, sc):
-        for nbytes in (8, 16):
-            for order in ("big", "little"):
-                try:
-                    out.append(v.to_bytes(nbytes, order, signed=True))
-                except OverflowError:
-                    pass
+        out += int_byte_forms(v)
     return out
 
 

@@ -21,6 +21,7 @@ from pmpc.crypto.paillier_raw import RawPrivateKey
 from pmpc.errors import UserError
 from pmpc.provision import _params, provision, robot_model
 from pmpc.wire.packed import HEADER, KIND_COLUMN, MAGIC, ciphertext_bytes
+from tests.conftest import int_byte_forms
 from tests.test_packed_crypto import fixed_key
 
 FLEET4 = bundled("fleets/platoon4-robot.yaml")
@@ -96,13 +97,7 @@ def test_bundle_columns_decrypt_to_eta_h_mu(fleet4):
 def _encodings(x: float, layout) -> list[bytes]:
     out = [struct.pack("<d", x), struct.pack(">d", x)]
     for frac in (layout.h_frac_bits, layout.frac_bits, layout.y_frac_bits):
-        v = int(round(x * 2.0 ** frac))
-        for nbytes in (8, 16):
-            for order in ("big", "little"):
-                try:
-                    out.append(v.to_bytes(nbytes, order, signed=True))
-                except OverflowError:
-                    pass
+        out += int_byte_forms(int(round(x * 2.0 ** frac)))
     return out
 
 
