@@ -60,7 +60,9 @@ def test_dropped_connections(tmp_path):
         Action("5% on", _set(ALL, drop_rate=0.05), t_s=3.0), Action("5% off", _set(ALL, drop_rate=0.0), t_s=7.0),
         Action("30% on", _set(ALL, drop_rate=0.30), t_s=10.0), Action("30% off", _set(ALL, drop_rate=0.0), t_s=14.0),
     ]
-    run, ctx = run_platoon(tmp_path / "run", duration_s=19.0, realtime=True, actions=actions, proxies=True)
+    # the run lasts until the last window's settle time (analyse's 6 s) is over: ending at
+    # 19 s cut it to 5 s, and a slow reconnect then read as "not recovered"
+    run, ctx = run_platoon(tmp_path / "run", duration_s=21.0, realtime=True, actions=actions, proxies=True)
     cases = _cases(run, [("5 % dropped connections per 0.1 s, all robots, 4 s", "5% on", "5% off"),
                          ("30 % dropped connections per 0.1 s, all robots, 4 s", "30% on", "30% off")])
     _check(run, cases, "test_dropped_connections")

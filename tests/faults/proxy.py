@@ -54,9 +54,25 @@ class FaultProxy:
         self._loop.call_soon_threadsafe(self._cut_all)
 
     def close(self) -> None:
-        self.cut()
-        self._loop.call_soon_threadsafe(self._loop.stop)
-        self._thread.join(5)
+        """Cut every connection, cancel the loop's tasks (the dropper, the pipes) and
+        wait for them, then stop the loop: stopping it with tasks pending left
+        "Task was destroyed but it is pending!" warnings at interpreter exit."""
+        if self._thread.is_alive():
+            try:
+                asyncio.run_coroutine_threadsafe(self._shutdown(), self._loop).result(5)
+            except (TimeoutError, RuntimeError):
+                pass
+            self._loop.call_soon_threadsafe(self._loop.stop)
+            self._thread.join(5)
+        if not self._loop.is_running() and not self._loop.is_closed():
+            self._loop.close()
+
+    async def _shutdown(self) -> None:
+        self._cut_all()
+        tasks = [t for t in asyncio.all_tasks() if t is not asyncio.current_task()]
+        for t in tasks:
+            t.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
 
     # --- loop thread -------------------------------------------------------------
     def _main(self) -> None:
