@@ -12,7 +12,8 @@ closed one, and has ``step_budget_ms`` from then on:
    (:func:`pmpc.dualstep.combine`), then public momentum
    (:class:`pmpc.dualstep.Momentum`, carried across steps when the
    bundle's solver carries it);
-3. a :class:`StepResult` with the final ``mu`` to every connected robot:
+3. a :class:`StepResult` with the final ``mu`` and every robot's stated
+   drive mode (``absent`` for one that did not contribute) to every connected robot:
    ``ok`` (all converged), ``cut`` (iteration budget), ``late`` (deadline
    while every robot was still answering; current ``mu``), ``degraded``
    (a robot was missing, dropped or did not answer in time).
@@ -287,6 +288,17 @@ class FleetRunner:
             mu = mu_plus
         return mu, rounds, "cut"  # budget (or the hard cap) reached unconverged
 
+    def _modes(self, step: _Step) -> tuple[str, ...]:
+        """Every robot's drive mode as its contribution to ``step`` stated it.
+
+        Relayed so that a robot whose predecessor does not drive the joint plan
+        (fallback, brake, or no contribution at all: killed, restarting,
+        disconnected) stops trusting the plan's prediction of it. The
+        coordinator learns these bits anyway, from the contributions.
+        """
+        return tuple(step.contributions[i].mode if i in step.contributions else "absent"
+                     for i in range(self.fleet.vehicles))
+
     @staticmethod
     def _abort(reason: str, mu: np.ndarray, rounds: int, status: str = "degraded") -> _StepAbort:
         return _StepAbort(reason, status, mu, rounds)
@@ -328,7 +340,8 @@ class FleetRunner:
         self.current = None
         self.steps += 1
         result = StepResult(fleet_id=self.fleet.fleet_id, step=step.k, mu=tuple(float(v) for v in self.mu),
-                            rounds=min(rounds, 65535), status=status, reason=reason[:256])
+                            rounds=min(rounds, 65535), status=status, reason=reason[:256],
+                            modes=self._modes(step))
         for conn in list(self.conns.values()):
             conn.send(result)
         m = StepMetrics(self.fleet.fleet_id, step.k, status, rounds, time.monotonic() - step.opened,

@@ -35,17 +35,25 @@ class CommandShaper:
     def reset(self, v_est: float) -> None:
         self.v_ref = float(np.clip(v_est, 0.0, self.max_speed))
 
-    def from_accel(self, accel: float, v_est: float) -> float:
-        """Set-point after applying ``accel`` for one period from the reference."""
+    def from_accel(self, accel: float, v_est: float, cap: float | None = None) -> float:
+        """Set-point after applying ``accel`` for one period from the reference
+        (no higher than ``cap``, which is approached at the ramp)."""
         a = float(np.clip(accel, -self.ramp, self.ramp))
         ref = float(np.clip(self.v_ref, v_est - self.band, v_est + self.band))
-        return self._commit(ref + a * self.dt)
+        return self._commit(self._capped(ref + a * self.dt, ref, cap))
 
-    def toward(self, v_target: float, v_est: float) -> float:
-        """Set-point moving toward ``v_target`` no faster than the ramp."""
+    def toward(self, v_target: float, v_est: float, cap: float | None = None) -> float:
+        """Set-point moving toward ``min(v_target, cap)`` no faster than the ramp."""
         ref = float(np.clip(self.v_ref, v_est - self.band, v_est + self.band))
         step = float(np.clip(v_target - ref, -self.ramp * self.dt, self.ramp * self.dt))
-        return self._commit(ref + step)
+        return self._commit(self._capped(ref + step, ref, cap))
+
+    def _capped(self, v: float, ref: float, cap: float | None) -> float:
+        """``v`` held to ``cap``; a cap below the reference is reached at the ramp, which
+        is all the firmware would do with a lower set-point anyway."""
+        if cap is None or v <= cap:
+            return v
+        return max(cap, min(v, ref - self.ramp * self.dt))
 
     def stop(self) -> float:
         """Zero speed now (the firmware ramps it down)."""

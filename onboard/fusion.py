@@ -269,6 +269,13 @@ class Fusion:
         mean only leaves the range when the readings before showed the robot
         ahead pulling away.
         """
+        if not math.isfinite(self.last_gap_t):
+            # Never had a gap: no belief for "no target" to contradict. A stack
+            # (re)started while the robot ahead is beyond the range otherwise
+            # kept its 0.5 m prior, rejected every reading and braked for good
+            # (found by the fault tests: r3 restarted 1.9 s after a kill, r2
+            # already 1 m ahead).
+            return True
         reach = range_to_gap(mount.max_m, mount, self.cfg.front_x_m)
         return float(self.x[2]) >= reach - self.cfg.range_margin_m
 

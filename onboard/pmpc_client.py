@@ -144,13 +144,14 @@ class PmpcClient:
             time.sleep(0.01)
         return self.connected
 
-    def step(self, k: int, share: np.ndarray, deadline_s: float) -> StepOutcome:
-        """Take part in step ``k`` with this robot's plaintext share of ``c_mu`` (see module doc)."""
+    def step(self, k: int, share: np.ndarray, deadline_s: float, mode: str = "pmpc") -> StepOutcome:
+        """Take part in step ``k`` with this robot's plaintext share of ``c_mu``, saying that it
+        drives ``mode`` this period (see module doc)."""
         t0 = time.monotonic()
         if not self.connected or self._closing:
             return StepOutcome(LinkStatus.UNREACHABLE)
         share = np.asarray(share, dtype=float)
-        fut = asyncio.run_coroutine_threadsafe(self._step(k, share, deadline_s), self._loop)
+        fut = asyncio.run_coroutine_threadsafe(self._step(k, share, deadline_s, mode), self._loop)
         try:
             outcome = fut.result(timeout=max(0.0, deadline_s - time.monotonic()))
         except concurrent.futures.TimeoutError:
@@ -358,7 +359,7 @@ class PmpcClient:
                 pass
         return True
 
-    async def _step(self, k: int, share: np.ndarray, deadline_s: float) -> StepOutcome:
+    async def _step(self, k: int, share: np.ndarray, deadline_s: float, mode: str) -> StepOutcome:
         t0 = time.monotonic()
         conn = self._conn
         if conn is None or conn.lost:
@@ -380,7 +381,7 @@ class PmpcClient:
             conn.mu_plus, conn.robot_s = None, 0.0
             try:
                 data = conn.side.send(Contribution(fleet_id=conn.welcome.fleet_id, step=k, width=self.width,
-                                                   ciphertexts=tuple(int(c.value) for c in cts)))
+                                                   ciphertexts=tuple(int(c.value) for c in cts), mode=mode))
             except LocalProtocolError as exc:  # the connection closed or moved on under us
                 log.warning("event=contribution_not_sent step=%d reason=%r", k, str(exc))
                 return StepOutcome(LinkStatus.UNREACHABLE if conn.lost else LinkStatus.LATE,
@@ -392,7 +393,7 @@ class PmpcClient:
         res = conn.results[k]
         timings.update(robot_s=conn.robot_s, status=res.status, reason=res.reason, pool_misses=self.pool.misses)
         return StepOutcome(_STATUS[res.status], np.asarray(res.mu), res.rounds, res.status == "cut",
-                           time.monotonic() - t0, timings)
+                           time.monotonic() - t0, timings, modes=res.modes)
 
 
 # --------------------------------------------------------------------------- line driver

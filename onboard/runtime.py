@@ -100,7 +100,7 @@ def build_runtime(args, robot, store, scenario) -> Runtime:
         v_set = float(model.slice.v_set)
         setpoint = lambda t: v_set  # noqa: E731
     cfg = ServiceConfig(dt=model.dt, max_speed=robot.max_speed_mps, ramp=robot.ramp_mps2, clock=args.clock,
-                        step_budget_s=args.step_budget_ms / 1000.0)
+                        step_budget_s=args.step_budget_ms / 1000.0, speed_cap=args.controller == "pmpc")
     service = OnboardService(cfg, link, fusion, supervisor, fallback, client, model.slice, setpoint, leader,
                              speed_cap=speed_cap)
     return Runtime(service=service, link=link, client=client)

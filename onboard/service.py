@@ -15,7 +15,10 @@ One iteration per control period (0.1 s):
 4. a fresh ``mu`` gives a new plan ``u_i`` (the robot's own inputs: local,
    the Hessian is block diagonal); a late step applies the next input of
    the previous plan;
-5. the supervisor picks the mode (pmpc / fallback / brake) and the command
+5. the supervisor picks the mode (pmpc / fallback / brake) from the
+   estimate, the link and the robot ahead's mode (relayed in the step's
+   result; this robot stated its own in its contribution) and caps the speed
+   (RSS-style, tighter when the robot ahead is off the plan); the command
    shaper turns it into the speed set-point sent as ``cmd_vel`` — every
    period, so the firmware's watchdog never fires while we run.
 
@@ -35,7 +38,7 @@ import numpy as np
 from onboard.command import CommandShaper, Plan
 from onboard.fallback import AutotracController
 from onboard.fusion import Fusion
-from onboard.supervisor import LinkStatus, Mode, Supervisor
+from onboard.supervisor import AHEAD_UNKNOWN, LinkStatus, Mode, Supervisor
 
 __all__ = ["StepOutcome", "StepClient", "ServiceConfig", "OnboardService", "TickRecord"]
 
@@ -52,15 +55,16 @@ class StepOutcome:
     cut: bool = False
     latency_s: float = 0.0
     timings: dict = field(default_factory=dict)
+    modes: tuple[str, ...] | None = None    # every robot's drive mode, as the coordinator relayed it
 
 
 class StepClient(Protocol):
     """The robot's side of the encrypted protocol (see ``onboard.pmpc_client``)."""
 
-    def step(self, k: int, share: np.ndarray, deadline_s: float) -> StepOutcome:
-        """Contribute ``share`` (this robot's plaintext share of ``c_mu``) for step ``k``
-        and take part in its rounds until the final ``mu`` or the deadline
-        (a ``time.monotonic()`` value)."""
+    def step(self, k: int, share: np.ndarray, deadline_s: float, mode: str = "pmpc") -> StepOutcome:
+        """Contribute ``share`` (this robot's plaintext share of ``c_mu``) for step ``k``,
+        saying it drives ``mode`` this period, and take part in its rounds
+        until the final ``mu`` or the deadline (a ``time.monotonic()`` value)."""
         ...
 
 
@@ -79,6 +83,8 @@ class ServiceConfig:
     step_budget_s: float = 0.08      # how long a step may wait for the coordinator (realtime)
     lockstep_budget_s: float = 30.0  # lockstep: the world waits, so only a hung peer times out
     lockstep_wait_s: float = 30.0    # lockstep: how long to wait for the period-closing message
+    speed_cap: bool = True           # the supervisor's RSS speed cap (off for the plain AUTOTRAC baseline)
+    modes_valid_steps: int = 2       # a relayed mode of the robot ahead is trusted this many steps
 
 
 @dataclass(frozen=True)
@@ -97,6 +103,8 @@ class TickRecord:
     rounds: int
     latency_ms: float
     cut: bool
+    ahead: str = "none"      # the robot ahead's mode as last relayed (none: the leader)
+    v_cap: float | None = None  # the supervisor's speed cap this period
 
 
 def preview_cap(cap: Callable[[float], float], t: float, dt: float, horizon: int) -> np.ndarray:
@@ -139,6 +147,8 @@ class OnboardService:
         self.stopping = False
         self.last_v_cmd = 0.0
         self._stash: list = []   # board messages read while aligning to the board's clock
+        self._modes: tuple[str, ...] | None = None   # last relayed modes ...
+        self._modes_k = -1                           # ... and the step they came with
         self._t_board_seen = 0.0
         self._t_board_wall = time.monotonic()
 
@@ -205,6 +215,25 @@ class OnboardService:
             return np.array([est.v, 1.0])
         return np.array([est.gap, est.v, 1.0])
 
+    def _intent(self, est) -> str:
+        """The mode this robot expects to drive this period, for its contribution: its
+        current mode, or ``brake`` already when its sensing alone demands one (the
+        robot behind then learns of the brake in this step, not the next)."""
+        closing = 0.0 if est.v_ahead is None else est.v - est.v_ahead
+        return self.supervisor.intent(est.gap, est.std_gap, est.sensing_ok, closing, est.v).value
+
+    def _ahead_mode(self, outcome: StepOutcome) -> str:
+        """The robot ahead's mode: from this step's result, or a recent one (a late
+        step keeps it for ``modes_valid_steps``), else unknown (treated as off the plan)."""
+        if self.leader:
+            return "none"
+        if outcome.modes is not None:
+            self._modes, self._modes_k = outcome.modes, self.k
+        i = self.slice.index - 1
+        if self._modes is None or self.k - self._modes_k > self.cfg.modes_valid_steps or i >= len(self._modes):
+            return AHEAD_UNKNOWN
+        return self._modes[i]
+
     def _solve(self, est, t: float) -> tuple[StepOutcome, float | None]:
         if self.client is None:
             return StepOutcome(LinkStatus.UNREACHABLE), None
@@ -215,7 +244,7 @@ class OnboardService:
         share = self.slice.contribution(self._local_state(est), v_set=v_set, v_cap=v_cap)
         budget = self.cfg.step_budget_s if self.cfg.clock == "realtime" else self.cfg.lockstep_budget_s
         try:
-            outcome = self.client.step(self.k, share, time.monotonic() + budget)
+            outcome = self.client.step(self.k, share, time.monotonic() + budget, self._intent(est))
         except Exception:  # noqa: BLE001 - the control loop outlives any client bug
             log.exception("PMPC client failed in step %d; treating the coordinator as unreachable", self.k)
             outcome = StepOutcome(LinkStatus.UNREACHABLE)
@@ -233,13 +262,13 @@ class OnboardService:
             return LinkStatus.OK
         return outcome.status
 
-    def _command(self, mode: Mode, accel: float | None, est, t: float) -> float:
+    def _command(self, mode: Mode, accel: float | None, est, t: float, cap: float | None) -> float:
         if mode is Mode.BRAKE:
             return self.shaper.stop()
         if mode is Mode.PMPC and accel is not None:
-            return self.shaper.from_accel(accel, est.v)
+            return self.shaper.from_accel(accel, est.v, cap=cap)
         target = self.setpoint(t) if self.leader else self.fallback.speed(est.gap)
-        return self.shaper.toward(target, est.v)
+        return self.shaper.toward(target, est.v, cap=cap)
 
     def tick(self) -> TickRecord:
         """Run one period: sense, solve, supervise, command."""
@@ -250,15 +279,17 @@ class OnboardService:
         if self.periods == 0:
             self.shaper.reset(est.v)
         outcome, accel = self._solve(est, t)
+        ahead = self._ahead_mode(outcome)
         closing = 0.0 if est.v_ahead is None else est.v - est.v_ahead
         mode = self.supervisor.update(t, est.gap, est.std_gap, est.sensing_ok, self._supervised_link(outcome),
-                                      closing_mps=closing, speed_mps=est.v)
-        v_cmd = self._command(mode, accel, est, t)
+                                      closing_mps=closing, speed_mps=est.v, ahead=ahead)
+        cap = self.supervisor.safe_speed(est.gap, est.v_ahead, ahead) if self.cfg.speed_cap else None
+        v_cmd = self._command(mode, accel, est, t, cap)
         self.fusion.set_command(float(np.clip((v_cmd - est.v) / self.cfg.dt, -self.cfg.ramp, self.cfg.ramp)))
         self.link.send_velocity(v_cmd)
         self.last_v_cmd = v_cmd
         rec = TickRecord(self.k, t, mode.value, outcome.status.value, est.gap, est.std_gap, est.v, accel,
-                         v_cmd, outcome.rounds, outcome.latency_s * 1e3, outcome.cut)
+                         v_cmd, outcome.rounds, outcome.latency_s * 1e3, outcome.cut, ahead, cap)
         if self.on_tick is not None:
             self.on_tick(rec)
         self.periods += 1

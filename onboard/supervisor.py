@@ -6,13 +6,25 @@ are going, and picks one of
 
 - ``pmpc``: the plan from the encrypted MPC drives;
 - ``fallback``: the AUTOTRAC decentralised controller drives (coordinator
-  degraded, unreachable or late too often);
+  degraded, unreachable or late too often, or the robot ahead does not
+  drive the joint plan, so the plan's prediction of it is wrong);
 - ``brake``: command zero speed (gap below the hard minimum, or sensing
   lost: a follower that cannot see the robot ahead must not drive on).
 
 Returns to ``pmpc`` need hysteresis (several good steps in a row; a gap
 comfortably above the hard minimum) so that a flapping link does not make
 the robot flap too. Every change is logged with its reason and counted.
+
+Besides the mode it gives a speed cap (:meth:`Supervisor.safe_speed`, RSS
+style): the fastest speed from which this robot still stops above the hard
+minimum if the robot ahead braked as hard as it can from now on. How soon
+we would react depends on who the robot ahead is listening to. One that
+drives the plan announces a change of mode within a step (protocol
+version 3), so one period is the reaction time. One that drives its
+fallback, brakes, or has dropped out of the protocol (killed, restarting)
+may brake without telling anyone: we see it only through our range sensors
+(10 Hz readings, the filter's gate), measured at ~0.25-0.3 s before our
+brake command, so the cap assumes ``blind_reaction_s``.
 """
 
 from __future__ import annotations
@@ -22,7 +34,7 @@ import logging
 from collections import Counter
 from dataclasses import dataclass, field
 
-__all__ = ["Mode", "LinkStatus", "SupervisorConfig", "Supervisor", "Transition"]
+__all__ = ["Mode", "LinkStatus", "SupervisorConfig", "Supervisor", "Transition", "AHEAD_UNKNOWN"]
 
 log = logging.getLogger("pmpc.onboard.supervisor")
 
@@ -31,6 +43,10 @@ class Mode(str, enum.Enum):
     PMPC = "pmpc"
     FALLBACK = "fallback"
     BRAKE = "brake"
+
+
+#: The robot ahead's mode when no step result said it (coordinator unreachable, late).
+AHEAD_UNKNOWN = "unknown"
 
 
 class LinkStatus(str, enum.Enum):
@@ -53,6 +69,9 @@ class SupervisorConfig:
     ok_steps_to_return: int = 5
     brake_decel_mps2: float = 1.5     # what the firmware's ramp lets us brake at
     reaction_s: float = 0.1           # one control period before a brake takes effect
+    blind_reaction_s: float = 0.4     # the robot ahead off the plan: we learn of its brake by sensing
+    cap_margin_m: float = 0.02        # the speed cap stops this far above the hard minimum
+    standing_mps: float = 0.05        # at most this fast counts as standing (brake release)
 
 
 @dataclass(frozen=True)
@@ -78,19 +97,22 @@ class Supervisor:
     _last_t: float | None = None
 
     def update(self, t: float, gap: float | None, gap_std: float | None, sensing_ok: bool,
-               link: LinkStatus, closing_mps: float = 0.0, speed_mps: float | None = None) -> Mode:
-        """Decide the mode for this tick from the estimate and the link status.
+               link: LinkStatus, closing_mps: float = 0.0, speed_mps: float | None = None,
+               ahead: str = "pmpc") -> Mode:
+        """Decide the mode for this tick from the estimate, the link status and the
+        robot ahead's mode as the coordinator relayed it (``ahead``).
 
         The gap floor looks ahead (:meth:`worst_case_gap`): the brake must
         start before the gap itself reaches the hard minimum.
         """
+        standing = speed_mps is not None and abs(speed_mps) <= self.cfg.standing_mps
         if gap is not None:
             gap = self.worst_case_gap(gap, closing_mps, speed_mps)
         if self._last_t is not None:
             self.time_in_mode[self.mode.value] += max(0.0, t - self._last_t)
         self._last_t = t
         self._count_link(link)
-        new, reason = self._decide(gap, gap_std, sensing_ok, link)
+        new, reason = self._decide(gap, gap_std, sensing_ok, link, ahead, standing)
         if new != self.mode:
             self.transitions.append(Transition(t, self.mode, new, reason))
             self.counts[f"{self.mode.value}->{new.value}"] += 1
@@ -119,6 +141,42 @@ class Supervisor:
         v_ahead = min(v, max(0.0, speed_mps - closing_mps))
         return gap - v * c.reaction_s - (v * v - v_ahead * v_ahead) / (2 * c.brake_decel_mps2)
 
+    def intent(self, gap: float | None, gap_std: float | None, sensing_ok: bool, closing_mps: float,
+               speed_mps: float | None) -> Mode:
+        """The mode this tick will most likely end in, before the step's outcome is known:
+        :attr:`Mode.BRAKE` when the sensing alone demands it, else the current mode.
+        Stated in the contribution; changes nothing here."""
+        if not self.leader:
+            if not sensing_ok or gap is None or (gap_std is not None and gap_std > self.cfg.max_gap_std_m):
+                return Mode.BRAKE
+            if self.worst_case_gap(gap, closing_mps, speed_mps) < self.cfg.hard_min_gap_m:
+                return Mode.BRAKE
+        return self.mode
+
+    def safe_speed(self, gap: float | None, v_ahead: float | None, ahead: str) -> float | None:
+        """The fastest speed from which we still stop ``cap_margin_m`` above the hard
+        minimum if the robot ahead braked as hard as it can from now on (None:
+        no cap, for the leader or without a gap).
+
+        Solves ``v t_r + v^2 / (2 a) = gap - floor + v_ahead^2 / (2 a)`` for
+        ``v``, with ``t_r`` one period for a robot ahead that drives the plan
+        and ``blind_reaction_s`` for any other (see the module docstring).
+        Found by the fault tests: a robot ahead killed at 0.7 m/s rolled on for
+        the firmware watchdog's 1 s and then braked; the follower, whose
+        supervisor assumed a reaction of one period, started braking 0.25 s
+        later and came within 0.29 m.
+        """
+        if self.leader or gap is None:
+            return None
+        c = self.cfg
+        a = c.brake_decel_mps2
+        t_r = c.reaction_s if ahead == Mode.PMPC.value else c.blind_reaction_s
+        va = max(0.0, v_ahead or 0.0)
+        room = gap - c.hard_min_gap_m - c.cap_margin_m + va * va / (2 * a)
+        if room <= 0.0:
+            return 0.0
+        return a * (-t_r + (t_r * t_r + 2.0 * room / a) ** 0.5)
+
     def _count_link(self, link: LinkStatus) -> None:
         if link is LinkStatus.OK:
             self.consecutive_ok += 1
@@ -127,20 +185,27 @@ class Supervisor:
             self.consecutive_ok = 0
             self.consecutive_late += 1
 
-    def _decide(self, gap, gap_std, sensing_ok, link) -> tuple[Mode, str]:
+    def _decide(self, gap, gap_std, sensing_ok, link, ahead: str, standing: bool) -> tuple[Mode, str]:
         c = self.cfg
         if not self.leader:
             if not sensing_ok or gap is None:
                 return Mode.BRAKE, "sensing lost: no usable gap reading"
             if gap_std is not None and gap_std > c.max_gap_std_m:
                 return Mode.BRAKE, f"gap too uncertain (std {gap_std:.3f} m)"
-            floor = c.hard_min_gap_m + (c.release_margin_m if self.mode is Mode.BRAKE else 0.0)
+            # Leaving a brake needs a margin while moving (no flapping at the
+            # floor); a robot standing above the hard minimum is safe where it
+            # is, and keeping it braked left it stuck behind a standing robot
+            # ahead (0.31-0.34 m) for the rest of the run.
+            margin = c.release_margin_m if self.mode is Mode.BRAKE and not standing else 0.0
+            floor = c.hard_min_gap_m + margin
             if gap < floor:
                 return Mode.BRAKE, f"gap {gap:.3f} m below hard minimum {c.hard_min_gap_m:.3f} m"
         if link is LinkStatus.UNREACHABLE:
             return Mode.FALLBACK, "coordinator unreachable"
         if link is LinkStatus.DEGRADED:
             return Mode.FALLBACK, "coordinator reports a degraded step"
+        if not self.leader and ahead != Mode.PMPC.value:
+            return Mode.FALLBACK, f"robot ahead does not drive the plan ({ahead})"
         if self.consecutive_late >= c.max_consecutive_late:
             return Mode.FALLBACK, f"{self.consecutive_late} late steps in a row"
         if self.mode is Mode.PMPC:

@@ -171,10 +171,11 @@ def test_identity_comes_from_certificate_and_replay_is_refused(fleets, caplog):
         assert isinstance(welcome, Welcome) and welcome.robot_index == 1 and welcome.next_step == 0
         n = int(store.public_key.n)
         contrib = Contribution(fleet_id="platoon2-robot", step=0, width=welcome.ciphertext_width,
-                               ciphertexts=tuple([n + 1] * welcome.ciphertexts_per_contribution))
+                               ciphertexts=tuple([n + 1] * welcome.ciphertexts_per_contribution), mode="brake")
         peer.send(contrib)  # r1 is not connected: the step closes degraded at once
         result = peer.recv()
         assert isinstance(result, StepResult) and result.status == "degraded" and "r1" in result.reason
+        assert result.modes == ("absent", "brake")  # every robot's stated mode, relayed
         peer.send(contrib)  # the same step again
         err = peer.recv()
         assert isinstance(err, Error) and err.code == "replay"

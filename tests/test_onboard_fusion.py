@@ -182,3 +182,21 @@ def test_a_gap_closing_faster_than_the_model_is_not_locked_out():
     """Valid readings the gate keeps rejecting re-anchor the estimate (soak run: 0.33 vs 0.10 m)."""
     assert _closing_error(outliers_to_reset=3) < 0.01
     assert _closing_error(outliers_to_reset=10**6) > 0.2  # without re-anchoring the filter lags
+
+
+def test_a_stack_started_with_nothing_in_range_sees_a_clear_road():
+    """A stack (re)started while the robot ahead is beyond the 0.9 m range has no belief
+    that "no target" could contradict: it is the observation "gap >= reach" (the fault
+    tests' restarted r3 otherwise kept its 0.5 m prior and braked for good)."""
+    f = Fusion(cfg(), t0=0.0, v0=0.0, gap0=None)
+    for k in range(1, 5):
+        f.update_range(0.1 * k, "fl", 8.19)
+        f.update_range(0.1 * k, "fr", 8.19)
+    e = f.estimate()
+    reach = range_to_gap(MOUNT_L.max_m, MOUNT_L, FRONT)
+    assert e.sensing_ok and e.gap >= reach - 0.01 and e.std_gap < 0.08
+    # the robot ahead comes into range at 0.6 m: the estimate follows (re-anchored)
+    for k in range(5, 12):
+        f.update_range(0.1 * k, "fl", 0.6 + (FRONT - MOUNT_L.x_m))
+        f.update_range(0.1 * k, "fr", 0.6 + (FRONT - MOUNT_R.x_m))
+    assert abs(f.estimate().gap - 0.6) < 0.02

@@ -123,3 +123,73 @@ def test_plan_shifts_then_runs_out():
     plan = Plan()
     assert plan.replace(np.array([0.1, 0.2, 0.3])) == 0.1
     assert plan.shifted() == 0.2 and plan.shifted() == 0.3 and plan.shifted() is None
+
+
+def _stop_distance_left(sup: Supervisor, gap: float, v: float, v_ahead: float, t_r: float) -> float:
+    """The gap left when the robot ahead brakes at the ramp from now on and we, at speed
+    ``v``, start our own brake ``t_r`` later: an independent check of the cap's formula."""
+    a = sup.cfg.brake_decel_mps2
+    return gap - (v * t_r + v * v / (2 * a)) + v_ahead * v_ahead / (2 * a)
+
+
+@pytest.mark.parametrize("ahead, t_r", [("pmpc", 0.1), ("fallback", 0.4), ("brake", 0.4), ("absent", 0.4),
+                                        ("unknown", 0.4)])
+@pytest.mark.parametrize("gap, v_ahead", [(0.5, 0.7), (0.4, 0.3), (0.35, 0.0), (0.9, 0.0)])
+def test_speed_cap_stops_just_above_the_hard_minimum(ahead, t_r, gap, v_ahead):
+    sup = Supervisor(SupervisorConfig(hard_min_gap_m=0.3, cap_margin_m=0.02, reaction_s=0.1,
+                                      blind_reaction_s=0.4))
+    cap = sup.safe_speed(gap, v_ahead, ahead)
+    assert cap is not None and cap > 0
+    assert _stop_distance_left(sup, gap, cap, v_ahead, t_r) == pytest.approx(0.32, abs=1e-9)
+    assert _stop_distance_left(sup, gap, cap + 0.01, v_ahead, t_r) < 0.32
+
+
+def test_speed_cap_is_tighter_behind_a_robot_off_the_plan_and_absent_for_the_leader():
+    sup = Supervisor(SupervisorConfig(hard_min_gap_m=0.3))
+    in_plan, off_plan = sup.safe_speed(0.5, 0.7, "pmpc"), sup.safe_speed(0.5, 0.7, "fallback")
+    assert off_plan < 0.7 < in_plan            # at d_safe and 0.7 m/s: slow down behind it only
+    assert sup.safe_speed(0.29, 0.0, "pmpc") == 0.0
+    assert sup.safe_speed(None, 0.7, "pmpc") is None
+    assert Supervisor(SupervisorConfig(), leader=True).safe_speed(0.5, 0.7, "pmpc") is None
+
+
+@pytest.mark.parametrize("ahead", ["fallback", "brake", "absent", "unknown"])
+def test_a_robot_ahead_off_the_plan_hands_over_to_fallback_and_back(ahead):
+    sup = Supervisor(SupervisorConfig(ok_steps_to_return=1))
+    feed(sup, [OK])
+    assert sup.mode is Mode.PMPC
+    assert sup.update(1.0, 0.5, 0.01, True, OK, ahead=ahead) is Mode.FALLBACK
+    assert sup.transitions[-1].reason == f"robot ahead does not drive the plan ({ahead})"
+    assert sup.update(1.1, 0.5, 0.01, True, OK, ahead="pmpc") is Mode.PMPC
+    leader = Supervisor(SupervisorConfig(ok_steps_to_return=1), leader=True)
+    feed(leader, [OK])
+    assert leader.update(1.0, None, None, True, OK, ahead=ahead) is Mode.PMPC
+
+
+def test_a_standing_robot_above_the_hard_minimum_leaves_the_brake():
+    """Issue 15: behind a standing robot at 0.31-0.34 m a follower stayed in brake for
+    the rest of the run (the release margin wanted 0.35 m). Standing there is safe."""
+    sup = Supervisor(SupervisorConfig(hard_min_gap_m=0.3, release_margin_m=0.05, ok_steps_to_return=1))
+    feed(sup, [OK])
+    assert sup.update(0.0, 0.29, 0.01, True, OK, speed_mps=0.3) is Mode.BRAKE
+    assert sup.update(0.1, 0.32, 0.01, True, OK, speed_mps=0.3) is Mode.BRAKE   # moving: margin
+    assert sup.update(0.2, 0.32, 0.01, True, OK, speed_mps=0.0) is not Mode.BRAKE  # standing: released
+    assert sup.update(0.3, 0.29, 0.01, True, OK, speed_mps=0.0) is Mode.BRAKE   # the floor itself holds
+
+
+def test_intent_says_brake_before_the_step_when_sensing_demands_it():
+    sup = Supervisor(SupervisorConfig(hard_min_gap_m=0.3, ok_steps_to_return=1))
+    feed(sup, [OK])
+    assert sup.intent(0.5, 0.01, True, 0.0, 0.7) is Mode.PMPC
+    assert sup.intent(0.5, 0.01, False, 0.0, 0.7) is Mode.BRAKE
+    assert sup.intent(0.35, 0.01, True, 0.3, 0.7) is Mode.BRAKE  # worst case below the floor
+    assert sup.mode is Mode.PMPC                                 # intent changes nothing
+
+
+def test_command_shaper_holds_a_cap_reached_at_the_ramp():
+    sh = CommandShaper(dt=0.1, max_speed=1.0, ramp=1.5)
+    sh.reset(0.7)
+    assert sh.from_accel(0.5, 0.7, cap=0.8) == pytest.approx(0.75)   # cap not binding
+    assert sh.from_accel(0.5, 0.75, cap=0.5) == pytest.approx(0.6)   # ramps down toward the cap
+    assert sh.toward(0.9, 0.6, cap=0.5) == pytest.approx(0.5)        # ... and holds it
+    assert sh.toward(0.3, 0.5, cap=0.5) == pytest.approx(0.35)       # a lower target still ramps

@@ -48,7 +48,8 @@ def answer(step: int, rnd: int, converged: bool = False) -> RoundAnswer:
 
 
 def result(step: int, status: str = "ok", rounds: int = 2) -> StepResult:
-    return StepResult(fleet_id=FLEET, step=step, mu=(0.125,) * sum(SLOTS), rounds=rounds, status=status)
+    return StepResult(fleet_id=FLEET, step=step, mu=(0.125,) * sum(SLOTS), rounds=rounds, status=status,
+                      modes=("pmpc", "fallback", "brake", "absent"))
 
 
 class Pair:
@@ -137,10 +138,37 @@ def test_every_message_round_trips(msg: Message) -> None:
 
 def test_body_layout_matches_spec() -> None:
     """docs/protocol.md: body = msgpack [version, type, fields in order]; ciphertexts fixed width."""
-    msg = Contribution(fleet_id="f", step=5, width=4, ciphertexts=(1, 0x01020304))
+    msg = Contribution(fleet_id="f", step=5, width=4, ciphertexts=(1, 0x01020304), mode="brake")
     frame = encode_frame(encode_message(msg))
-    body = msgpack.packb([PROTOCOL_VERSION, 3, "f", 5, 4, [b"\x00\x00\x00\x01", b"\x01\x02\x03\x04"]], use_bin_type=True)
+    body = msgpack.packb([3, 3, "f", 5, 4, [b"\x00\x00\x00\x01", b"\x01\x02\x03\x04"], "brake"],
+                         use_bin_type=True)
     assert frame == struct.pack(">I", len(body)) + body
+    res = StepResult(fleet_id="f", step=5, mu=(0.5,), rounds=1, status="ok", reason="", modes=("pmpc", "absent"))
+    body = msgpack.packb([3, 6, "f", 5, [0.5], 1, "ok", "", ["pmpc", "absent"]], use_bin_type=True)
+    assert encode_message(res) == body
+
+
+@pytest.mark.parametrize("bad", ["plan", "absent", "", "PMPC", 1, None, b"pmpc"])
+def test_a_contribution_states_one_of_the_drive_modes(bad) -> None:
+    with pytest.raises(LocalProtocolError, match="mode"):
+        Contribution(fleet_id="f", step=0, width=2, ciphertexts=(1,), mode=bad)
+
+
+@pytest.mark.parametrize("bad", [(), ("pmpc", "plan"), "pmpc", ("pmpc",) * 257, (None,)])
+def test_relayed_modes_are_validated(bad) -> None:
+    with pytest.raises(LocalProtocolError, match="modes"):
+        StepResult(fleet_id="f", step=0, mu=(0.0,), rounds=0, status="ok", modes=bad)
+
+
+def test_a_step_result_relays_one_mode_per_robot() -> None:
+    pair = Pair()
+    pair.r2c(Join(fleet_id=FLEET, robot="r2", key_fingerprint=FP))
+    pair.c2r(welcome())
+    pair.r2c(contribution(0))
+    short = StepResult(fleet_id=FLEET, step=0, mu=(0.0,) * sum(SLOTS), rounds=0, status="ok",
+                       modes=("pmpc",) * (len(SLOTS) - 1))
+    with pytest.raises(LocalProtocolError, match="one per robot"):
+        pair.coord.send(short)
 
 
 def test_ciphertext_width_is_byte_length_of_n_squared() -> None:
@@ -179,10 +207,13 @@ def test_ciphertexts_must_fit_width_and_be_nonempty() -> None:
     ([V, 99, ""], "unknown_type"),
     ([V, 8], "malformed"),                                                  # missing field
     ([V, 8, "", "extra"], "malformed"),
-    ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02"]], "invalid_field"),              # short ciphertext
-    ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02\x03\x04"]], "invalid_field"),      # long ciphertext
-    ([V, 3, FLEET, 0, 4, ["abcd"]], "invalid_field"),                       # str, not bytes
-    ([V, 6, FLEET, 0, [], 0, "fine", ""], "invalid_field"),                 # unknown status
+    ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02"], "pmpc"], "invalid_field"),      # short ciphertext
+    ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02\x03\x04"], "pmpc"], "invalid_field"),  # long ciphertext
+    ([V, 3, FLEET, 0, 4, ["abcd"], "pmpc"], "invalid_field"),               # str, not bytes
+    ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02\x03"]], "malformed"),              # version 2 contribution
+    ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02\x03"], "cruise"], "invalid_field"),  # unknown mode
+    ([V, 6, FLEET, 0, [], 0, "fine", "", ["pmpc"]], "invalid_field"),       # unknown status
+    ([V, 6, FLEET, 0, [], 0, "ok", "", ["gone"]], "invalid_field"),         # unknown relayed mode
     ([V, 7, "x", "caf\u00e9"], "invalid_field"),                            # non-ASCII text
     ({"v": 1}, "malformed"),
 ])
@@ -246,7 +277,7 @@ def _react(coord: CoordinatorSide, ev: object) -> None:
                                 ciphertexts=(5,), y=(0.0,) * SLOTS[1], deadline_ms=50))
     elif isinstance(ev, RoundAnswer):
         coord.send(StepResult(fleet_id=ev.fleet_id, step=ev.step, mu=(0.0,) * sum(SLOTS), rounds=1,
-                              status="ok"))
+                              status="ok", modes=("pmpc",) * len(SLOTS)))
 
 
 def welcome_for(fleet: str) -> Welcome:
@@ -542,4 +573,4 @@ def test_valid_streams_used_by_the_fuzzer_are_accepted() -> None:
     assert len(coordinator_reading([VALID_R2C, b""])) == 6
     _robot_reading(VALID_C2R, 5)
     assert decode_message(VALID_C2R[4:4 + struct.unpack(">I", VALID_C2R[:4])[0]]) == welcome()
-    assert PROTOCOL_VERSION == 2
+    assert PROTOCOL_VERSION == 3

@@ -38,7 +38,7 @@ from pmpc.wire.framing import MAX_FRAME, FrameDecoder, FrameError, encode_frame
 
 __all__ = [
     "PROTOCOL_VERSION", "MAX_ROBOTS", "MAX_DUALS", "MAX_CIPHERTEXTS", "MAX_CT_WIDTH",
-    "MAX_STEP", "MAX_ROUND", "MAX_TEXT", "STATUSES",
+    "MAX_STEP", "MAX_ROUND", "MAX_TEXT", "STATUSES", "DRIVE_MODES", "RELAYED_MODES",
     "ProtocolError", "LocalProtocolError", "RemoteProtocolError",
     "Message", "Join", "Welcome", "Contribution", "RoundRequest", "RoundAnswer",
     "StepResult", "Error", "Bye", "Late", "MESSAGE_TYPES",
@@ -48,7 +48,7 @@ __all__ = [
     "RobotSide", "CoordinatorSide",
 ]
 
-PROTOCOL_VERSION = 2
+PROTOCOL_VERSION = 3
 MAX_ROBOTS = 256
 MAX_DUALS = 4096          # floats in one vector (a whole fleet's mu)
 MAX_CIPHERTEXTS = 256     # ciphertexts in one message
@@ -58,6 +58,12 @@ MAX_ROUND = 65535
 MAX_MS = 3_600_000
 MAX_TEXT = 256
 STATUSES = ("ok", "cut", "late", "degraded")
+#: What a robot says it drives this period (its supervisor's mode): the joint
+#: plan, its AUTOTRAC fallback, or a stop (version 3).
+DRIVE_MODES = ("pmpc", "fallback", "brake")
+#: What the coordinator relays per robot: a drive mode, or ``absent`` for a
+#: robot that did not contribute to the step.
+RELAYED_MODES = DRIVE_MODES + ("absent",)
 
 _IDENT = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
 _CODE = re.compile(r"[a-z][a-z0-9_]{0,31}")
@@ -159,6 +165,21 @@ def _status(value: Any, name: str, _msg: Any) -> str:
     return value
 
 
+def _drive_mode(value: Any, name: str, _msg: Any) -> str:
+    if type(value) is not str or value not in DRIVE_MODES:
+        raise _fail(name, f"must be one of {', '.join(DRIVE_MODES)}")
+    return value
+
+
+def _relayed_modes(value: Any, name: str, _msg: Any) -> tuple[str, ...]:
+    if not isinstance(value, (list, tuple)) or not 1 <= len(value) <= MAX_ROBOTS:
+        raise _fail(name, f"must be a list of 1-{MAX_ROBOTS} modes")
+    for v in value:
+        if type(v) is not str or v not in RELAYED_MODES:
+            raise _fail(name, f"every mode must be one of {', '.join(RELAYED_MODES)}")
+    return tuple(value)
+
+
 def _ciphertexts(value: Any, name: str, msg: Any) -> tuple[int, ...]:
     """Integers that fit the message's width; the crypto layer checks the rest."""
     if not isinstance(value, (list, tuple)) or not 1 <= len(value) <= MAX_CIPHERTEXTS:
@@ -243,14 +264,17 @@ class Welcome(Message):
 
 
 @_message(3, (("fleet_id", _ident), ("step", _STEP), ("width", _WIDTH),
-              ("ciphertexts", _ciphertexts)))
+              ("ciphertexts", _ciphertexts), ("mode", _drive_mode)))
 class Contribution(Message):
-    """Robot -> coordinator: fresh encryption(s) of the robot's share of ``eta c_mu``."""
+    """Robot -> coordinator: fresh encryption(s) of the robot's share of ``eta c_mu``,
+    and what the robot drives this period (``mode``, public: the others must
+    know whether its motion follows the joint plan)."""
 
     fleet_id: str
     step: int
     width: int
     ciphertexts: tuple[int, ...]
+    mode: str = "pmpc"
 
 
 @_message(4, (("fleet_id", _ident), ("step", _STEP), ("round", _ROUND), ("width", _WIDTH),
@@ -289,9 +313,10 @@ class RoundAnswer(Message):
 
 
 @_message(6, (("fleet_id", _ident), ("step", _STEP), ("mu", _floats), ("rounds", _uint(0, MAX_ROUND)),
-              ("status", _status), ("reason", _text)))
+              ("status", _status), ("reason", _text), ("modes", _relayed_modes)))
 class StepResult(Message):
-    """Coordinator -> robot: the step's final (public) ``mu`` and how the step ended."""
+    """Coordinator -> robot: the step's final (public) ``mu``, how the step ended, and
+    every robot's mode as its contribution stated it (``absent``: none came)."""
 
     fleet_id: str
     step: int
@@ -299,6 +324,7 @@ class StepResult(Message):
     rounds: int
     status: str
     reason: str = ""
+    modes: tuple[str, ...] = ("pmpc",)
 
 
 @_message(7, (("code", _code), ("message", _text)))
@@ -573,6 +599,9 @@ class _Conversation:
         total = sum(self.welcome.slot_counts)
         if len(msg.mu) != total:
             raise LocalProtocolError(f"mu has {len(msg.mu)} entries, expected {total}", "invalid_field")
+        if len(msg.modes) != len(self.welcome.slot_counts):
+            raise LocalProtocolError(f"modes has {len(msg.modes)} entries, expected one per robot "
+                                     f"({len(self.welcome.slot_counts)})", "invalid_field")
         if self.state is State.READY:
             if msg.step <= self.closed:
                 raise LocalProtocolError(f"result for step {msg.step} is not after step {self.closed}", "replay")

@@ -83,14 +83,15 @@ def _conversation(width: int, slots: tuple[int, ...]) -> tuple[list[bytes], list
                 ciphertexts_per_contribution=2, step_period_ms=100, step_budget_ms=80, max_iter_per_step=8,
                 next_step=0))
     for k in range(2):
-        r2c(Contribution(fleet_id=fleet, step=k, width=width, ciphertexts=(ct(), ct())))
+        r2c(Contribution(fleet_id=fleet, step=k, width=width, ciphertexts=(ct(), ct()),
+                         mode=("pmpc", "fallback")[k % 2]))
         for r in (1, 2):
             c2r(RoundRequest(fleet_id=fleet, step=k, round=r, width=width, ciphertexts=(ct(),),
-                             y=tuple(rng.uniform(-0.1, 3.0) for _ in range(slots[1])), deadline_ms=70))
+                             y=tuple(rng.uniform(-0.1, 3.0) for _ in range(sum(slots))), deadline_ms=70))
             r2c(RoundAnswer(fleet_id=fleet, step=k, round=r, mu_plus=tuple(rng.uniform(0, 3) for _ in range(slots[1])),
                             s=rng.uniform(-1, 1), converged=r == 2))
         c2r(StepResult(fleet_id=fleet, step=k, mu=tuple(rng.uniform(0, 3) for _ in range(sum(slots))), rounds=2,
-                       status="ok"))
+                       status="ok", modes=("pmpc", ("pmpc", "fallback")[k % 2]) + ("absent",) * (len(slots) - 2)))
     r2c(Bye(reason="robot shutting down"))
     down.append(encode_frame(encode_message(Error(code="bad_ciphertext", message="round 3: slot 0: guard bits set"))))
     return up, down
