@@ -12,6 +12,10 @@ closed one, and has ``step_budget_ms`` from then on:
    (:func:`pmpc.dualstep.combine`), then public momentum
    (:class:`pmpc.dualstep.Momentum`, carried across steps when the
    bundle's solver carries it);
+   Before each round the coordinator checks that it fits in what is left
+   of the step's budget (:class:`coordinator.round_clock.RoundClock`: the
+   p90 of recent rounds plus a margin); one that does not is not started
+   and the step closes ``cut``;
 3. a :class:`StepResult` with the final ``mu`` and every robot's stated
    drive mode (``absent`` for one that did not contribute) to every connected robot:
    ``ok`` (all converged), ``cut`` (iteration budget), ``late`` (deadline
@@ -40,6 +44,7 @@ import numpy as np
 
 from coordinator.affine import EncryptedAffineMap
 from coordinator.bundle import FleetBundle
+from coordinator.round_clock import RoundClock
 from pmpc.crypto.paillier_raw import release_gil_in_this_thread
 from pmpc.dualstep import Momentum, RobotUpdate, combine
 from pmpc.wire.messages import (Contribution, RoundAnswer, RoundRequest, StepResult, Welcome,
@@ -106,6 +111,7 @@ class _Step:
     answers: dict[int, RoundAnswer] = field(default_factory=dict)
     round: int = 0
     dropped: str | None = None
+    note: str = ""          # why a step was cut short (admission), for the StepResult's reason
     changed: asyncio.Event = field(default_factory=asyncio.Event)
 
 
@@ -133,6 +139,7 @@ class FleetRunner:
         self.queued: dict[int, dict[int, Contribution]] = {}
         self.misses = 0
         self.steps = 0
+        self.clock = RoundClock()
         self.late_messages = 0
         self._task: asyncio.Task | None = None
         self._contrib_blocks = [fleet.contribution_blocks(i) for i in range(fleet.vehicles)]
@@ -215,6 +222,7 @@ class FleetRunner:
         mu, rounds, status, reason = self.mu, 0, "ok", ""
         try:
             mu, rounds, status = await self._solve(step, timing)
+            reason = step.note
         except _StepAbort as exc:
             status, reason, rounds = exc.status, exc.reason, exc.rounds
             mu = exc.mu if exc.mu is not None else self.mu
@@ -275,12 +283,23 @@ class FleetRunner:
         y = mu.copy()
         rounds = 0
         while rounds < limit:
+            first = rounds == 0
+            if not self.clock.fits(first, step.deadline - time.monotonic()):
+                step.note = f"round {rounds + 1} would end past the step's deadline"
+                return mu, rounds, "cut"
+            t_round = time.monotonic()
             try:
                 results = await self._compute(timing, self.amap.apply, y)
             except PackedError as exc:  # y outside the layout's bound: the step cannot be encrypted
                 raise self._abort(f"public point out of range: {exc}", mu, rounds) from None
             rounds += 1
-            updates = await self._round(step, rounds, results, y, timing, mu)
+            try:
+                updates = await self._round(step, rounds, results, y, timing, mu)
+            except _StepAbort as exc:
+                if exc.status == "late":  # a lower bound of what the round needed: still worth knowing
+                    self.clock.record(first, time.monotonic() - t_round)
+                raise
+            self.clock.record(first, time.monotonic() - t_round)
             mu_plus, converged, restart_sum = combine(updates)
             if converged:
                 return mu_plus, rounds, "ok"

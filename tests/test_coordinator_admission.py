@@ -1,0 +1,94 @@
+"""Round admission: the coordinator starts a round only if it will end before the deadline.
+
+Unit tests of :class:`coordinator.round_clock.RoundClock` (pure bookkeeping),
+then the real service with two real robot clients behind a TCP proxy that
+adds 10 ms each way, so every round takes at least 20 ms: with a 90 ms
+budget and no iteration budget, the transient steps of the thesis start
+need more rounds than fit, and they must close ``cut`` (a plan the robots
+use) instead of ``late``.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from coordinator.round_clock import RoundClock
+from onboard.pmpc_client import PmpcClient
+from onboard.supervisor import LinkStatus
+from tests.faults.proxy import FaultProxy
+from tests.test_coordinator_service import ServiceThread, _store, fleets  # noqa: F401 (fixture)
+
+
+def test_admits_everything_until_it_has_seen_enough_rounds():
+    clock = RoundClock(min_samples=5, margin_s=0.002)
+    for _ in range(4):
+        clock.record(False, 0.050)
+        assert clock.fits(False, 0.001)
+    clock.record(False, 0.050)
+    assert not clock.fits(False, 0.051) and clock.fits(False, 0.053)
+    assert clock.refused == 1
+
+
+def test_first_rounds_and_later_rounds_are_kept_apart():
+    clock = RoundClock(min_samples=3)
+    for _ in range(3):
+        clock.record(True, 0.040)   # a step's first round: the robots' costliest decryption
+        clock.record(False, 0.005)
+    assert clock.expected(True) == pytest.approx(0.040) and clock.expected(False) == pytest.approx(0.005)
+    assert clock.fits(False, 0.010) and not clock.fits(True, 0.010)
+
+
+def test_the_quantile_follows_recent_rounds_only():
+    clock = RoundClock(keep=10, quantile=0.9, min_samples=1, margin_s=0.0)
+    for d in [0.001] * 9 + [0.030]:
+        clock.record(False, d)
+    assert clock.expected(False) == pytest.approx(0.030)   # the slowest of ten is the p90 here
+    for _ in range(10):
+        clock.record(False, 0.002)                         # the slow one has aged out
+    assert clock.expected(False) == pytest.approx(0.002)
+    with pytest.raises(ValueError):
+        RoundClock(quantile=0.0)
+
+
+def test_steps_that_cannot_fit_close_cut_not_late(fleets):  # noqa: F811
+    a, _ = fleets
+    svc = ServiceThread([a.coordinator_dir], step_budget_ms=90)
+    proxy = FaultProxy(svc.service.port)
+    proxy.delay_s = 0.010
+    clients = [PmpcClient(_store(a, n), proxy.address) for n in a.robot_dirs]
+    try:
+        assert all(c.wait_connected(10) for c in clients)
+        pos, vel = np.array([0.0, -0.65]), np.array([0.65, 0.78625])
+        outcomes = []
+        for k in range(20):
+            outs = [None, None]
+
+            def go(i, k=k, gap=pos[0] - pos[1]):
+                m = clients[i].model
+                s = m.local_state(None if i == 0 else gap, vel[i])
+                outs[i] = clients[i].step(k, m.slice.contribution(s), time.monotonic() + 2.0)
+
+            ts = [threading.Thread(target=go, args=(i,)) for i in range(2)]
+            [t.start() for t in ts]
+            [t.join() for t in ts]
+            assert all(o.mu is not None for o in outs), [o.status for o in outs]
+            a_ = np.array([clients[i].model.slice.inputs(outs[i].mu, vel[i])[0] for i in range(2)])
+            pos, vel = pos + 0.1 * vel, vel + 0.1 * a_
+            outcomes.append(outs[0])
+        runner = svc.service.runners["platoon2-robot"]
+        cut = [o for o in outcomes if o.timings.get("reason", "").startswith("round ")]
+        late = [o for o in outcomes if o.timings.get("status") == "late"]
+        assert cut, [(o.status, o.rounds, o.timings.get("reason")) for o in outcomes]
+        assert all(o.status is LinkStatus.OK and o.cut for o in cut)      # the robots apply it
+        assert all("would end past the step's deadline" in o.timings["reason"] for o in cut)
+        assert len(late) <= 2, [(o.rounds, o.timings.get("reason")) for o in late]
+        assert runner.clock.refused == len(cut)
+    finally:
+        for c in clients:
+            c.close()
+        proxy.close()
+        svc.stop()
