@@ -35,11 +35,22 @@ class CommandShaper:
     def reset(self, v_est: float) -> None:
         self.v_ref = float(np.clip(v_est, 0.0, self.max_speed))
 
-    def from_accel(self, accel: float, v_est: float) -> float:
-        """Set-point after applying ``accel`` for one period from the reference."""
+    def from_accel(self, accel: float, v_est: float, v_max: float | None = None) -> float:
+        """Set-point after applying ``accel`` for one period from the reference.
+
+        ``v_max`` is a hard speed limit of this robot's own (the leader's cap
+        at the next sample): a plan from a dual cut short by the iteration
+        budget may exceed it, and neither the reference's lead over the
+        estimate nor that plan may carry the command above it. It never asks
+        for more than the ramp can shed in one period (the firmware would not
+        follow faster, and the reference would fall behind the wheels).
+        """
         a = float(np.clip(accel, -self.ramp, self.ramp))
         ref = float(np.clip(self.v_ref, v_est - self.band, v_est + self.band))
-        return self._commit(ref + a * self.dt)
+        v = ref + a * self.dt
+        if v_max is not None:
+            v = min(v, max(v_max, ref - self.ramp * self.dt))
+        return self._commit(v)
 
     def toward(self, v_target: float, v_est: float) -> float:
         """Set-point moving toward ``v_target`` no faster than the ramp."""

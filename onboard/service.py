@@ -237,9 +237,25 @@ class OnboardService:
         if mode is Mode.BRAKE:
             return self.shaper.stop()
         if mode is Mode.PMPC and accel is not None:
-            return self.shaper.from_accel(accel, est.v)
+            return self.shaper.from_accel(accel, est.v, v_max=self._own_cap(t))
         target = self.setpoint(t) if self.leader else self.fallback.speed(est.gap)
         return self.shaper.toward(target, est.v)
+
+    def _own_cap(self, t: float) -> float | None:
+        """The leader's speed cap at the next sample; None for a follower.
+
+        The cap rows of the QP hold only the leader's own inputs, so the
+        leader can keep them itself, exactly. It must: a step cut by the
+        iteration budget ends on a dual that under-prices the cap whenever
+        it has to grow fast (a previewed stop entering the horizon: the cap's
+        duals go from ~3 to ~40 in 0.6 s), and that plan drove the leader to
+        0.72 m/s against a 0.70 m/s cap before braking.
+        """
+        if not self.leader or self.slice.v_cap is None:
+            return None
+        if self.speed_cap is None:
+            return float(self.slice.v_cap)
+        return float(preview_cap(self.speed_cap, t, self.cfg.dt, 1)[0])
 
     def tick(self) -> TickRecord:
         """Run one period: sense, solve, supervise, command."""

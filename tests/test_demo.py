@@ -88,15 +88,43 @@ def test_report_redraws_from_the_traces(join_run, tmp_path):
     assert png.read_bytes()[:4] == b"\x89PNG"
 
 
-def test_brake_baseline_worse_than_pmpc(tmp_path):
+@pytest.fixture(scope="module")
+def brake_compare(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo-brake")
     proc = _pmpc("demo", "--scenario", "brake", "--compare", "--key-bits", "1024", "--duration", "16",
-                 "--out", str(tmp_path), "--quiet", timeout=400)
+                 "--out", str(out), "--quiet", timeout=400)
     assert proc.returncode == 0, proc.stderr
+    return out, proc
+
+
+def test_brake_baseline_worse_than_pmpc(brake_compare):
+    tmp_path, _ = brake_compare
     both = json.loads((tmp_path / "metrics.json").read_text())
     pmpc, base = both["pmpc"], both["baseline"]
     assert pmpc["collisions"]["count"] == 0
     assert pmpc["min_gap_m"] >= pmpc["d_safe_m"] - 0.02
     assert base["min_gap_m"] < pmpc["min_gap_m"]
+
+
+#: How far the leader's 0.1 s mean speed may exceed v_platoon: the wheel PID's
+#: ripple (converged steps, K = 0: +0.0022 m/s). The iteration budget's cut
+#: steps drove it to +0.021 m/s before braking when the leader did not hold
+#: its own cap.
+LEADER_CAP_TOLERANCE_MPS = 0.005
+
+
+def test_brake_leader_never_exceeds_v_platoon(brake_compare):
+    """Scored from the simulator's trace (true speeds), every sample of the run."""
+    from hw_config import load_fleet
+    from pmpc.demo.report import _smooth
+    from plant_sim.trace import load_trace
+
+    out, _ = brake_compare
+    v_platoon = load_fleet(bundled("fleets/platoon4-robot.yaml")).controller.v_platoon
+    trace = load_trace(out / "pmpc" / "sim-trace.jsonl")
+    lead = _smooth(trace.v[:, 0], 10)
+    assert trace.t[-1] > 12.0 and lead[trace.t < 10.0].max() > v_platoon - 0.01  # it did ride the cap
+    assert lead.max() <= v_platoon + LEADER_CAP_TOLERANCE_MPS, (lead.max(), trace.t[int(lead.argmax())])
 
 
 @pytest.mark.parametrize("argv, needle", [

@@ -119,6 +119,49 @@ def test_command_shaper_respects_ramp_cap_and_band():
     assert sh.toward(0.7, 0.0) == pytest.approx(0.15)
 
 
+def test_command_shaper_holds_a_speed_limit_but_sheds_no_faster_than_the_ramp():
+    sh = CommandShaper(dt=0.1, max_speed=1.0, ramp=1.5)
+    sh.reset(0.7)
+    assert sh.from_accel(0.1, 0.7, v_max=0.7) == pytest.approx(0.7)  # the plan would give 0.71
+    sh.v_ref = 0.71  # the reference leads a lagging estimate
+    assert sh.from_accel(0.0, 0.70, v_max=0.7) == pytest.approx(0.7)
+    sh.reset(0.7)
+    # the limit drops by more than the ramp sheds in a period: as fast as the ramp allows
+    assert sh.from_accel(0.0, 0.7, v_max=0.3) == pytest.approx(0.55)
+    sh.reset(0.5)
+    assert sh.from_accel(1.0, 0.5, v_max=0.7) == pytest.approx(0.6)  # below the limit: untouched
+
+
+def _service(leader: bool, speed_cap=None):
+    from onboard.service import OnboardService, ServiceConfig
+    from pmpc.control.qp import PlatoonParams, build_qp
+
+    qp = build_qp(PlatoonParams(2).scaled(1 / 20).soft())
+    cfg = ServiceConfig(dt=0.1, max_speed=1.0, ramp=1.5)
+    return OnboardService(cfg, None, None, None, None, None, qp.robot_slice(0 if leader else 1),
+                          lambda t: 0.65, leader, speed_cap=speed_cap)
+
+
+def test_leader_never_commands_above_its_own_cap():
+    """A cut step's plan may accelerate the leader past v_platoon; its command stays at the cap."""
+    from types import SimpleNamespace
+
+    from onboard.runtime import leader_speed_cap
+
+    est = SimpleNamespace(v=0.7)
+    lead = _service(leader=True)
+    lead.shaper.reset(0.7)
+    assert lead._command(Mode.PMPC, 0.2, est, 5.0) == pytest.approx(0.7)
+    braking = _service(leader=True, speed_cap=leader_speed_cap(lambda t: 0.65 if t < 10 else 0.3, 0.65, 0.7))
+    braking.shaper.reset(0.7)
+    assert braking._command(Mode.PMPC, 0.2, est, 9.85) == pytest.approx(0.7)       # cap due at 9.95: 0.7
+    braking.shaper.reset(0.7)
+    assert braking._command(Mode.PMPC, 0.0, est, 9.95) == pytest.approx(0.55)      # 0.32 due: ramp-limited
+    follower = _service(leader=False)
+    follower.shaper.reset(0.7)
+    assert follower._command(Mode.PMPC, 0.2, est, 5.0) == pytest.approx(0.72)      # followers have no cap
+
+
 def test_plan_shifts_then_runs_out():
     plan = Plan()
     assert plan.replace(np.array([0.1, 0.2, 0.3])) == 0.1
