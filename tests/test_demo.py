@@ -130,12 +130,34 @@ def test_brake_leader_never_exceeds_v_platoon(brake_compare):
 @pytest.mark.parametrize("argv, needle", [
     (["--scenario", "highway"], "unknown scenario"),
     (["--vehicles", "1"], "at least 2"),
-    (["--out", "/proc/pmpc-cannot-write-here"], "cannot write"),
+    (["--duration", "-5"], "--duration"),
+    (["--duration", "0.01"], "--duration"),
+    (["--duration", "nan"], "--duration"),
+    (["--max-iter-per-step", "-1"], "--max-iter-per-step"),
+    (["--max-iter-per-step", "70000"], "--max-iter-per-step"),
+    (["--step-budget-ms", "0.5"], "--step-budget-ms"),
+    (["--seed", "-1"], "--seed"),
+    (["--port", "70000"], "--port"),
+    (["--robot-cpu-factor", "0.5"], "--robot-cpu-factor"),
 ])
-def test_bad_input_one_line_exit_2(argv, needle):
-    proc = _pmpc("demo", *argv, timeout=60)
+def test_bad_option_refused_before_anything_is_made(argv, needle, tmp_path):
+    """One line naming the option, exit 2, no report folder and no provisioned keys left."""
+    out, keys_tmp = tmp_path / "report" / "nested", tmp_path / "tmp"
+    keys_tmp.mkdir()
+    proc = subprocess.run([sys.executable, "-m", "pmpc", "demo", "--key-bits", "1024", "--out", str(out), *argv],
+                          capture_output=True, text=True, timeout=60, env={**os.environ, "TMPDIR": str(keys_tmp)})
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0] and lines[0].startswith("pmpc demo: error:"), lines
+    assert not (tmp_path / "report").exists()
+    assert list(keys_tmp.iterdir()) == []
+
+
+def test_unwritable_out_is_refused_in_one_line():
+    proc = _pmpc("demo", "--out", "/proc/pmpc-cannot-write-here", timeout=60)
     assert proc.returncode == 2
-    assert needle in proc.stderr and "Traceback" not in proc.stderr
+    assert "cannot write" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert not Path("/proc/pmpc-cannot-write-here").exists()
 
 
 def test_port_in_use_is_refused_before_anything_starts(tmp_path):

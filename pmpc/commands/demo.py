@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 from pathlib import Path
@@ -60,8 +61,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
 
 
-def _check(args) -> Path:
-    from pmpc.demo.run import SCENARIOS, check_port
+#: Limits of the values the demo hands on to its child processes (the
+#: coordinator's and the simulator's own checks, found here before anything starts).
+MAX_ITER_LIMIT = 65535
+STEP_BUDGET_MS_LIMIT = 3_600_000
+DURATION_LIMIT_S = 86400.0
+#: The fleets' control period: a run shorter than one has no step to run.
+PERIOD_S = 0.1
+SEED_LIMIT = 2**63 - 1
+
+
+def _check_values(args) -> None:
+    """Every option's value on its own: nothing is created, started or bound."""
+    from pmpc.demo.run import SCENARIOS
 
     if args.scenario not in SCENARIOS:
         raise UserError(f"unknown scenario {args.scenario!r} (choose from {', '.join(SCENARIOS)})")
@@ -71,19 +83,48 @@ def _check(args) -> Path:
         raise UserError(f"--vehicles at most 20 on one machine, got {args.vehicles}")
     if not 1024 <= args.key_bits <= 8192:
         raise UserError(f"--key-bits must be 1024..8192, got {args.key_bits}")
-    if args.robot_cpu_factor < 1.0:
-        raise UserError(f"--robot-cpu-factor must be >= 1, got {args.robot_cpu_factor}")
-    if args.port is not None:
-        check_port(args.port)
-    out = Path(args.out or f"pmpc-demo-{args.scenario}")
+    if not (math.isfinite(args.robot_cpu_factor) and args.robot_cpu_factor >= 1.0):
+        raise UserError(f"--robot-cpu-factor must be >= 1, got {args.robot_cpu_factor:g}")
+    if not 0 <= args.max_iter_per_step <= MAX_ITER_LIMIT:
+        raise UserError(f"--max-iter-per-step must be 0..{MAX_ITER_LIMIT} (0 = until converged), "
+                        f"got {args.max_iter_per_step}")
+    if args.duration is not None and not PERIOD_S <= args.duration <= DURATION_LIMIT_S:
+        raise UserError(f"--duration must be {PERIOD_S:g}..{DURATION_LIMIT_S:g} s (at least one control "
+                        f"period), got {args.duration:g}")
+    if args.step_budget_ms is not None and not 1 <= args.step_budget_ms <= STEP_BUDGET_MS_LIMIT:
+        raise UserError(f"--step-budget-ms must be 1..{STEP_BUDGET_MS_LIMIT}, got {args.step_budget_ms:g}")
+    if args.seed is not None and not 0 <= args.seed <= SEED_LIMIT:
+        raise UserError(f"--seed must be 0..2**63-1, got {args.seed}")
+    if args.port is not None and not 1 <= args.port <= 65535:
+        raise UserError(f"--port must be 1..65535, got {args.port}")
+
+
+def _make_out(out: Path) -> Path:
+    """Create the report folder, or remove again what this call created if it is not writable."""
+    created = [p for p in (out, *out.parents) if not p.exists()]
     try:
         out.mkdir(parents=True, exist_ok=True)
         probe = out / ".pmpc-write-test"
         probe.write_text("")
         probe.unlink()
     except OSError as exc:
+        for p in created:  # deepest first
+            try:
+                p.rmdir()
+            except OSError:
+                pass
         raise UserError(f"--out {out}: cannot write there ({exc.strerror})") from None
     return out
+
+
+def _check(args) -> Path:
+    """All options, before anything is provisioned: the report folder is created last."""
+    from pmpc.demo.run import check_port
+
+    _check_values(args)
+    if args.port is not None:
+        check_port(args.port)
+    return _make_out(Path(args.out or f"pmpc-demo-{args.scenario}"))
 
 
 def _terminate_cleanly(signum, frame):  # noqa: ARG001
