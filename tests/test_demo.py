@@ -38,9 +38,15 @@ def _processes_mentioning(marker: str) -> list[str]:
     return found
 
 
+STALE = {"k": 299, "t": 29.9, "mode": "stale-run", "link": "ok", "latency_ms": 999.9}
+
+
 @pytest.fixture(scope="module")
 def join_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo-join")
+    for name in ("r1", "r2", "r3", "r4"):  # a reused folder: an earlier run's traces are there
+        (out / f"onboard-{name}.jsonl").write_text(json.dumps(STALE) + "\n")
+    (out / "notes.txt").write_text("mine")
     proc = _pmpc("demo", "--key-bits", "1024", "--duration", "12", "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     return out, proc
@@ -67,8 +73,24 @@ def test_nothing_left_behind(join_run):
     work = re.search(r"keys into (\S+) \.\.\.", proc.stderr).group(1)
     assert not Path(work).exists()
     assert "t=" in proc.stderr  # progress was shown
+    assert "stale-run" not in proc.stderr and "29.9s" not in proc.stderr  # never the earlier run's traces
+    assert (out / "notes.txt").read_text() == "mine"  # only the run's own files were replaced
     logs = {p.name for p in out.glob("*.log")}
     assert {"sim.log", "coordinator.log", "onboard-r1.log"} <= logs
+
+
+def test_a_reused_folders_old_traces_are_removed_not_read(tmp_path):
+    from pmpc.demo.run import _progress_line, clear_previous_run
+
+    (tmp_path / "onboard-r1.jsonl").write_text(json.dumps(STALE) + "\n")
+    (tmp_path / "sim-trace.jsonl").write_text("{}\n")
+    (tmp_path / "coordinator.log").write_text("metrics step=1\n")
+    (tmp_path / "notes.txt").write_text("mine")
+    assert "29.9" in _progress_line(tmp_path, ["r1"])
+    removed = clear_previous_run(tmp_path)
+    assert {p.name for p in removed} == {"onboard-r1.jsonl", "sim-trace.jsonl", "coordinator.log"}
+    assert _progress_line(tmp_path, ["r1"]) is None
+    assert [p.name for p in tmp_path.iterdir()] == ["notes.txt"]
 
 
 def test_encrypted_loop_equals_plaintext_fed_the_same_states(join_run):

@@ -29,7 +29,7 @@ from pmpc.demo.metrics import compute_metrics, load_onboard_trace
 from pmpc.demo.processes import ProcessSet, pmpc_command
 from pmpc.errors import UserError
 
-__all__ = ["DemoOptions", "run_demo", "SCENARIOS"]
+__all__ = ["DemoOptions", "run_demo", "clear_previous_run", "SCENARIOS"]
 
 SCENARIOS = ("join", "brake", "sinusoid", "tram")
 
@@ -97,6 +97,26 @@ def fleet_file(vehicles: int, folder: Path) -> Path:
     return path
 
 
+#: What a run writes into its folder; a reused folder's copies from an earlier run are removed first.
+RUN_FILES = ("sim-trace.jsonl", "metrics.json", "sim.log", "coordinator.log", "onboard-*.jsonl", "onboard-*.log")
+
+
+def clear_previous_run(out: Path) -> list[Path]:
+    """Remove an earlier run's traces, logs and metrics from ``out`` (nothing else).
+
+    The progress lines read the robots' traces while the new processes are
+    still starting: an old trace there showed the previous run's last
+    ``t = 29.9 s`` as the first progress line of the new one.
+    """
+    removed = []
+    for pattern in RUN_FILES:
+        for path in out.glob(pattern):
+            if path.is_file():
+                path.unlink()
+                removed.append(path)
+    return removed
+
+
 def _say(opts: DemoOptions, text: str) -> None:
     if opts.progress:
         print(text, file=sys.stderr, flush=True)
@@ -131,6 +151,7 @@ def run_demo(opts: DemoOptions) -> dict:
     scenario = load_scenario(scenario_path)
     out = opts.out
     out.mkdir(parents=True, exist_ok=True)
+    clear_previous_run(out)
     work = Path(tempfile.mkdtemp(prefix="pmpc-demo-"))
     t_start = time.monotonic()
     try:
