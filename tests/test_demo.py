@@ -93,6 +93,47 @@ def test_a_reused_folders_old_traces_are_removed_not_read(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["notes.txt"]
 
 
+def _parts_sum(w: dict) -> float:
+    from pmpc.demo.run import STEP_PARTS
+
+    return sum(w[k] for k in STEP_PARTS)
+
+
+def test_worst_step_parts_partition_it_and_count_from_the_run_start(tmp_path):
+    """The issue's real-time step: 103.8 + 118.9 + 22.2 + 161.6 (network) ms against 265.4 ms."""
+    from pmpc.demo.report import worst_step_text
+    from pmpc.demo.run import worst_coordinator_step
+
+    k0 = 17973138751
+    log = tmp_path / "coordinator.log"
+    log.write_text("\n".join([
+        "some log line",
+        f"metrics fleet=f step={k0 + 3} status=ok rounds=2 compute_ms=5.00 network_ms=20.00 wait_ms=15.00 "
+        "contrib_ms=4.00 wall_ms=25.00 misses=0",
+        f"metrics fleet=f step={k0 + 17} status=cut rounds=8 compute_ms=103.80 network_ms=161.60 wait_ms=118.90 "
+        "contrib_ms=22.20 wall_ms=265.40 misses=0",
+    ]) + "\n")
+    w = worst_coordinator_step(log, start_step=k0, times={k0 + 17: 1.75})
+    assert w["step"] == 17 and w["t_s"] == 1.75 and w["coordinator_step"] == k0 + 17
+    assert w["other_ms"] == pytest.approx(20.5)
+    assert _parts_sum(w) == pytest.approx(w["wall_ms"], abs=0.01)
+    text = worst_step_text(w)
+    assert "step 17 at t = 1.8 s" in text and str(k0) not in text and "network 161.6" not in text
+    numbers = [float(x) for x in re.findall(r"(\d+\.\d) ", text.split(") = ", 1)[1].replace(" ms", " "))]
+    assert len(numbers) == 4 and sum(numbers) == pytest.approx(265.4, abs=0.2)
+    # no start given: the log's first step is step 0
+    assert worst_coordinator_step(log)["step"] == 14
+
+
+def test_join_worst_step_adds_up(join_run):
+    out, proc = join_run
+    m = json.loads((out / "metrics.json").read_text())
+    w = m["worst_step"]
+    assert 0 <= w["step"] < 120 and w["t_s"] == pytest.approx(w["step"] * 0.1)
+    assert _parts_sum(w) == pytest.approx(w["wall_ms"], abs=0.05)
+    assert f"step {w['step']} at t = " in proc.stdout
+
+
 def test_encrypted_loop_equals_plaintext_fed_the_same_states(join_run):
     out, _ = join_run
     run = load_run(out)

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from pmpc.demo.metrics import load_onboard_trace
 
-__all__ = ["Run", "load_run", "draw_report", "summary_text"]
+__all__ = ["Run", "load_run", "draw_report", "summary_text", "worst_step_text"]
 
 MODE_COLOURS = {"pmpc": "#2a9d8f", "fallback": "#e9c46a", "brake": "#e76f51"}
 
@@ -138,6 +138,15 @@ def draw_report(runs: list[Run], path: Path | str) -> None:
     plt.close(fig)
 
 
+def worst_step_text(w: dict) -> str:
+    """The slowest step as a sum whose parts partition it (:data:`pmpc.demo.run.STEP_PARTS`)."""
+    from pmpc.demo.run import STEP_PARTS
+
+    parts = " + ".join(f"{label} {w[key]:.1f}" for key, label in STEP_PARTS.items())
+    return (f"worst step {w['wall_ms']:.1f} ms (step {w['step']} at t = {w['t_s']:.1f} s, {w['status']}, "
+            f"{w['rounds']} rounds) = {parts} ms")
+
+
 def summary_text(m: dict) -> str:
     """The short text summary printed at the end of a demo."""
     tg = ", ".join(f"{x['robot']} {x['median']:.2f}s" for x in m.get("time_gap_s", []) if x["median"] is not None)
@@ -146,10 +155,7 @@ def summary_text(m: dict) -> str:
              if lat.get("median") is not None else "no encrypted steps")
     fb = ", ".join(f"{k} {v:.1f}s" for k, v in m.get("fallback_s", {}).items() if v)
     w = m.get("worst_step")
-    worst = ("" if not w else
-             f"\n  worst step {w['wall_ms']:.1f} ms ({w['status']}, {w['rounds']} rounds): coordinator compute "
-             f"{w['compute_ms']:.1f} ms, waiting for the robots' decryption and answers {w['wait_ms']:.1f} ms, "
-             f"contributions {w['contrib_ms']:.1f} ms, network {w['network_ms']:.1f} ms")
+    worst = "" if not w else "\n  " + worst_step_text(w)
     return "\n".join([
         f"{m['controller']} / {m['scenario']} / {m['vehicles']} robots: {m['collisions']['count']} collisions, "
         f"min gap {m['min_gap_m']:.3f} m (d_safe {m['d_safe_m']:.3f} m)",

@@ -259,25 +259,58 @@ def _supervise(opts: DemoOptions, procs: ProcessSet, out: Path, robots: list[str
     procs.stop()
 
 
-def worst_coordinator_step(log: Path) -> dict | None:
-    """Where the slowest step's time went, from the coordinator's ``--metrics`` lines."""
-    worst = None
+#: The parts of a coordinator step, in the order they happen; they partition its wall time.
+STEP_PARTS = {
+    "contrib_ms": "contributions",                                # until every robot's encrypted share is in
+    "compute_ms": "coordinator compute",                          # encrypted affine map (worker thread)
+    "wait_ms": "round trips (robots' decryption and network)",    # requests out until every answer is in
+    "other_ms": "other (thread hand-offs, waiting for a CPU, combining answers)",  # the rest of the wall time
+}
+
+
+def _metrics_rows(log: Path) -> list[dict]:
+    """The coordinator's ``--metrics`` lines as rows (unparsable lines skipped)."""
     try:
         lines = log.read_text(errors="replace").splitlines()
     except OSError:
-        return None
+        return []
+    rows = []
     for line in lines:
         if not line.startswith("metrics "):
             continue
         fields = dict(kv.split("=", 1) for kv in line.split()[1:] if "=" in kv)
         try:
-            row = {"step": int(fields["step"]), "status": fields["status"], "rounds": int(fields["rounds"]),
-                   **{k: float(fields[k]) for k in ("compute_ms", "network_ms", "wait_ms", "contrib_ms", "wall_ms")}}
+            rows.append({"step": int(fields["step"]), "status": fields["status"], "rounds": int(fields["rounds"]),
+                         **{k: float(fields[k]) for k in ("compute_ms", "wait_ms", "contrib_ms", "wall_ms")}})
         except (KeyError, ValueError):
             continue
-        if worst is None or row["wall_ms"] > worst["wall_ms"]:
-            worst = row
-    return worst
+    return rows
+
+
+def worst_coordinator_step(log: Path, start_step: int | None = None, times: dict[int, float] | None = None,
+                           dt: float = 0.1) -> dict | None:
+    """Where the slowest step's time went, from the coordinator's ``--metrics`` lines.
+
+    The parts (:data:`STEP_PARTS`) partition the step: contributions +
+    compute + round trips + other = wall. (The coordinator's own
+    ``network_ms`` is wall minus compute, so it overlaps the contributions
+    and the round trips; it is not used.) ``step`` counts from the run's
+    first step ``start_step`` (else the log's first): in real time the
+    protocol numbers steps on the wall clock's 0.1 s grid, ``coordinator_step``
+    keeps that number for finding the step in ``coordinator.log``; ``t_s``
+    is its simulated time (from ``times``, the robots' ``k -> t``).
+    """
+    rows = _metrics_rows(log)
+    if not rows:
+        return None
+    first = rows[0]["step"] if start_step is None else start_step
+    w = max(rows, key=lambda r: r["wall_ms"])
+    other = max(0.0, w["wall_ms"] - w["contrib_ms"] - w["compute_ms"] - w["wait_ms"])
+    rel = w["step"] - first
+    t = (times or {}).get(w["step"], rel * dt)
+    return {"step": rel, "t_s": round(float(t), 3), "coordinator_step": w["step"], "status": w["status"],
+            "rounds": w["rounds"], "wall_ms": w["wall_ms"], "contrib_ms": w["contrib_ms"],
+            "compute_ms": w["compute_ms"], "wait_ms": w["wait_ms"], "other_ms": round(other, 2)}
 
 
 def _score(opts: DemoOptions, out: Path, fleet, wall: float) -> dict:
@@ -295,6 +328,9 @@ def _score(opts: DemoOptions, out: Path, fleet, wall: float) -> dict:
     metrics["robot_cpu_factor"] = opts.robot_cpu_factor
     metrics["max_iter_per_step"] = opts.max_iter_per_step
     metrics["solver"] = opts.solver if opts.controller == "pmpc" else None
-    metrics["worst_step"] = worst_coordinator_step(out / "coordinator.log")
+    firsts = [rows[0]["k"] for rows in onboard.values() if rows]
+    times = {r["k"]: r["t"] for r in onboard.get(trace.robots[0], [])} if trace.robots else {}
+    metrics["worst_step"] = worst_coordinator_step(out / "coordinator.log", min(firsts) if firsts else None,
+                                                   times, fleet.controller.dt_s)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     return metrics
