@@ -143,6 +143,64 @@ def test_encrypted_loop_equals_plaintext_fed_the_same_states(join_run):
     assert res["max_accel_diff"] <= 1e-9
 
 
+def _texts(ax) -> list[str]:
+    legend = ax.get_legend()
+    return [t.get_text() for t in ax.texts] + ([t.get_text() for t in legend.get_texts()] if legend else [])
+
+
+def test_report_title_and_latency_deadline(join_run):
+    from pmpc.demo.report import build_figure
+
+    out, _ = join_run
+    run = load_run(out)
+    fig = build_figure([run])
+    title = fig.axes[0].get_title()
+    assert "pmpc" in title and "lockstep" in title and "1024-bit keys" in title
+    latency = [ax for ax in fig.axes if ax.get_ylabel().startswith("latency")]
+    assert len(latency) == 1
+    # lockstep: the 10 s deadline is far above every latency, so it is named, not drawn
+    assert any("deadline coordinator 10000 ms" in t for t in _texts(latency[0])), _texts(latency[0])
+    # a real-time run's deadlines are drawn where they are
+    run.metrics["deadline_ms"] = {"coordinator": 65, "robot": 85}
+    run.trace.header["clock"] = "realtime"
+    fig = build_figure([run])
+    assert "real time" in fig.axes[0].get_title()
+    latency = [ax for ax in fig.axes if ax.get_ylabel().startswith("latency")][0]
+    lines = {line.get_label(): line.get_ydata()[0] for line in latency.get_lines()}
+    assert lines["coordinator deadline 65 ms"] == 65 and lines["robot deadline 85 ms"] == 85
+
+
+def test_compare_report_baseline_column(brake_compare):
+    """No empty rounds panel, AUTOTRAC not "fallback", one gap axis for both columns."""
+    from pmpc.demo.report import build_figure
+
+    out, _ = brake_compare
+    pmpc, base = load_run(out / "pmpc"), load_run(out / "baseline")
+    fig = build_figure([pmpc, base])
+    gaps = [ax for ax in fig.axes if ax.get_ylabel() == "gap [m]"]
+    modes = [ax for ax in fig.axes if ax.get_ylabel() == "mode"]
+    assert [ax.get_ylabel() for ax in fig.axes].count("rounds / step") == 1  # only the pmpc column
+    titles = [ax.get_title() for ax in fig.axes if ax.get_ylabel().startswith("speed")]
+    assert "AUTOTRAC baseline" in titles[1] and "no encryption" in titles[1] and "lockstep" in titles[1]
+    assert _texts(modes[1]) == ["AUTOTRAC", "brake"]
+    assert "fallback (AUTOTRAC)" in _texts(modes[0])
+    assert gaps[0].get_shared_y_axes().joined(gaps[0], gaps[1]) and gaps[0].get_ylim() == gaps[1].get_ylim()
+    assert min(gaps[0].get_ylim()) <= base.metrics["min_gap_m"]  # the baseline's dip fits both columns
+    assert modes[1].get_xlabel() == "time [s]"
+
+
+def test_metrics_say_their_window_and_lockstep_latency_is_explained(join_run):
+    from pmpc.demo.metrics import WINDOWS
+
+    out, proc = join_run
+    m = json.loads((out / "metrics.json").read_text())
+    assert set(WINDOWS) <= set(m) and set(m["windows"]) == set(WINDOWS)
+    assert "lockstep" in m["windows"]["deadline_misses"] and "lockstep" in m["windows"]["step_latency_ms"]
+    assert m["deadline_ms"]["coordinator"] == 10_000
+    note = [line for line in proc.stdout.splitlines() if line.strip().startswith("lockstep:")]
+    assert len(note) == 1 and "deadline" in note[0]
+
+
 def test_report_redraws_from_the_traces(join_run, tmp_path):
     out, _ = join_run
     png = tmp_path / "again.png"

@@ -34,7 +34,8 @@ def run(args: argparse.Namespace) -> int:
     if not folder.is_dir():
         raise UserError(f"{folder}: no such file or folder (expected a demo folder or a sim trace)")
     folders = [folder] if (folder / "sim-trace.jsonl").exists() else sorted(
-        p for p in folder.iterdir() if (p / "sim-trace.jsonl").exists())
+        (p for p in folder.iterdir() if (p / "sim-trace.jsonl").exists()),
+        key=lambda p: (p.name != "pmpc", p.name))  # the columns in the order pmpc demo --compare draws them
     if not folders:
         raise UserError(f"{folder}: no sim-trace.jsonl in it or in its sub-folders")
     runs = [load_run(f) for f in folders]

@@ -15,10 +15,29 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["load_onboard_trace", "compute_metrics"]
+__all__ = ["load_onboard_trace", "compute_metrics", "WINDOWS", "MOVING_MPS"]
 
 #: A follower slower than this is standing, and its time gap is not defined.
 MOVING_MPS = 0.05
+
+#: What each figure of ``metrics.json`` is taken over (written into it as ``windows``).
+WINDOWS = {
+    "collisions": "whole run, every pair of robots (the simulator's contacts)",
+    "min_gap_m": "whole run, every simulator sample (0.01 s) of every neighbour pair, start-up included "
+                 "(true bumper-to-bumper gaps, not the sensors')",
+    "time_gap_s": f"whole run, the samples where that follower moves faster than {MOVING_MPS} m/s (gap / speed)",
+    "distance_m": "first to last simulator sample",
+    "deadline_misses": "whole run, robot-steps (one per robot per period) that ended late",
+    "fallback_s": "whole run, seconds per robot in fallback, including the start-up hysteresis (5 good steps)",
+    "brake_s": "whole run, seconds per robot in brake",
+    "steps_cut": "whole run, the leader's steps ended by the iteration budget",
+    "iterations_total": "whole run, rounds of the leader's steps",
+    "iterations_max": "whole run, the most rounds in one step",
+    "step_latency_ms": "steps that ran the protocol; per step the slowest robot's wall-clock time from its "
+                       "contribution to the final mu",
+    "wall_s": "the whole demo run on this machine, provisioning (key generation) included",
+    "worst_step": "the coordinator's slowest step (wall clock); its parts add up to wall_ms",
+}
 
 
 def load_onboard_trace(path: Path | str) -> list[dict]:
@@ -96,4 +115,5 @@ def compute_metrics(trace, onboard: dict[str, list[dict]], *, scenario: str, con
         "simulated_s": float(trace.t[-1]) if trace.t.size else 0.0,
         "wall_s": round(wall_s, 2),
         "key_bits": key_bits,
+        "windows": dict(WINDOWS),
     }

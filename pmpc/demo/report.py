@@ -1,9 +1,12 @@
 """The demo's report: one PNG a person would rather look at than read.
 
-Per run (one column; two side by side with ``--compare``): speeds, gaps
-against ``d_safe`` (collisions marked), each robot's mode over time, and
-rounds and step latency per step. :func:`load_run` reads a run folder back,
-so ``pmpc report DIR`` redraws it from the traces alone.
+Per run (one column; two side by side with ``--compare``, sharing the gap
+and speed axes): speeds, gaps against ``d_safe`` (collisions marked), each
+robot's mode over time and, for an encrypted run, rounds and step latency
+per step against the step deadlines. Each column's title names the
+controller, the clock (lockstep or real time) and the key size.
+:func:`load_run` reads a run folder back, so ``pmpc report DIR`` redraws it
+from the traces alone.
 """
 
 from __future__ import annotations
@@ -14,7 +17,8 @@ from pathlib import Path
 
 from pmpc.demo.metrics import load_onboard_trace
 
-__all__ = ["Run", "load_run", "draw_report", "summary_text", "worst_step_text"]
+__all__ = ["Run", "load_run", "build_figure", "draw_report", "run_title", "mode_labels", "summary_text",
+           "worst_step_text"]
 
 MODE_COLOURS = {"pmpc": "#2a9d8f", "fallback": "#e9c46a", "brake": "#e76f51"}
 
@@ -75,65 +79,153 @@ def _mode_spans(rows: list[dict], dt: float = 0.1) -> list[tuple[str, float, flo
     return [tuple(s) for s in spans]
 
 
-def _panel_run(axes, run: Run) -> None:
-    tr, m = run.trace, run.metrics
-    robots = tr.robots
-    ax_v, ax_g, ax_m, ax_l = axes
-    for i, name in enumerate(robots):
-        ax_v.plot(tr.t, _smooth(tr.v[:, i], 10), lw=1, label=name)
-    ax_v.set_ylabel("speed [m/s] (0.1 s mean)")
-    ax_v.legend(fontsize=7, ncol=min(5, len(robots)), loc="lower right")
+def _has_rounds(run: Run) -> bool:
+    """Whether the run took part in encrypted steps (the baseline never does)."""
+    return any(r.get("rounds") for rows in run.onboard.values() for r in rows)
+
+
+def mode_labels(controller: str) -> dict[str, str]:
+    """What each onboard mode is called in a run of ``controller``.
+
+    The baseline drives the AUTOTRAC law all the time: that is its
+    controller, not a fallback from anything.
+    """
+    if controller == "baseline":
+        return {"fallback": "AUTOTRAC", "brake": "brake"}
+    return {"pmpc": "pmpc", "fallback": "fallback (AUTOTRAC)", "brake": "brake"}
+
+
+def run_title(run: Run) -> str:
+    """Controller, scenario, size, clock and key size, then the two figures that matter."""
+    m = run.metrics
+    ctl = m.get("controller", "?")
+    clock = {"lockstep": "lockstep", "realtime": "real time"}.get(str(run.trace.header.get("clock")), "?")
+    if ctl == "pmpc":
+        crypto = f"{m['key_bits']}-bit keys" if m.get("key_bits") else "? keys"
+    else:
+        crypto = "no encryption"
+    name = "AUTOTRAC baseline" if ctl == "baseline" else ctl
+    head = f"{name} · {m.get('scenario', '?')} · V={m.get('vehicles', '?')} · {clock} · {crypto}"
+    mg = m.get("min_gap_m")
+    if mg is None:
+        return head
+    return f"{head}\n{m.get('collisions', {}).get('count', '?')} collisions, min gap {mg:.3f} m"
+
+
+def _panel_speeds(ax, run: Run) -> None:
+    tr = run.trace
+    for i, name in enumerate(tr.robots):
+        ax.plot(tr.t, _smooth(tr.v[:, i], 10), lw=1, label=name)
+    ax.set_ylabel("speed [m/s] (0.1 s mean)")
+    ax.legend(fontsize=7, ncol=min(5, len(tr.robots)), loc="lower right")
+
+
+def _panel_gaps(ax, run: Run) -> None:
+    tr, robots = run.trace, run.trace.robots
     for i in range(tr.gap.shape[1]):
-        ax_g.plot(tr.t, tr.gap[:, i], lw=1, label=f"{robots[i]}-{robots[i + 1]}")
-    d_safe = m.get("d_safe_m")
+        ax.plot(tr.t, tr.gap[:, i], lw=1, label=f"{robots[i]}-{robots[i + 1]}")
+    d_safe = run.metrics.get("d_safe_m")
     if d_safe:
-        ax_g.axhline(d_safe, color="k", ls=":", lw=1, label="d_safe")
-        ax_g.axhline(d_safe - 0.02, color="r", ls=":", lw=0.8, label="d_safe - 2 cm")
+        ax.axhline(d_safe, color="k", ls=":", lw=1, label="d_safe")
+        ax.axhline(d_safe - 0.02, color="r", ls=":", lw=0.8, label="d_safe - 2 cm")
     for c in tr.collisions:
-        ax_g.axvline(c["t"], color="r", lw=1.5, alpha=0.6)
-    ax_g.set_ylabel("gap [m]")
-    ax_g.legend(fontsize=7, ncol=3, loc="upper right")
+        ax.axvline(c["t"], color="r", lw=1.5, alpha=0.6)
+    ax.set_ylabel("gap [m]")
+    ax.legend(fontsize=7, ncol=3, loc="upper right")
+
+
+def _panel_modes(ax, run: Run) -> None:
     from matplotlib.patches import Patch
 
+    robots = run.trace.robots
+    labels = mode_labels(run.metrics.get("controller", "pmpc"))
     for i, name in enumerate(robots):
         for mode, start, length in _mode_spans(run.onboard.get(name, [])):
-            ax_m.broken_barh([(start, length)], (i - 0.4, 0.8), color=MODE_COLOURS.get(mode, "grey"))
-    ax_m.set_yticks(range(len(robots)), robots)
-    ax_m.set_ylabel("mode")
-    handles = [Patch(color=c, label=k) for k, c in MODE_COLOURS.items()]
-    ax_m.legend(handles=handles, fontsize=7, ncol=3, loc="upper right")
-    lead = run.onboard.get(robots[0], []) if robots else []
-    if lead:
-        t = [r["t"] for r in lead]
-        ax_l.step(t, [r["rounds"] for r in lead], where="post", lw=1, color="tab:blue", label="rounds")
-        ax_l.set_ylabel("rounds / step", color="tab:blue")
-        ax2 = ax_l.twinx()
-        worst = {}
-        for rows in run.onboard.values():
-            for r in rows:
-                worst[r["t"]] = max(worst.get(r["t"], 0.0), r.get("latency_ms", 0.0))
-        ts = sorted(worst)
-        ax2.plot(ts, [worst[x] for x in ts], lw=0.8, color="tab:red", label="step latency")
-        ax2.set_ylabel("latency [ms]", color="tab:red")
-    ax_l.set_xlabel("time [s]")
-    coll = m.get("collisions", {}).get("count", "?")
-    mg = m.get("min_gap_m")
-    ax_v.set_title(f"{m.get('controller', '?')} · {m.get('scenario', '?')} · V={m.get('vehicles', '?')}: "
-                   f"{coll} collisions, min gap {mg:.3f} m" if mg is not None else "", fontsize=10)
+            ax.broken_barh([(start, length)], (i - 0.4, 0.8), color=MODE_COLOURS.get(mode, "grey"))
+    ax.set_yticks(range(len(robots)), robots)
+    ax.set_ylabel("mode")
+    handles = [Patch(color=MODE_COLOURS[k], label=label) for k, label in labels.items()]
+    ax.legend(handles=handles, fontsize=7, ncol=3, loc="upper right")
 
 
-def draw_report(runs: list[Run], path: Path | str) -> None:
-    """Draw one column per run into ``path`` (PNG)."""
+def _worst_latency(run: Run) -> tuple[list[float], list[float]]:
+    """Per period, the slowest robot's step latency."""
+    worst: dict[float, float] = {}
+    for rows in run.onboard.values():
+        for r in rows:
+            worst[r["t"]] = max(worst.get(r["t"], 0.0), r.get("latency_ms", 0.0))
+    ts = sorted(worst)
+    return ts, [worst[x] for x in ts]
+
+
+def _deadline_marks(ax, deadlines: dict, top: float) -> None:
+    """The step deadlines as lines, or as a note when they are far above every latency (lockstep)."""
+    far = []
+    for who, ms in sorted((deadlines or {}).items(), key=lambda kv: kv[1]):
+        if ms is None:
+            continue
+        if ms <= 3 * max(top, 1.0):
+            ax.axhline(ms, color="k", ls="--" if who == "coordinator" else ":", lw=1,
+                       label=f"{who} deadline {ms:g} ms")
+        else:
+            far.append(f"{who} {ms:g} ms")
+    if far:
+        ax.text(0.01, 0.95, "deadline " + ", ".join(far) + " (above the scale: the lockstep world waits)",
+                transform=ax.transAxes, fontsize=7, va="top", bbox={"facecolor": "white", "alpha": 0.8, "lw": 0})
+    if ax.get_lines():
+        ax.legend(fontsize=7, loc="upper right")
+
+
+def _panel_latency(ax, run: Run) -> None:
+    lead = run.onboard.get(run.trace.robots[0], []) if run.trace.robots else []
+    ax.step([r["t"] for r in lead], [r["rounds"] for r in lead], where="post", lw=1, color="tab:blue",
+            label="rounds")
+    ax.set_ylabel("rounds / step", color="tab:blue")
+    ax2 = ax.twinx()
+    ts, lat = _worst_latency(run)
+    ax2.plot(ts, lat, lw=0.8, color="tab:red", label="step latency")
+    ax2.set_ylabel("latency [ms] (slowest robot)", color="tab:red")
+    _deadline_marks(ax2, run.metrics.get("deadline_ms") or {}, max(lat, default=0.0))
+
+
+def _panel_run(axes, run: Run) -> None:
+    """One column: speeds, gaps, modes and, for an encrypted run, rounds and latency."""
+    ax_v, ax_g, ax_m, ax_l = axes
+    _panel_speeds(ax_v, run)
+    _panel_gaps(ax_g, run)
+    _panel_modes(ax_m, run)
+    if _has_rounds(run):
+        _panel_latency(ax_l, run)
+        ax_l.set_xlabel("time [s]")
+    else:  # no encrypted steps: no empty panel; the mode panel carries the time axis
+        ax_l.remove()
+        ax_m.xaxis.set_tick_params(labelbottom=True)
+        ax_m.set_xlabel("time [s]")
+    ax_v.set_title(run_title(run), fontsize=10)
+
+
+def build_figure(runs: list[Run]):
+    """The report's figure, one column per run; gap (and speed) axes shared across columns."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(4, len(runs), figsize=(7.5 * len(runs), 11), sharex="col", squeeze=False,
-                             gridspec_kw={"height_ratios": [3, 3, 1.4, 2]})
+    fig, axes = plt.subplots(4, len(runs), figsize=(7.5 * len(runs), 11), sharex="col", sharey="row",
+                             squeeze=False, gridspec_kw={"height_ratios": [3, 3, 1.4, 2]})
     for j, run in enumerate(runs):
         _panel_run(axes[:, j], run)
+    for j in range(1, len(runs)):  # each column names its own robots and its own rounds scale
+        axes[2, j].yaxis.set_tick_params(labelleft=True)
     fig.tight_layout()
+    return fig
+
+
+def draw_report(runs: list[Run], path: Path | str) -> None:
+    """Draw one column per run into ``path`` (PNG)."""
+    import matplotlib.pyplot as plt
+
+    fig = build_figure(runs)
     fig.savefig(path, dpi=100)
     plt.close(fig)
 
@@ -147,21 +239,45 @@ def worst_step_text(w: dict) -> str:
             f"{w['rounds']} rounds) = {parts} ms")
 
 
-def summary_text(m: dict) -> str:
-    """The short text summary printed at the end of a demo."""
-    tg = ", ".join(f"{x['robot']} {x['median']:.2f}s" for x in m.get("time_gap_s", []) if x["median"] is not None)
+def _modes_text(m: dict) -> str:
+    """Time per mode; the baseline's AUTOTRAC is its controller, not a fallback."""
+    def per_robot(key: str) -> str:
+        return ", ".join(f"{k} {v:.1f}s" for k, v in m.get(key, {}).items() if v)
+
+    brake = per_robot("brake_s")
+    text = "AUTOTRAC throughout" if m["controller"] == "baseline" else f"fallback: {per_robot('fallback_s') or 'none'}"
+    return text + (f"; brake: {brake}" if brake else "")
+
+
+def _steps_text(m: dict) -> str:
+    if m["controller"] != "pmpc":
+        return "  no encrypted steps (decentralised: no coordinator, no rounds)"
     lat = m.get("step_latency_ms", {})
     lat_s = (f"step latency median {lat['median']:.1f} ms, p99 {lat['p99']:.1f} ms, max {lat['max']:.1f} ms"
              if lat.get("median") is not None else "no encrypted steps")
-    fb = ", ".join(f"{k} {v:.1f}s" for k, v in m.get("fallback_s", {}).items() if v)
+    return (f"  iterations {m['iterations_total']} (max {m['iterations_max']}/step, {m['steps_cut']} steps cut), "
+            f"{m['deadline_misses']} deadline misses; {lat_s}")
+
+
+def _lockstep_note(m: dict) -> str:
+    """Why a lockstep run has no misses next to a latency above the period."""
+    if m["controller"] != "pmpc" or m.get("realtime", True):
+        return ""
+    coord = (m.get("deadline_ms") or {}).get("coordinator")
+    limit = f" (coordinator {coord:g} ms)" if coord else ""
+    return ("\n  lockstep: the world waits for every step, so latency is this machine's wall time per step with "
+            f"every process sharing its cores, held to no real deadline{limit}; --realtime measures misses")
+
+
+def summary_text(m: dict) -> str:
+    """The short text summary printed at the end of a demo."""
+    tg = ", ".join(f"{x['robot']} {x['median']:.2f}s" for x in m.get("time_gap_s", []) if x["median"] is not None)
     w = m.get("worst_step")
     worst = "" if not w else "\n  " + worst_step_text(w)
     return "\n".join([
         f"{m['controller']} / {m['scenario']} / {m['vehicles']} robots: {m['collisions']['count']} collisions, "
         f"min gap {m['min_gap_m']:.3f} m (d_safe {m['d_safe_m']:.3f} m)",
         f"  time gap medians: {tg}",
-        f"  iterations {m['iterations_total']} (max {m['iterations_max']}/step, {m['steps_cut']} steps cut), "
-        f"{m['deadline_misses']} deadline misses; {lat_s}",
-        f"  fallback: {fb or 'none'}; {m['simulated_s']:.1f} s simulated in {m['wall_s']:.1f} s wall" + worst,
+        _steps_text(m) + _lockstep_note(m),
+        f"  {_modes_text(m)}; {m['simulated_s']:.1f} s simulated in {m['wall_s']:.1f} s wall" + worst,
     ])
-

@@ -72,6 +72,30 @@ def check_port(port: int) -> None:
             raise UserError(f"--port {port}: already in use on 127.0.0.1") from None
 
 
+def _lockstep_robot_budget_ms() -> float:
+    """How long a lockstep robot waits for its step (onboard's own default; the demo does not set it)."""
+    import dataclasses
+
+    from onboard.service import ServiceConfig
+
+    field = next(f for f in dataclasses.fields(ServiceConfig) if f.name == "lockstep_budget_s")
+    return float(field.default) * 1000.0
+
+
+def step_deadlines_ms(opts: DemoOptions) -> dict[str, float] | None:
+    """The deadlines a step is held to: the coordinator's budget, then each robot's own wait.
+
+    The coordinator's comes first, so that its late broadcast (the current
+    mu) still reaches the robots in time. In lockstep the world waits for
+    every step: both are long, and only a hung peer ever misses them.
+    """
+    if opts.controller != "pmpc":
+        return None
+    coordinator = int(opts.step_budget_ms or (65 if opts.realtime else 10_000))
+    robot = (opts.step_budget_ms or 65) + 20 if opts.realtime else _lockstep_robot_budget_ms()
+    return {"coordinator": coordinator, "robot": robot}
+
+
 def fleet_file(vehicles: int, folder: Path) -> Path:
     """The bundled robot-scale fleet of that size, or one written for it."""
     import yaml
@@ -178,9 +202,7 @@ def run_demo(opts: DemoOptions) -> dict:
             coord = None
             if opts.controller == "pmpc":
                 port = opts.port or free_port()
-                # The coordinator's deadline comes first, so that its late
-                # broadcast (the current mu) still reaches the robots in time.
-                budget = int(opts.step_budget_ms or (65 if opts.realtime else 10_000))
+                budget = step_deadlines_ms(opts)["coordinator"]
                 c_args = ["coordinator", "serve", "--bundle", str(work / "fleet" / "coordinator"),
                           "--listen", f"127.0.0.1:{port}", "--step-budget-ms", str(budget), "--metrics"]
                 if opts.max_iter_per_step:
@@ -196,7 +218,8 @@ def run_demo(opts: DemoOptions) -> dict:
                 if opts.controller == "pmpc":
                     address = (opts.coordinator_addresses or {}).get(name, f"127.0.0.1:{port}")
                     o_args += ["--coordinator", address]
-                    robot_budget = (opts.step_budget_ms or 65) + 20 if opts.realtime else 80
+                    # (lockstep: onboard waits its own lockstep budget, this value is unused)
+                    robot_budget = step_deadlines_ms(opts)["robot"] if opts.realtime else 80
                     o_args += ["--step-budget-ms", str(robot_budget)]
                 if i == 0:
                     o_args += ["--scenario", str(scenario_path)]
@@ -325,6 +348,12 @@ def _score(opts: DemoOptions, out: Path, fleet, wall: float) -> dict:
                               key_bits=opts.key_bits if opts.controller == "pmpc" else None, wall_s=wall,
                               d_safe=fleet.controller.d_safe_m, dt=fleet.controller.dt_s)
     metrics["realtime"] = opts.realtime
+    metrics["deadline_ms"] = step_deadlines_ms(opts)
+    if opts.controller == "pmpc" and not opts.realtime:
+        metrics["windows"]["deadline_misses"] += (" (lockstep: the world waits for every step, so only a "
+                                                  "step slower than deadline_ms, a hung peer, is late)")
+        metrics["windows"]["step_latency_ms"] += (" (lockstep: every process shares this machine's cores "
+                                                  "while the world waits, so this is no deadline test)")
     metrics["robot_cpu_factor"] = opts.robot_cpu_factor
     metrics["max_iter_per_step"] = opts.max_iter_per_step
     metrics["solver"] = opts.solver if opts.controller == "pmpc" else None
