@@ -22,11 +22,12 @@ from hw_config.loader import (
     load_fleet,
     load_robot,
     load_scenario,
+    resolve,
     start_state,
 )
 
 __all__ = [
     "KINDS", "AnyConfig", "ConfigError", "ConfigIssue", "ControllerConfig", "FleetConfig", "LeaderProfile",
     "RangeSensorConfig", "RobotConfig", "ScenarioConfig", "TramSegment", "bundled", "from_dict", "load_any",
-    "load_fleet", "load_robot", "load_scenario", "start_state",
+    "load_fleet", "load_robot", "load_scenario", "resolve", "start_state",
 ]

@@ -400,6 +400,24 @@ def bundled(relpath: str) -> Path:
     return path
 
 
+def resolve(value: str | Path, folder: str) -> Path:
+    """A config named on a command line: a file path, or a bundled name in ``folder``.
+
+    ``resolve("platoon4-robot", "fleets")`` is ``bundled("fleets/platoon4-robot.yaml")``.
+    Anything that exists or ends in ``.yaml``/``.yml`` is taken as a file, so
+    a mistyped file name is reported as a missing file, not as a missing name.
+    """
+    path = Path(value)
+    if path.suffix in (".yaml", ".yml") or path.exists():
+        return path
+    try:
+        return bundled(f"{folder}/{value}.yaml")
+    except ConfigError:
+        names = ", ".join(sorted(p.stem for p in (_ROOT / folder).glob("*.yaml")))
+        raise ConfigError([ConfigIssue(str(value), "(file)", f"no such file, nor a bundled name in {folder}/ "
+                                                             f"(bundled: {names})")]) from None
+
+
 def start_state(fleet: FleetConfig, scenario: ScenarioConfig) -> tuple[list[float], list[float]]:
     """The start gaps and speeds of ``scenario`` run with ``fleet`` (the scenario's override, else the fleet's)."""
     gaps = scenario.start_gaps_m if scenario.start_gaps_m is not None else fleet.start_gaps_m

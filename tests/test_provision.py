@@ -180,6 +180,18 @@ def test_cli_user_errors(tmp_path, capsys):
     assert "key-bits" in err and "Traceback" not in err
 
 
+def test_cli_takes_a_bundled_fleet_name_as_pmpc_sim_does(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert cli_main(["provision", "--fleet", "platoon2-robot", "--out", str(out), "--key-bits", "1024"]) == 0
+    assert load_bundle(out / "coordinator").fleet_id == "platoon2-robot"
+    assert sorted(p.name for p in (out / "robots").iterdir()) == ["r1", "r2"]
+    capsys.readouterr()
+    assert cli_main(["provision", "--fleet", "platoon9-nope", "--out", str(tmp_path / "o2")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "platoon9-nope" in err[0] and "platoon4-robot" in err[0]  # names what exists
+    assert not (tmp_path / "o2").exists()
+
+
 def test_tampered_column_is_refused(tmp_path):
     provision(FLEET4, tmp_path, keypair=fixed_key(1024))
     path = tmp_path / "coordinator" / "columns.bin"

@@ -20,7 +20,8 @@ DESCRIPTION = __doc__
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--fleet", type=Path, required=True, metavar="FLEET.yaml", help="fleet description")
+    parser.add_argument("--fleet", required=True, metavar="FLEET",
+                        help="fleet YAML file or bundled name (e.g. platoon4-robot, as pmpc sim takes it)")
     parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
     parser.add_argument("--key-bits", type=int, default=2048, help="Paillier modulus size (default 2048)")
     parser.add_argument("--passphrase-file", type=Path, metavar="FILE",
@@ -35,7 +36,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from hw_config import resolve
     from pmpc.provision import provision
+
+    fleet = resolve(args.fleet, "fleets")  # an unknown name is a ConfigError (a UserError): one line, exit 2
 
     passphrase = None
     if args.passphrase_file is not None:
@@ -45,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
             raise UserError(f"{args.passphrase_file}: cannot read passphrase file: {exc}") from None
         if not passphrase:
             raise UserError(f"{args.passphrase_file}: passphrase file is empty")
-    result = provision(args.fleet, args.out, key_bits=args.key_bits, passphrase=passphrase,
+    result = provision(fleet, args.out, key_bits=args.key_bits, passphrase=passphrase,
                        server_names=args.server_name, server_ips=args.server_ip, solver=args.solver,
                        force=args.force)
     print(result.summary())
