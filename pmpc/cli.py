@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import pkgutil
+import re
 import sys
 from types import ModuleType
 from typing import Sequence
@@ -33,6 +34,34 @@ def _command_modules() -> list[ModuleType]:
     return mods
 
 
+_ROLE = re.compile(r":(?:mod|func|class|meth|data|attr|obj|exc):`(~?)([^`]+)`")
+_LITERAL = re.compile(r"``([^`]+)``")
+
+
+def plain_text(text: str | None) -> str | None:
+    """A docstring used as ``--help`` text, without its Sphinx markup.
+
+    Several commands' descriptions are their module docstrings, written for
+    the code's readers (``x``, :mod:`x`); a user reading ``--help`` should
+    see ``x`` as plain x. ``:func:`~a.b``` shows as b, as Sphinx shows it.
+    """
+    if not text:
+        return text
+    text = _ROLE.sub(lambda m: m.group(2).rsplit(".", 1)[-1] if m.group(1) else m.group(2), text)
+    return _LITERAL.sub(r"\1", text)
+
+
+def _plain_help(parser: argparse.ArgumentParser) -> None:
+    """:func:`plain_text` on a parser's description and option help, sub-commands included."""
+    parser.description = plain_text(parser.description)
+    for action in parser._actions:
+        if isinstance(action.help, str):
+            action.help = plain_text(action.help)
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                _plain_help(sub)
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse with exit code 2 and one line for usage errors (its default)."""
 
@@ -52,6 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
                            formatter_class=argparse.RawDescriptionHelpFormatter)
         mod.add_arguments(p)
         p.set_defaults(_run=mod.run)
+    _plain_help(parser)
     return parser
 
 

@@ -35,10 +35,11 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from pmpc.dualstep import DEFAULT_SOLVER
 from pmpc.errors import UserError
 
 __all__ = ["ProvisionResult", "RobotModel", "provision", "robot_model", "fleet_server_name",
-           "SOLVER_FLAGS", "COLUMNS_FILE", "LAYOUT_FILE", "MODEL_FORMAT"]
+           "SOLVER_FLAGS", "DEFAULT_SOLVER", "COLUMNS_FILE", "LAYOUT_FILE", "MODEL_FORMAT"]
 
 COLUMNS_FILE = "columns.bin"
 LAYOUT_FILE = "layout.json"
@@ -244,7 +245,7 @@ def _pki(fleet, server_names: Sequence[str], server_ips: Sequence[str]):
 
 def provision(fleet_path: Path | str, out: Path | str, *, key_bits: int = 2048,
               passphrase: str | None = None, server_names: Sequence[str] = (),
-              server_ips: Sequence[str] = (), solver: str = "fista", force: bool = False,
+              server_ips: Sequence[str] = (), solver: str = DEFAULT_SOLVER, force: bool = False,
               keypair=None, workers: int = 2) -> ProvisionResult:
     """Provision a fleet (see the module docstring). ``keypair`` (phe keys) is for tests."""
     from phe import paillier

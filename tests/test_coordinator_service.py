@@ -80,7 +80,7 @@ def _second_fleet_file(tmp: Path, name: str) -> Path:
 @pytest.fixture(scope="module")
 def fleets(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("coord")
-    a = provision(FLEET2, tmp / "a", keypair=fixed_key(1024))
+    a = provision(FLEET2, tmp / "a", keypair=fixed_key(1024), solver="fista")
     b = provision(_second_fleet_file(tmp, "platoon2-b"), tmp / "b", keypair=fixed_key(1024), solver="pgs")
     return a, b
 

@@ -32,7 +32,7 @@ def _qp():
 
 @pytest.fixture(scope="module")
 def fleet1024(tmp_path_factory):
-    return provision(FLEET4, tmp_path_factory.mktemp("it") / "fleet", keypair=fixed_key(1024))
+    return provision(FLEET4, tmp_path_factory.mktemp("it") / "fleet", keypair=fixed_key(1024), solver="fista")
 
 
 def _fleet(result, tmp, **kw) -> ProcessFleet:
@@ -61,7 +61,7 @@ def test_distributed_run_equals_plaintext_closed_loop(fleet1024, tmp_path, steps
 def test_2048_bit_run(tmp_path):
     """A shorter run with a production-size key (half decryption at the robots)."""
     qp = _qp()
-    result = provision(FLEET4, tmp_path / "fleet", keypair=fixed_key(2048))
+    result = provision(FLEET4, tmp_path / "fleet", keypair=fixed_key(2048), solver="fista")
     assert result.mode == "half"
     steps = 60
     ref = run_closed_loop(qp, plaintext_step(FISTA), steps=steps, length_scale=1 / 20)

@@ -19,7 +19,7 @@ from pmpc.control.qp import build_qp
 from pmpc.crypto.keystore import KeyStoreError, load_bundle, load_robot_store
 from pmpc.crypto.paillier_raw import RawPrivateKey
 from pmpc.errors import UserError
-from pmpc.provision import _params, provision, robot_model
+from pmpc.provision import DEFAULT_SOLVER, _params, provision, robot_model
 from pmpc.wire.packed import HEADER, KIND_COLUMN, MAGIC, ciphertext_bytes
 from tests.conftest import int_byte_forms
 from tests.test_packed_crypto import fixed_key
@@ -76,7 +76,7 @@ def test_bundle_columns_decrypt_to_eta_h_mu(fleet4):
     out, _ = fleet4
     qp = _qp()
     fb = load_fleet_bundle(out / "coordinator")
-    assert fb.robots == {"r1": 0, "r2": 1, "r3": 2, "r4": 3} and fb.solver == "fista" and fb.accelerated
+    assert fb.robots == {"r1": 0, "r2": 1, "r3": 2, "r4": 3} and fb.solver == DEFAULT_SOLVER == "fista-carry" and fb.accelerated
     assert fb.step_period_ms == 100 and fb.server_name == "platoon4-robot.pmpc"
     key = RawPrivateKey(*fixed_key(1024))
     lay = fb.layout

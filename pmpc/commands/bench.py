@@ -36,7 +36,29 @@ from pmpc.errors import UserError
 
 NAME = "bench"
 HELP = "benchmarks: packed engine vs phe baseline, decryption, fusion, simulator, network"
-DESCRIPTION = __doc__
+DESCRIPTION = """\
+Measure the packed Paillier engine against the element-wise phe baseline, in
+the same process, on the same problem and key: the reference scenario's QP
+(thesis start, full scale unless --robot-scale) at the public points y of its
+hardest step (the join transient), in solver order. An engine iteration is
+the coordinator's encrypted map plus the slowest robot's validation,
+decryption and decoding (a half decryption in a step's first round, tracking
+afterwards); the robots' projection is plaintext and counted on neither side.
+The baseline runs at a few of the same points, interleaved with the engine so
+both see the same machine state: "speedup". "speedup_dense" repeats both at
+dense points y (every entry non-zero), the engine's worst case.
+
+One flag picks another bench instead:
+  --decrypt   robot-side decryption only: half vs CRT vs phe
+  --fusion    the onboard sensor fusion against the simulator's truth
+  --sim       the simulator's speed, robots in lockstep, against real time
+  --network   the encrypted rounds over loopback TLS, all processes here
+
+Examples:
+  pmpc bench --vehicles 4 --key-bits 2048
+  pmpc bench --decrypt --key-bits 2048
+  pmpc bench --network --vehicles 4 --steps 100
+"""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -18,13 +18,37 @@ top-level 'kind:' key), or print one as the programs see it.
 """
 
 
+CHECK_DESCRIPTION = """\
+Validate robot, fleet and scenario YAML files (the kind comes from each file's
+top-level 'kind:' key; a fleet's robot file is checked with it). Prints an ok
+line per good file and, for a bad one, every problem with file, key path,
+reason and line. Unknown keys, wrong types, out-of-range values, YAML
+anchors/aliases and duplicate keys are all errors. Exits 0 when every file
+validates, 2 otherwise.
+
+  pmpc config check hw_config/fleets/*.yaml my-fleet.yaml
+"""
+
+SHOW_DESCRIPTION = """\
+Print one robot, fleet or scenario file as the programs see it: validated,
+normalised to SI units, defaults filled in, a fleet's robot file inline, as
+YAML (a shown robot or scenario loads back as the same configuration). Exits
+2, every problem listed, when the file does not validate.
+
+  pmpc config show hw_config/fleets/platoon4-robot.yaml
+"""
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the ``check`` and ``show`` sub-commands."""
     sub = parser.add_subparsers(dest="config_command", metavar="ACTION", required=True)
-    check = sub.add_parser("check", help="validate files; exit 0 if all are good, 2 otherwise")
-    check.add_argument("files", nargs="+", metavar="FILE")
-    show = sub.add_parser("show", help="print the validated, normalised config (SI units) as YAML")
-    show.add_argument("file", metavar="FILE")
+    raw = argparse.RawDescriptionHelpFormatter
+    check = sub.add_parser("check", help="validate files; exit 0 if all are good, 2 otherwise",
+                           description=CHECK_DESCRIPTION, formatter_class=raw)
+    check.add_argument("files", nargs="+", metavar="FILE", help="robot, fleet or scenario YAML files")
+    show = sub.add_parser("show", help="print the validated, normalised config (SI units) as YAML",
+                          description=SHOW_DESCRIPTION, formatter_class=raw)
+    show.add_argument("file", metavar="FILE", help="a robot, fleet or scenario YAML file")
 
 
 def _summary(cfg: Any) -> str:

@@ -38,6 +38,7 @@ Examples:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from pmpc.demo.run import SCENARIOS
+    from pmpc.dualstep import DEFAULT_SOLVER, SOLVER_NAMES
 
     parser.add_argument("--vehicles", "-V", type=int, default=4, help="robots in the platoon (default 4)")
     parser.add_argument("--scenario", default="join", help=f"one of {', '.join(SCENARIOS)} (default join)")
@@ -51,8 +52,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--port", type=int, help="coordinator port on 127.0.0.1 (default: a free one)")
     parser.add_argument("--max-iter-per-step", type=int, default=8,
                         help="iteration budget per step (real-time iteration; default 8, 0 = until converged)")
-    parser.add_argument("--solver", choices=("pgs", "fista", "fista-carry"), default="fista-carry",
-                        help="dual solver the fleet is provisioned with (default fista-carry)")
+    parser.add_argument("--solver", choices=SOLVER_NAMES, default=DEFAULT_SOLVER,
+                        help=f"dual solver the fleet is provisioned with (default {DEFAULT_SOLVER}, as pmpc provision)")
     parser.add_argument("--step-budget-ms", type=float, help="step deadline (default 80 in real time)")
     parser.add_argument("--robot-cpu-factor", type=float, default=1.0,
                         help="stretch every robot's cryptographic work by F (emulate the Tinker Board)")

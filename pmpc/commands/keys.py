@@ -21,13 +21,38 @@ DESCRIPTION = __doc__
 PASSPHRASE_ENV = "PMPC_KEY_PASSPHRASE"
 
 
+SHOW_DESCRIPTION = """\
+Print a robot key store's (or a coordinator bundle's) public facts: robot and
+fleet, key fingerprint, key size, creation time, whether it is sealed with a
+passphrase, its TLS files, and any permission problem. A store's metadata
+only (a bundle's file digests are verified too): it needs no passphrase and
+prints no secret.
+
+  pmpc keys show fleet/robots/r2
+  pmpc keys show fleet/coordinator
+"""
+
+CHECK_DESCRIPTION = f"""\
+Load a robot key store (or a coordinator bundle) completely, as pmpc onboard
+does: file digests and fingerprints, the passphrase if it is sealed, p*q == n,
+the TLS certificate against its key and robot. Prints one ok line, or the
+first problem and exits 2. The passphrase comes from --passphrase-file or
+${PASSPHRASE_ENV}, never from a command-line value (it would show in ps).
+
+  pmpc keys check fleet/robots/r2 --passphrase-file pw.txt
+"""
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub = parser.add_subparsers(dest="keys_command", metavar="ACTION", required=True)
-    show = sub.add_parser("show", help="print fingerprint, key size, creation time, owner (no secrets)")
-    show.add_argument("directory", type=Path, metavar="DIR")
+    raw = argparse.RawDescriptionHelpFormatter
+    show = sub.add_parser("show", help="print fingerprint, key size, creation time, owner (no secrets)",
+                          description=SHOW_DESCRIPTION, formatter_class=raw)
+    show.add_argument("directory", type=Path, metavar="DIR", help="a robot key store or coordinator bundle")
     check = sub.add_parser("check", help="load the store fully and report problems (exit 2 on error)",
+                           description=CHECK_DESCRIPTION, formatter_class=raw,
                            allow_abbrev=False)  # "--passphrase VALUE" must not match the file flag
-    check.add_argument("directory", type=Path, metavar="DIR")
+    check.add_argument("directory", type=Path, metavar="DIR", help="a robot key store or coordinator bundle")
     check.add_argument("--passphrase-file", type=Path, metavar="FILE",
                        help=f"file holding the passphrase (else ${PASSPHRASE_ENV})")
 

@@ -30,8 +30,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="extra DNS name of the coordinator for its certificate (repeatable)")
     parser.add_argument("--server-ip", action="append", default=[], metavar="IP",
                         help="extra IP address of the coordinator for its certificate (repeatable)")
-    parser.add_argument("--solver", default="fista", choices=["pgs", "fista", "fista-carry"],
-                        help="dual solver the coordinator runs (default fista)")
+    from pmpc.dualstep import DEFAULT_SOLVER, SOLVER_NAMES
+
+    parser.add_argument("--solver", default=DEFAULT_SOLVER, choices=SOLVER_NAMES,
+                        help=f"dual solver the coordinator runs (default {DEFAULT_SOLVER}, as pmpc demo)")
     parser.add_argument("--force", action="store_true", help="overwrite a non-empty output directory")
 
 

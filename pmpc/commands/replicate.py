@@ -47,7 +47,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from pmpc.control.dual import SOLVERS
 
     parser.add_argument("--vehicles", "-V", type=int, default=4, help="number of vehicles (>= 2, default 4)")
-    parser.add_argument("--solver", choices=sorted(SOLVERS), default="pgs", help="dual solver (default pgs)")
+    parser.add_argument("--solver", choices=sorted(SOLVERS), default="pgs",
+                        help="dual solver (default pgs: the thesis's Algorithm 1, whose iteration counts this "
+                             "replicates; pmpc provision and pmpc demo default to fista-carry, the fewest iterations)")
     parser.add_argument("--max-iter-per-step", type=_positive_int, default=None, metavar="K",
                         help="iteration budget per step (real-time iteration); default: until converged")
     parser.add_argument("--steps", type=_positive_int, default=300, help="control steps of 0.1 s (default 300)")

@@ -28,6 +28,7 @@ from typing import Callable
 from pmpc.demo.metrics import compute_metrics, load_onboard_trace
 from pmpc.demo.processes import ProcessSet, pmpc_command
 from pmpc.errors import UserError
+from pmpc.dualstep import DEFAULT_SOLVER
 
 __all__ = ["DemoOptions", "run_demo", "clear_previous_run", "SCENARIOS"]
 
@@ -45,7 +46,7 @@ class DemoOptions:
     keep: bool = False
     port: int | None = None
     max_iter_per_step: int | None = 8
-    solver: str = "fista-carry"
+    solver: str = DEFAULT_SOLVER
     step_budget_ms: float | None = None
     robot_cpu_factor: float = 1.0
     duration_s: float | None = None
