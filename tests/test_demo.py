@@ -212,6 +212,7 @@ def test_report_redraws_from_the_traces(join_run, tmp_path):
 @pytest.fixture(scope="module")
 def brake_compare(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo-brake")
+    (out / "sim-trace.jsonl").write_text("a single run's trace, from before\n")  # a reused folder
     proc = _pmpc("demo", "--scenario", "brake", "--compare", "--key-bits", "1024", "--duration", "16",
                  "--out", str(out), "--quiet", timeout=400)
     assert proc.returncode == 0, proc.stderr
@@ -232,6 +233,15 @@ def test_brake_baseline_worse_than_pmpc(brake_compare):
 #: steps drove it to +0.021 m/s before braking when the leader did not hold
 #: its own cap.
 LEADER_CAP_TOLERANCE_MPS = 0.005
+
+
+def test_compare_folder_redraws_as_two_columns(brake_compare, tmp_path):
+    out, _ = brake_compare
+    assert not (out / "sim-trace.jsonl").exists()  # the earlier single run's trace is gone
+    png = tmp_path / "again.png"
+    proc = _pmpc("report", str(out), "--out", str(png))
+    assert proc.returncode == 0, proc.stderr
+    assert png.read_bytes()[:4] == b"\x89PNG"
 
 
 def test_brake_leader_never_exceeds_v_platoon(brake_compare):

@@ -140,8 +140,10 @@ def run(args: argparse.Namespace) -> int:
         signal.signal(sig, _terminate_cleanly)
     out = _check(args)
     from pmpc.demo.report import draw_report, load_run, summary_text
-    from pmpc.demo.run import DemoOptions, run_demo
+    from pmpc.demo.run import DemoOptions, clear_previous_run, run_demo
 
+    # An earlier run's files at the top (a single run, or a compare's report) would be taken for this one's.
+    clear_previous_run(out)
     controllers = ["pmpc", "baseline"] if args.compare else [args.controller]
     runs = []
     for ctl in controllers:

@@ -123,7 +123,8 @@ def fleet_file(vehicles: int, folder: Path) -> Path:
 
 
 #: What a run writes into its folder; a reused folder's copies from an earlier run are removed first.
-RUN_FILES = ("sim-trace.jsonl", "metrics.json", "sim.log", "coordinator.log", "onboard-*.jsonl", "onboard-*.log")
+RUN_FILES = ("sim-trace.jsonl", "metrics.json", "report.png", "sim.log", "coordinator.log", "onboard-*.jsonl",
+             "onboard-*.log")
 
 
 def clear_previous_run(out: Path) -> list[Path]:
