@@ -249,7 +249,8 @@ class FleetRunner:
                 absent = [n for n, i in self.fleet.robots.items() if i not in step.contributions]
                 raise _StepAbort(f"no contribution in time from {', '.join(absent)}") from None
             raise
-        timing["contrib"] = time.monotonic() - t0
+        finally:  # a step that ends here spent its time waiting for contributions: say so
+            timing["contrib"] = time.monotonic() - t0
         by_block: dict[int, list[int]] = {b: [] for b in range(len(self.fleet.layout.blocks))}
         for i, msg in step.contributions.items():
             for b, c in zip(self._contrib_blocks[i], msg.ciphertexts):

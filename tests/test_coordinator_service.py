@@ -211,7 +211,10 @@ def test_bad_ciphertext_drops_peer_and_others_get_degraded(fleets):
         deadline = time.monotonic() + 5  # the metrics callback runs just after the result is sent
         while not svc.metrics and time.monotonic() < deadline:
             time.sleep(0.01)
-        assert svc.metrics[-1].status == "degraded" and svc.metrics[-1].misses == 1
+        m = svc.metrics[-1]
+        assert m.status == "degraded" and m.misses == 1
+        # it ended while waiting for the contributions: that is where its time went
+        assert m.contrib_s >= 0.5 * m.wall_s and m.contrib_s + m.compute_s + m.wait_s <= m.wall_s
     finally:
         good.close()
         svc.stop()

@@ -27,8 +27,8 @@ from typing import Callable
 
 from pmpc.demo.metrics import compute_metrics, load_onboard_trace
 from pmpc.demo.processes import ProcessSet, pmpc_command
-from pmpc.errors import UserError
 from pmpc.dualstep import DEFAULT_SOLVER
+from pmpc.errors import UserError
 
 __all__ = ["DemoOptions", "run_demo", "clear_previous_run", "SCENARIOS"]
 
