@@ -23,7 +23,7 @@ MOVING_MPS = 0.05
 #: What each figure of ``metrics.json`` is taken over (written into it as ``windows``).
 WINDOWS = {
     "collisions": "whole run, every pair of robots (the simulator's contacts)",
-    "min_gap_m": "whole run, every simulator sample (0.01 s) of every neighbour pair, start-up included "
+    "min_gap_m": "whole run, every simulator sample of every neighbour pair, start-up included "
                  "(true bumper-to-bumper gaps, not the sensors')",
     "time_gap_s": f"whole run, the samples where that follower moves faster than {MOVING_MPS} m/s (gap / speed)",
     "distance_m": "first to last simulator sample",
