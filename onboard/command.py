@@ -36,8 +36,16 @@ class CommandShaper:
         self.v_ref = float(np.clip(v_est, 0.0, self.max_speed))
 
     def from_accel(self, accel: float, v_est: float, cap: float | None = None) -> float:
-        """Set-point after applying ``accel`` for one period from the reference
-        (no higher than ``cap``, which is approached at the ramp)."""
+        """Set-point after applying ``accel`` for one period from the reference.
+
+        ``cap`` is a hard speed limit: the supervisor's stopping-distance cap,
+        or the leader's own speed cap at the next sample (a plan from a dual
+        cut short by the iteration budget may exceed it, and neither the
+        reference's lead over the estimate nor that plan may carry the command
+        above it). A cap below the reference is approached at the ramp (the
+        firmware would not follow faster, and the reference would fall behind
+        the wheels).
+        """
         a = float(np.clip(accel, -self.ramp, self.ramp))
         ref = float(np.clip(self.v_ref, v_est - self.band, v_est + self.band))
         return self._commit(self._capped(ref + a * self.dt, ref, cap))

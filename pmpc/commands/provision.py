@@ -20,7 +20,8 @@ DESCRIPTION = __doc__
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--fleet", type=Path, required=True, metavar="FLEET.yaml", help="fleet description")
+    parser.add_argument("--fleet", required=True, metavar="FLEET",
+                        help="fleet YAML file or bundled name (e.g. platoon4-robot, as pmpc sim takes it)")
     parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
     parser.add_argument("--key-bits", type=int, default=2048, help="Paillier modulus size (default 2048)")
     parser.add_argument("--passphrase-file", type=Path, metavar="FILE",
@@ -29,13 +30,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="extra DNS name of the coordinator for its certificate (repeatable)")
     parser.add_argument("--server-ip", action="append", default=[], metavar="IP",
                         help="extra IP address of the coordinator for its certificate (repeatable)")
-    parser.add_argument("--solver", default="fista", choices=["pgs", "fista", "fista-carry"],
-                        help="dual solver the coordinator runs (default fista)")
+    from pmpc.dualstep import DEFAULT_SOLVER, SOLVER_NAMES
+
+    parser.add_argument("--solver", default=DEFAULT_SOLVER, choices=SOLVER_NAMES,
+                        help=f"dual solver the coordinator runs (default {DEFAULT_SOLVER}, as pmpc demo)")
     parser.add_argument("--force", action="store_true", help="overwrite a non-empty output directory")
 
 
 def run(args: argparse.Namespace) -> int:
+    from hw_config import resolve
     from pmpc.provision import provision
+
+    fleet = resolve(args.fleet, "fleets")  # an unknown name is a ConfigError (a UserError): one line, exit 2
 
     passphrase = None
     if args.passphrase_file is not None:
@@ -45,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
             raise UserError(f"{args.passphrase_file}: cannot read passphrase file: {exc}") from None
         if not passphrase:
             raise UserError(f"{args.passphrase_file}: passphrase file is empty")
-    result = provision(args.fleet, args.out, key_bits=args.key_bits, passphrase=passphrase,
+    result = provision(fleet, args.out, key_bits=args.key_bits, passphrase=passphrase,
                        server_names=args.server_name, server_ips=args.server_ip, solver=args.solver,
                        force=args.force)
     print(result.summary())

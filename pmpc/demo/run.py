@@ -27,9 +27,10 @@ from typing import Callable
 
 from pmpc.demo.metrics import compute_metrics, load_onboard_trace
 from pmpc.demo.processes import ProcessSet, pmpc_command
+from pmpc.dualstep import DEFAULT_SOLVER
 from pmpc.errors import UserError
 
-__all__ = ["DemoOptions", "run_demo", "SCENARIOS"]
+__all__ = ["DemoOptions", "run_demo", "clear_previous_run", "SCENARIOS"]
 
 SCENARIOS = ("join", "brake", "sinusoid", "tram")
 
@@ -45,7 +46,7 @@ class DemoOptions:
     keep: bool = False
     port: int | None = None
     max_iter_per_step: int | None = 8
-    solver: str = "fista-carry"
+    solver: str = DEFAULT_SOLVER
     step_budget_ms: float | None = None
     robot_cpu_factor: float = 1.0
     duration_s: float | None = None
@@ -72,6 +73,30 @@ def check_port(port: int) -> None:
             raise UserError(f"--port {port}: already in use on 127.0.0.1") from None
 
 
+def _lockstep_robot_budget_ms() -> float:
+    """How long a lockstep robot waits for its step (onboard's own default; the demo does not set it)."""
+    import dataclasses
+
+    from onboard.service import ServiceConfig
+
+    field = next(f for f in dataclasses.fields(ServiceConfig) if f.name == "lockstep_budget_s")
+    return float(field.default) * 1000.0
+
+
+def step_deadlines_ms(opts: DemoOptions) -> dict[str, float] | None:
+    """The deadlines a step is held to: the coordinator's budget, then each robot's own wait.
+
+    The coordinator's comes first, so that its late broadcast (the current
+    mu) still reaches the robots in time. In lockstep the world waits for
+    every step: both are long, and only a hung peer ever misses them.
+    """
+    if opts.controller != "pmpc":
+        return None
+    coordinator = int(opts.step_budget_ms or (65 if opts.realtime else 10_000))
+    robot = (opts.step_budget_ms or 65) + 20 if opts.realtime else _lockstep_robot_budget_ms()
+    return {"coordinator": coordinator, "robot": robot}
+
+
 def fleet_file(vehicles: int, folder: Path) -> Path:
     """The bundled robot-scale fleet of that size, or one written for it."""
     import yaml
@@ -95,6 +120,27 @@ def fleet_file(vehicles: int, folder: Path) -> Path:
     path = folder / f"platoon{vehicles}-robot.yaml"
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
     return path
+
+
+#: What a run writes into its folder; a reused folder's copies from an earlier run are removed first.
+RUN_FILES = ("sim-trace.jsonl", "metrics.json", "report.png", "sim.log", "coordinator.log", "onboard-*.jsonl",
+             "onboard-*.log")
+
+
+def clear_previous_run(out: Path) -> list[Path]:
+    """Remove an earlier run's traces, logs and metrics from ``out`` (nothing else).
+
+    The progress lines read the robots' traces while the new processes are
+    still starting: an old trace there showed the previous run's last
+    ``t = 29.9 s`` as the first progress line of the new one.
+    """
+    removed = []
+    for pattern in RUN_FILES:
+        for path in out.glob(pattern):
+            if path.is_file():
+                path.unlink()
+                removed.append(path)
+    return removed
 
 
 def _say(opts: DemoOptions, text: str) -> None:
@@ -131,6 +177,7 @@ def run_demo(opts: DemoOptions) -> dict:
     scenario = load_scenario(scenario_path)
     out = opts.out
     out.mkdir(parents=True, exist_ok=True)
+    clear_previous_run(out)
     work = Path(tempfile.mkdtemp(prefix="pmpc-demo-"))
     t_start = time.monotonic()
     try:
@@ -157,9 +204,7 @@ def run_demo(opts: DemoOptions) -> dict:
             coord = None
             if opts.controller == "pmpc":
                 port = opts.port or free_port()
-                # The coordinator's deadline comes first, so that its late
-                # broadcast (the current mu) still reaches the robots in time.
-                budget = int(opts.step_budget_ms or (65 if opts.realtime else 10_000))
+                budget = step_deadlines_ms(opts)["coordinator"]
                 c_args = ["coordinator", "serve", "--bundle", str(work / "fleet" / "coordinator"),
                           "--listen", f"127.0.0.1:{port}", "--step-budget-ms", str(budget), "--metrics"]
                 if opts.max_iter_per_step:
@@ -175,7 +220,8 @@ def run_demo(opts: DemoOptions) -> dict:
                 if opts.controller == "pmpc":
                     address = (opts.coordinator_addresses or {}).get(name, f"127.0.0.1:{port}")
                     o_args += ["--coordinator", address]
-                    robot_budget = (opts.step_budget_ms or 65) + 20 if opts.realtime else 80
+                    # (lockstep: onboard waits its own lockstep budget, this value is unused)
+                    robot_budget = step_deadlines_ms(opts)["robot"] if opts.realtime else 80
                     o_args += ["--step-budget-ms", str(robot_budget)]
                 if i == 0:
                     o_args += ["--scenario", str(scenario_path)]
@@ -238,25 +284,58 @@ def _supervise(opts: DemoOptions, procs: ProcessSet, out: Path, robots: list[str
     procs.stop()
 
 
-def worst_coordinator_step(log: Path) -> dict | None:
-    """Where the slowest step's time went, from the coordinator's ``--metrics`` lines."""
-    worst = None
+#: The parts of a coordinator step, in the order they happen; they partition its wall time.
+STEP_PARTS = {
+    "contrib_ms": "contributions",                                # until every robot's encrypted share is in
+    "compute_ms": "coordinator compute",                          # encrypted affine map (worker thread)
+    "wait_ms": "round trips (robots' decryption and network)",    # requests out until every answer is in
+    "other_ms": "other (thread hand-offs, waiting for a CPU, combining answers)",  # the rest of the wall time
+}
+
+
+def _metrics_rows(log: Path) -> list[dict]:
+    """The coordinator's ``--metrics`` lines as rows (unparsable lines skipped)."""
     try:
         lines = log.read_text(errors="replace").splitlines()
     except OSError:
-        return None
+        return []
+    rows = []
     for line in lines:
         if not line.startswith("metrics "):
             continue
         fields = dict(kv.split("=", 1) for kv in line.split()[1:] if "=" in kv)
         try:
-            row = {"step": int(fields["step"]), "status": fields["status"], "rounds": int(fields["rounds"]),
-                   **{k: float(fields[k]) for k in ("compute_ms", "network_ms", "wait_ms", "contrib_ms", "wall_ms")}}
+            rows.append({"step": int(fields["step"]), "status": fields["status"], "rounds": int(fields["rounds"]),
+                         **{k: float(fields[k]) for k in ("compute_ms", "wait_ms", "contrib_ms", "wall_ms")}})
         except (KeyError, ValueError):
             continue
-        if worst is None or row["wall_ms"] > worst["wall_ms"]:
-            worst = row
-    return worst
+    return rows
+
+
+def worst_coordinator_step(log: Path, start_step: int | None = None, times: dict[int, float] | None = None,
+                           dt: float = 0.1) -> dict | None:
+    """Where the slowest step's time went, from the coordinator's ``--metrics`` lines.
+
+    The parts (:data:`STEP_PARTS`) partition the step: contributions +
+    compute + round trips + other = wall. (The coordinator's own
+    ``network_ms`` is wall minus compute, so it overlaps the contributions
+    and the round trips; it is not used.) ``step`` counts from the run's
+    first step ``start_step`` (else the log's first): in real time the
+    protocol numbers steps on the wall clock's 0.1 s grid, ``coordinator_step``
+    keeps that number for finding the step in ``coordinator.log``; ``t_s``
+    is its simulated time (from ``times``, the robots' ``k -> t``).
+    """
+    rows = _metrics_rows(log)
+    if not rows:
+        return None
+    first = rows[0]["step"] if start_step is None else start_step
+    w = max(rows, key=lambda r: r["wall_ms"])
+    other = max(0.0, w["wall_ms"] - w["contrib_ms"] - w["compute_ms"] - w["wait_ms"])
+    rel = w["step"] - first
+    t = (times or {}).get(w["step"], rel * dt)
+    return {"step": rel, "t_s": round(float(t), 3), "coordinator_step": w["step"], "status": w["status"],
+            "rounds": w["rounds"], "wall_ms": w["wall_ms"], "contrib_ms": w["contrib_ms"],
+            "compute_ms": w["compute_ms"], "wait_ms": w["wait_ms"], "other_ms": round(other, 2)}
 
 
 def _score(opts: DemoOptions, out: Path, fleet, wall: float) -> dict:
@@ -271,9 +350,18 @@ def _score(opts: DemoOptions, out: Path, fleet, wall: float) -> dict:
                               key_bits=opts.key_bits if opts.controller == "pmpc" else None, wall_s=wall,
                               d_safe=fleet.controller.d_safe_m, dt=fleet.controller.dt_s)
     metrics["realtime"] = opts.realtime
+    metrics["deadline_ms"] = step_deadlines_ms(opts)
+    if opts.controller == "pmpc" and not opts.realtime:
+        metrics["windows"]["deadline_misses"] += (" (lockstep: the world waits for every step, so only a "
+                                                  "step slower than deadline_ms, a hung peer, is late)")
+        metrics["windows"]["step_latency_ms"] += (" (lockstep: every process shares this machine's cores "
+                                                  "while the world waits, so this is no deadline test)")
     metrics["robot_cpu_factor"] = opts.robot_cpu_factor
     metrics["max_iter_per_step"] = opts.max_iter_per_step
     metrics["solver"] = opts.solver if opts.controller == "pmpc" else None
-    metrics["worst_step"] = worst_coordinator_step(out / "coordinator.log")
+    firsts = [rows[0]["k"] for rows in onboard.values() if rows]
+    times = {r["k"]: r["t"] for r in onboard.get(trace.robots[0], [])} if trace.robots else {}
+    metrics["worst_step"] = worst_coordinator_step(out / "coordinator.log", min(firsts) if firsts else None,
+                                                   times, fleet.controller.dt_s)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     return metrics
