@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 import copy
 from typing import Any
 
@@ -61,6 +63,7 @@ def mutated_fleets(draw: st.DrawFn) -> Any:
     return data
 
 
+@pytest.mark.slow
 @settings(max_examples=fuzz_examples(3000))
 @given(mutated_fleets())
 def test_mutated_fleet_gives_config_or_config_error(data: Any) -> None:

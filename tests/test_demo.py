@@ -19,6 +19,8 @@ from hw_config import bundled
 from pmpc.demo.report import load_run
 from pmpc.demo.verify import replay_plaintext
 
+pytestmark = pytest.mark.slow  # hardware-in-the-loop / long runs: `pytest -m 'not slow'` skips them
+
 
 def _pmpc(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "pmpc", *args], capture_output=True, text=True, timeout=timeout)

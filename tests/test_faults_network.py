@@ -7,7 +7,11 @@ after the other, each followed by a clean stretch to measure recovery.
 
 from __future__ import annotations
 
+import pytest
+
 from tests.faults.harness import Action, analyse, assert_safe, record_result, run_platoon
+
+pytestmark = pytest.mark.slow  # hardware-in-the-loop / long runs: `pytest -m 'not slow'` skips them
 
 TEST = "tests/test_faults_network.py::"
 

@@ -8,7 +8,11 @@ pmpc mode, so they do not mask each other).
 
 from __future__ import annotations
 
+import pytest
+
 from tests.faults.harness import Action, analyse, assert_safe, kill, record_result, restart, run_platoon
+
+pytestmark = pytest.mark.slow  # hardware-in-the-loop / long runs: `pytest -m 'not slow'` skips them
 
 
 def test_coordinator_and_onboard_killed_and_restarted(tmp_path):

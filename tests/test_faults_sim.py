@@ -15,6 +15,8 @@ import pytest
 from plant_sim.faults import FaultError, parse_schedule
 from tests.faults.harness import analyse, assert_safe, record_result, run_platoon
 
+pytestmark = pytest.mark.slow  # hardware-in-the-loop / long runs: `pytest -m 'not slow'` skips them
+
 TEST = "tests/test_faults_sim.py::"
 
 

@@ -95,6 +95,7 @@ def test_ros_corpus_seeds_parse_exactly() -> None:
         assert p.stats.garbage_bytes == 0
 
 
+@pytest.mark.slow
 def test_ros_corpus_random_mutations() -> None:
     n = fuzz_examples(100_000)
     rng = random.Random(20260101)
@@ -104,6 +105,7 @@ def test_ros_corpus_random_mutations() -> None:
     COUNTS["rosserial corpus"] = n
 
 
+@pytest.mark.slow
 @settings(max_examples=fuzz_examples(20_000), database=None)
 @given(seed=st.sampled_from(ROS_SEEDS), rnd=st.randoms(use_true_random=False), split=st.integers(0, 10**6))
 def test_ros_corpus_hypothesis(seed: bytes, rnd: random.Random, split: int) -> None:
@@ -179,6 +181,7 @@ def test_message_corpus_seeds_are_valid() -> None:
     assert total >= 60
 
 
+@pytest.mark.slow
 def test_message_corpus_random_mutations() -> None:
     n = fuzz_examples(100_000)
     rng = random.Random(20260102)
@@ -188,6 +191,7 @@ def test_message_corpus_random_mutations() -> None:
     COUNTS["messages corpus"] = n
 
 
+@pytest.mark.slow
 @settings(max_examples=fuzz_examples(20_000), database=None)
 @given(seed=st.sampled_from(MSG_SEEDS), rnd=st.randoms(use_true_random=False),
        chunk=st.sampled_from([1, 3, 64, 1 << 20]), to_coordinator=st.booleans())

@@ -23,6 +23,8 @@ from pmpc.control.qp import build_qp, thesis_start
 from pmpc.provision import _params, provision
 from tests.test_packed_crypto import fixed_key
 
+pytestmark = pytest.mark.slow  # hardware-in-the-loop / long runs: `pytest -m 'not slow'` skips them
+
 FLEET4 = bundled("fleets/platoon4-robot.yaml")
 
 

@@ -55,6 +55,8 @@ from pmpc.wire.messages import Contribution, Join, RoundAnswer, decode_message
 from tests.conftest import int_byte_forms
 from tests.test_packed_crypto import fixed_key
 
+pytestmark = pytest.mark.slow  # hardware-in-the-loop / long runs: `pytest -m 'not slow'` skips them
+
 FLEET4 = bundled("fleets/platoon4-robot.yaml")
 STEPS, FROZEN = 30, 4
 #: Values any program holds for its own reasons (0, +-1, 2, ...): searching

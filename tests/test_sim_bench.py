@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import pytest
+
 from plant_sim.bench import run_sim_bench
+
+pytestmark = pytest.mark.slow  # hardware-in-the-loop / long runs: `pytest -m 'not slow'` skips them
 
 
 def test_ten_robot_lockstep_benchmark(capsys):

@@ -555,6 +555,7 @@ def _robot_reading(data: bytes, chunk: int) -> None:
         pass
 
 
+@pytest.mark.slow
 @settings(max_examples=fuzz_examples(20_000))
 @given(data=st.one_of(mutated(VALID_R2C), mutated(VALID_C2R), st.binary(max_size=200)),
        chunk=st.sampled_from([1, 3, 7, 64, 100_000]), to_coordinator=st.booleans())

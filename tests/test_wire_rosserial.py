@@ -272,27 +272,24 @@ def _embed(noise: bytes, rng: random.Random) -> tuple[bytes, list[rs.Frame]]:
 
 
 # No explain phase: its tracing costs ~30% per example and it only helps on failure.
-_FUZZ = settings(max_examples=fuzz_examples(100_000), database=None,
+# Hypothesis drawing a 48-byte blob costs ~1.8 ms, the parser a few microseconds
+# per stream: each example also checks RNG_STREAMS streams drawn from its seed,
+# so 10k examples run 10k x (1 + RNG_STREAMS) x 5 >= 100k parser inputs (550k),
+# in a tenth of the time 100k hypothesis examples took (182 s of the suite).
+RNG_STREAMS = 10
+_FUZZ = settings(max_examples=fuzz_examples(10_000), database=None,
                  phases=(Phase.explicit, Phase.reuse, Phase.generate, Phase.shrink))
 
 
-@_FUZZ
-@given(noise=st.binary(max_size=48), seed=st.integers(0, 2**32 - 1))
-def test_fuzz_parser(noise: bytes, seed: int) -> None:
-    """Random bytes never raise and stay bounded; frames embedded in noise are
-    all found, exactly and in order, wherever the stream is split.
-
-    Each example checks the raw stream and four streams built from it (cheap:
-    the hypothesis draw dominates the cost), so 100k examples cover 500k streams.
-    """
+def _check_stream(noise: bytes, rng: random.Random) -> None:
+    """Random bytes never raise and stay bounded; frames embedded in noise are all found,
+    exactly and in order, wherever the stream is split (four embeddings per noise)."""
     limit = rs.HEADER_SIZE + 32 + 1
     p = rs.FrameParser(max_payload=32)
     p.feed(noise)
     for f in p.frames():
         assert f.encode() in noise
     assert p.buffered <= limit
-
-    rng = random.Random(seed)
     for _ in range(4):
         data, want = _embed(noise, rng)
         cut = rng.randint(0, len(data))
@@ -303,3 +300,14 @@ def test_fuzz_parser(noise: bytes, seed: int) -> None:
         got.extend(p.frames())
         assert got == want
         assert p.buffered <= limit
+
+
+@pytest.mark.slow
+@_FUZZ
+@given(noise=st.binary(max_size=48), seed=st.integers(0, 2**32 - 1))
+def test_fuzz_parser(noise: bytes, seed: int) -> None:
+    """The hypothesis-drawn noise (shrunk on failure) and RNG_STREAMS more from its seed."""
+    rng = random.Random(seed)
+    _check_stream(noise, rng)
+    for _ in range(RNG_STREAMS):
+        _check_stream(rng.randbytes(rng.randint(0, 48)), rng)

@@ -178,6 +178,7 @@ def test_round_trip(msg: m.RosMessage) -> None:
     assert type(msg).deserialize(msg.serialize()) == msg
 
 
+@pytest.mark.slow
 @settings(max_examples=fuzz_examples(5_000), database=None)
 @given(cls=st.sampled_from(sorted(m.BY_TYPE.values(), key=lambda c: c.TYPE)), data=st.binary(max_size=80))
 def test_fuzz_deserialize_only_raises_decode_error(cls: type[m.RosMessage], data: bytes) -> None:
