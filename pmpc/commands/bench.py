@@ -89,8 +89,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     which.add_argument("--network", action="store_true",
                        help="encrypted rounds over loopback TLS: per-step latency (first of --vehicles)")
     parser.add_argument("--seconds", type=float, default=None,
-                        help="simulated seconds for --fusion (default 60) and --sim (default 10)")
+                        help="simulated seconds for --fusion (default 60), --sim (default 10) and "
+                             "--realtime (default 60)")
     parser.add_argument("--steps", type=int, default=300, help="control steps for --network (default 300)")
+    which.add_argument("--realtime", action="store_true",
+                       help="the whole demo in real time (join 60 s; brake at robot CPU x10), scored "
+                            "against the real-time targets, with the load beside each figure "
+                            "(--seconds overrides the 60 s)")
     which.add_argument("--decrypt", action="store_true",
                         help="only the robot-side decryption time: half vs CRT vs phe")
 
@@ -382,9 +387,16 @@ def bench_network(args, keys) -> dict:  # noqa: ARG001 (the bench provisions its
     return row
 
 
+def bench_realtime(args, keys) -> dict:  # noqa: ARG001 (each case provisions its own fleet)
+    """The whole demo in real time, scored against the targets (README's real-time table)."""
+    from pmpc.bench.realtime import run_realtime_bench
+
+    return run_realtime_bench(key_bits=args.key_bits, duration_s=args.seconds)
+
+
 #: Named benches; each takes (args, keys) and returns a JSON-able dict.
 BENCHES: dict[str, Callable] = {"packed": bench_packed, "decrypt": bench_decrypt, "fusion": bench_fusion,
-                                "sim": bench_sim, "network": bench_network}
+                                "sim": bench_sim, "network": bench_network, "realtime": bench_realtime}
 #: Benches that need a Paillier key pair generated up front.
 NEEDS_KEYS = {"packed", "decrypt"}
 
@@ -412,7 +424,7 @@ def run(args: argparse.Namespace) -> int:
     env = _environment()
     for k in ("cpu", "cores", "gmpy2", "load_avg_1m"):
         print(f"{k}: {env[k]}")
-    name = next((n for n in ("decrypt", "fusion", "sim", "network") if getattr(args, n)), "packed")
+    name = next((n for n in ("decrypt", "fusion", "sim", "network", "realtime") if getattr(args, n)), "packed")
     keys, keygen = None, 0.0
     if name in NEEDS_KEYS:
         t0 = time.perf_counter()

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from pmpc.demo.plan_limits import clipped_inputs
+
 __all__ = ["load_onboard_trace", "compute_metrics", "WINDOWS", "MOVING_MPS"]
 
 #: A follower slower than this is standing, and its time gap is not defined.
@@ -28,6 +30,9 @@ WINDOWS = {
     "time_gap_s": f"whole run, the samples where that follower moves faster than {MOVING_MPS} m/s (gap / speed)",
     "distance_m": "first to last simulator sample",
     "deadline_misses": "whole run, robot-steps (one per robot per period) that ended late",
+    "robot_steps": "whole run, periods every robot ran (the denominator of deadline_misses)",
+    "plan_clipped": "whole run, pmpc periods whose planned acceleration exceeded the firmware's ramp "
+                    "(mattered: a clip that closes a gap within d_safe + near_m)",
     "fallback_s": "whole run, seconds per robot in fallback, including the start-up hysteresis (5 good steps)",
     "brake_s": "whole run, seconds per robot in brake",
     "steps_cut": "whole run, the leader's steps ended by the iteration budget",
@@ -80,7 +85,8 @@ def _latency(onboard: dict[str, list[dict]]) -> dict:
 
 
 def compute_metrics(trace, onboard: dict[str, list[dict]], *, scenario: str, controller: str,
-                    key_bits: int | None, wall_s: float, d_safe: float, dt: float) -> dict:
+                    key_bits: int | None, wall_s: float, d_safe: float, dt: float,
+                    ramp_mps2: float = 1.5) -> dict:
     """The ``metrics.json`` document of a run."""
     robots = trace.robots
     leader_rows = onboard.get(robots[0], []) if robots else []
@@ -104,6 +110,8 @@ def compute_metrics(trace, onboard: dict[str, list[dict]], *, scenario: str, con
         "distance_m": {name: float(trace.x[-1, i] - trace.x[0, i]) for i, name in enumerate(robots)}
         if trace.x.size else {},
         "deadline_misses": int(misses),
+        "robot_steps": int(sum(len(rows) for rows in onboard.values())),
+        "plan_clipped": clipped_inputs(onboard, robots, ramp_mps2, d_safe),
         "fallback_s": {name: round(dt * sum(1 for r in rows if r.get("mode") == "fallback"), 3)
                        for name, rows in onboard.items()},
         "brake_s": {name: round(dt * sum(1 for r in rows if r.get("mode") == "brake"), 3)

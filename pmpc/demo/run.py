@@ -348,7 +348,8 @@ def _score(opts: DemoOptions, out: Path, fleet, wall: float) -> dict:
         onboard[name] = load_onboard_trace(p) if p.exists() else []
     metrics = compute_metrics(trace, onboard, scenario=opts.scenario, controller=opts.controller,
                               key_bits=opts.key_bits if opts.controller == "pmpc" else None, wall_s=wall,
-                              d_safe=fleet.controller.d_safe_m, dt=fleet.controller.dt_s)
+                              d_safe=fleet.controller.d_safe_m, dt=fleet.controller.dt_s,
+                              ramp_mps2=fleet.robot.ramp_mps2)
     metrics["realtime"] = opts.realtime
     metrics["deadline_ms"] = step_deadlines_ms(opts)
     if opts.controller == "pmpc" and not opts.realtime:
