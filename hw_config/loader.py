@@ -9,7 +9,8 @@ Unknown keys are errors (a typo must not silently fall back to a default).
 File layout (keys equal the dataclass field names):
 
 - robot: ``kind: robot`` plus every :class:`RobotConfig` field; ``rates_hz``
-  and ``range_sensors`` are mappings; an optional ``range_sensor_defaults``
+  and ``range_sensors`` are mappings; ``firmware`` is optional (default
+  ``"0.13"``, a string: one of :data:`FIRMWARES`); an optional ``range_sensor_defaults``
   mapping supplies sensor fields shared by all four sensors (YAML anchors,
   the usual way to share, are refused).
 - fleet: ``kind: fleet, name, scale, robot`` (path to a robot file, relative
@@ -41,7 +42,7 @@ from hw_config.models import (
 __all__ = [
     "ConfigError", "ConfigIssue", "RangeSensorConfig", "RobotConfig", "ControllerConfig", "FleetConfig",
     "TramSegment", "LeaderProfile", "ScenarioConfig", "AnyConfig", "KINDS", "SERIAL_BAUDS", "RATE_TOPICS",
-    "SENSOR_NAMES", "load_robot", "load_fleet", "load_scenario", "load_any", "from_dict", "bundled",
+    "SENSOR_NAMES", "FIRMWARES", "load_robot", "load_fleet", "load_scenario", "load_any", "from_dict", "bundled",
     "start_state",
 ]
 
@@ -50,6 +51,8 @@ KINDS = ("robot", "fleet", "scenario")
 SERIAL_BAUDS = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 525000, 576000, 921600, 1000000)
 RATE_TOPICS = ("velocity", "pose", "joint_states", "range", "battery")
 SENSOR_NAMES = ("fl", "fr", "rl", "rr")
+#: CORE2 firmware builds plant_sim emulates (pmpc.wire.rosbot_firmware.PROFILES; a test keeps them equal).
+FIRMWARES = ("0.13", "2019-06")
 _ROOT = Path(__file__).resolve().parent
 _DAY_S = 86400.0
 _MAX_SPEED = 100.0   # m/s: above any road vehicle, so larger values are typos
@@ -152,8 +155,23 @@ def _sensors(c: Checker, d: dict[str, Any]) -> dict[str, RangeSensorConfig] | No
     return None if None in out.values() or len(out) != len(SENSOR_NAMES) else out  # type: ignore[return-value]
 
 
+def _firmware(c: Checker, d: dict[str, Any]) -> str:
+    """The optional ``firmware`` key; a bare YAML number (``0.13``) is refused with the fix."""
+    if "firmware" not in d:
+        return FIRMWARES[0]
+    v = d["firmware"]
+    if isinstance(v, (int, float)) and not isinstance(v, bool) and str(v) in FIRMWARES:
+        c.issue("firmware", f'write it as a string: firmware: "{v}" (YAML reads {v} as a number)')
+    elif v not in FIRMWARES or not isinstance(v, str):
+        c.issue("firmware", f"must be one of {', '.join(FIRMWARES)}; got {v!r}")
+    elif v == "2019-06" and d.get("joint_states_default_on") is False:
+        c.issue("joint_states_default_on", "firmware 2019-06 always publishes joint_states "
+                                           "(it has no config service): set it to true")
+    return v if isinstance(v, str) else FIRMWARES[0]
+
+
 def _robot(c: Checker, d: dict[str, Any]) -> RobotConfig | None:
-    c.mapping(d, "", _ROBOT_KEYS, ["range_sensor_defaults"])
+    c.mapping(d, "", _ROBOT_KEYS, ["range_sensor_defaults", "firmware"])
     vals: dict[str, Any] = {"name": c.name(d, "", "name")}
     vals.update({k: c.number(d, "", k, **b) for k, b in _ROBOT_NUMBERS.items()})
     vals["serial_device"] = c.string(d, "", "serial_device")
@@ -161,6 +179,7 @@ def _robot(c: Checker, d: dict[str, Any]) -> RobotConfig | None:
     vals["joint_states_default_on"] = c.boolean(d, "", "joint_states_default_on")
     vals["rates_hz"] = _rates(c, d["rates_hz"]) if "rates_hz" in d else None
     vals["range_sensors"] = _sensors(c, d)
+    vals["firmware"] = _firmware(c, d)
     if c.issues or any(v is None for v in vals.values()):
         return None
     return RobotConfig(**vals)

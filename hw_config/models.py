@@ -61,6 +61,9 @@ class RobotConfig:
     joint_states_default_on: bool
     rates_hz: dict[str, float]
     range_sensors: dict[str, RangeSensorConfig]
+    #: Which CORE2 firmware build the board runs (``"0.13"``: v0.13.1, ``"2019-06"``: v0.1.0 of
+    #: June 2019); plant_sim emulates what that build announces and does.
+    firmware: str = "0.13"
 
 
 @dataclass(frozen=True)

@@ -18,9 +18,14 @@ touches thread-safe queues:
 - ``status`` snapshots counters and health for the supervisor and the log.
 
 Protocol facts of the stock firmware (DESIGN.md section 5) that shape it:
-topic names carry a leading ``/``; ``joint_states`` is off until the host
-calls the ``/config`` service (``rosbot_ekf/Configuration``) with ``EJSM 1``,
-which the link does after every (re)connection, retrying on timeout; time
+topic names are matched as rosserial_python resolves them in the root
+namespace (:mod:`pmpc.wire.ros_names`), so v0.13.1's ``cmd_vel``/``config``,
+the June 2019 build's ``/pose`` next to ``velocity`` and an all-slashed build
+all work; ``joint_states`` is off until the host
+calls the ``config`` service (``rosbot_ekf/Configuration``) with ``EJSM 1``,
+which the link does after every (re)connection, retrying on timeout (a board
+without that service, like June 2019's, publishes joint_states anyway: the
+first one counts as enabled); time
 requests are answered with ``clock()``, so on a real board header stamps are
 in the link's clock (plant_sim stamps simulated time whatever we answer).
 
@@ -45,6 +50,7 @@ from typing import Any, Callable
 
 from pmpc.wire import ros_msgs as rm
 from pmpc.wire import rosserial_session as rs
+from pmpc.wire.ros_names import resolve_name, same_name
 
 from onboard.serial_io import PORT_ERRORS, SerialPort
 
@@ -52,6 +58,7 @@ __all__ = ["Core2Link", "SensorEvent", "LinkStatus", "CMD_VEL", "CONFIG_SERVICE"
 
 _log = logging.getLogger(__name__)
 
+#: The host's names (root namespace); any board spelling that resolves the same matches.
 CMD_VEL = "/cmd_vel"
 CONFIG_SERVICE = "/config"
 #: Board publishers we check (type and md5); none is required for "connected",
@@ -258,7 +265,7 @@ class Core2Link:
 
     def wait_for_stamp(self, topic: str, stamp_s: float, timeout_s: float) -> bool:
         """Block until ``topic``'s latest stamp is >= ``stamp_s`` (events stay queued)."""
-        topic = topic.lstrip("/")
+        topic = resolve_name(topic).lstrip("/")
         with self._cond:
             return self._cond.wait_for(
                 lambda: self._latest.get(topic, -math.inf) >= stamp_s - _STAMP_SLACK_S, timeout_s)
@@ -418,9 +425,9 @@ class Core2Link:
                 self._on_message(ev, now)
             elif isinstance(ev, (rs.Connected, rs.Disconnected)):
                 out += self._on_connection(session, isinstance(ev, rs.Connected), getattr(ev, "reason", ""))
-            elif isinstance(ev, rs.ServiceResponse) and ev.service == CONFIG_SERVICE:
+            elif isinstance(ev, rs.ServiceResponse) and same_name(ev.service, CONFIG_SERVICE):
                 self._on_config_response(ev.response, now)
-            elif isinstance(ev, rs.ServiceTimeout) and ev.service == CONFIG_SERVICE:
+            elif isinstance(ev, rs.ServiceTimeout) and same_name(ev.service, CONFIG_SERVICE):
                 _log.warning("config EJSM 1: no answer within %.1f s, retrying", self._service_timeout_s)
                 self._config.pending = False
             else:
@@ -434,8 +441,11 @@ class Core2Link:
         header = getattr(msg, "header", None)
         if header is not None:
             self._last_stamp = header.stamp.to_sec()
-        topic = ev.topic_name.lstrip("/")
+        topic = resolve_name(ev.topic_name).lstrip("/")
         with self._cond:
+            if topic == "joint_states" and not self._shared.joint_states_enabled:
+                # It flows: EJSM was acknowledged, or the board has no config service (June 2019).
+                self._shared.joint_states_enabled = True
             if len(self._events) >= _MAX_EVENTS:
                 self._events.popleft()
                 self._shared.counters.events_dropped += 1

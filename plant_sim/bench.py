@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from pmpc.wire import ros_msgs as rm
+from pmpc.wire.ros_names import resolve_name
 from pmpc.wire.rosserial import TOPIC_PUBLISHER, TOPIC_SUBSCRIBER, TOPIC_TIME, FrameParser, encode_frame
 
 from plant_sim.runner import SimOptions, Simulator
@@ -76,9 +77,10 @@ class ThinHost:
         for f in self.parser.frames():
             if f.topic_id in (TOPIC_PUBLISHER, TOPIC_SUBSCRIBER):
                 info = rm.TopicInfo.deserialize(f.payload)
-                self.ids[info.topic_name] = info.topic_id
+                # By resolved name: the board may say "cmd_vel" (v0.13.1) or "/cmd_vel".
+                self.ids[resolve_name(info.topic_name)] = info.topic_id
                 self._cmd_frame = None
-                if info.topic_name == "/cmd_vel":
+                if resolve_name(info.topic_name) == "/cmd_vel":
                     self._cmd()
             elif f.topic_id == TOPIC_TIME:
                 self._answer_time()

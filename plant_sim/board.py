@@ -1,13 +1,20 @@
 """An emulated CORE2 board: the firmware's rosserial endpoints over one byte link.
 
-The board registers its endpoints in the firmware's order (service
-``/config``, subscriber ``/cmd_vel``, then publishers ``/battery``, ``/pose``,
-``/velocity``, ``/range/fr``, ``/range/fl``, ``/range/rr``, ``/range/rl``,
-``/joint_states``), so topic ids are those of the real board (its ``/mpu9250`` and
-``/buttons`` publishers come last there and are not emulated). Names carry the
-leading ``/`` exactly as the stock firmware announces them
-(``TOPIC_PREFIX``). BatteryState is announced with the pre-Noetic md5
-(rosserial-mbed's messages) and sent in that layout.
+The board announces exactly what the firmware build named by the robot
+file's ``firmware`` field announces (:mod:`pmpc.wire.rosbot_firmware`):
+names as the firmware spells them (v0.13.1: ``cmd_vel``, ``config``,
+``range/fr``, no leading slash; June 2019: ``/pose`` but ``velocity``), in
+its registration order, so topic ids, types, md5s and buffer sizes are those
+of the real board. Endpoints the emulation never fills (the IMU
+``mpu9250``, ``buttons``, the servo subscriber ``cmd_ser``) are announced
+all the same. BatteryState is announced with the pre-Noetic md5 (the
+firmware's ros_lib) and sent in that layout.
+
+Like the real board, it publishes as soon as the host's topic request has
+been answered (rosserial is synced), not only once the host commands: on
+connection it sends the current state stamped "now" (in lockstep the world
+holds until the host answers, and a host waiting for its first sensor
+message must get one).
 
 The session (:class:`pmpc.wire.rosserial_session.DeviceSession`) is rebuilt
 when the host closes the port, as a board sees a fresh host after a reopen:
@@ -21,23 +28,34 @@ from typing import Any, Callable
 
 from pmpc.wire import ros_msgs as rm
 from pmpc.wire import rosserial_session as rs
+from pmpc.wire.ros_names import same_name
+from pmpc.wire.rosbot_firmware import DEFAULT_FIRMWARE, PROFILES, FirmwareProfile
 
-from plant_sim.firmware import RANGE_ORDER, Firmware
+from plant_sim.firmware import Firmware
 
-__all__ = ["Board", "TOPIC_PREFIX", "PUBLISHED_TOPICS", "CMD_VEL", "CONFIG_SERVICE"]
+__all__ = ["Board", "PUBLISHED_TOPICS", "profile_of", "CMD_VEL", "CONFIG_SERVICE"]
 
-TOPIC_PREFIX = "/"
-CMD_VEL = TOPIC_PREFIX + "cmd_vel"
-CONFIG_SERVICE = TOPIC_PREFIX + "config"
-#: (firmware key, announced name, message class) in the firmware's advertise order.
-PUBLISHED_TOPICS: tuple[tuple[str, str, type[rm.RosMessage]], ...] = (
-    ("battery", TOPIC_PREFIX + "battery", rm.BatteryState),
-    ("pose", TOPIC_PREFIX + "pose", rm.PoseStamped),
-    ("velocity", TOPIC_PREFIX + "velocity", rm.Twist),
-    *((f"range/{k}", f"{TOPIC_PREFIX}range/{k}", rm.Range) for k in RANGE_ORDER),
-    ("joint_states", TOPIC_PREFIX + "joint_states", rm.JointState),
-)
-_NAME_BY_KEY = {key: name for key, name, _ in PUBLISHED_TOPICS}
+CMD_VEL = "cmd_vel"
+CONFIG_SERVICE = "config"
+_CLASSES: dict[str, type[rm.RosMessage]] = {
+    "battery": rm.BatteryState, "pose": rm.PoseStamped, "velocity": rm.Twist, "joint_states": rm.JointState,
+    **{f"range/{k}": rm.Range for k in ("fr", "fl", "rr", "rl")},
+}
+
+
+def profile_of(cfg: Any) -> FirmwareProfile:
+    """The firmware profile a robot config selects (``firmware``; 0.13 when absent)."""
+    return PROFILES[getattr(cfg, "firmware", DEFAULT_FIRMWARE)]
+
+
+def published_topics(profile: FirmwareProfile) -> tuple[tuple[str, str, type[rm.RosMessage]], ...]:
+    """(firmware key, announced name, message class) of the publishers the emulation fills."""
+    return tuple((a.key, a.name, _CLASSES[a.key]) for a in profile.publishers
+                 if a.kind == "publisher" and a.key is not None)
+
+
+#: The default firmware's emulated publishers, in its advertise order.
+PUBLISHED_TOPICS = published_topics(PROFILES[DEFAULT_FIRMWARE])
 
 
 class Board:
@@ -52,6 +70,7 @@ class Board:
                  accept_commands: bool = True):
         self.name = name
         self.firmware = firmware
+        self.profile = profile_of(firmware.cfg)
         self.send = send
         self.accept_commands = accept_commands
         self.on_command: Callable[[float, float], None] = lambda lin, ang: None
@@ -61,17 +80,25 @@ class Board:
         self.message_hook: Callable[[int, list], list] | None = None
         self.t_ms = 0
         self.frames_in = 0
+        self._name_by_key = {key: name for key, name, _cls in published_topics(self.profile)}
+        self._config_name = next((a.name for a in self.profile.subscribers if a.key == "config"), None)
         self.session = self._new_session()
         self._was_connected = False
 
-    @staticmethod
-    def _new_session() -> rs.DeviceSession:
-        s = rs.DeviceSession()
-        s.advertise_service(CONFIG_SERVICE, rm.ConfigurationRequest, rm.ConfigurationResponse)
-        s.subscribe(CMD_VEL, rm.Twist)
-        for _key, name, cls in PUBLISHED_TOPICS:
-            md5 = rm.BatteryState.MD5_ALT if cls is rm.BatteryState else None
-            s.advertise(name, cls, md5)
+    def _new_session(self) -> rs.DeviceSession:
+        """Endpoints in the firmware's order: services first (main() advertises config before
+        anything else), then subscribers, then publishers; announced publishers first."""
+        prof = self.profile
+        s = rs.DeviceSession(buffer_size=prof.output_size, input_size=prof.input_size)
+        if self._config_name is not None:
+            s.advertise_service(self._config_name, rm.ConfigurationRequest, rm.ConfigurationResponse)
+        for a in prof.subscribers:
+            if a.kind == "subscriber":
+                cls = rm.Twist if a.key == "cmd_vel" else None
+                s.subscribe(a.name, cls, a.md5, a.message_type)
+        for a in prof.publishers:
+            if a.kind == "publisher":
+                s.advertise(a.name, _CLASSES.get(a.key or ""), a.md5, a.message_type)
         return s
 
     @property
@@ -94,12 +121,13 @@ class Board:
 
     def _drain_events(self) -> None:
         for ev in self.session.events():
-            if isinstance(ev, rs.MessageReceived) and ev.topic_name == CMD_VEL:
+            if isinstance(ev, rs.MessageReceived) and same_name(ev.topic_name, CMD_VEL):
                 self._cmd_vel(ev.message)
-            elif isinstance(ev, rs.ServiceRequest) and ev.service == CONFIG_SERVICE:
+            elif isinstance(ev, rs.ServiceRequest) and same_name(ev.service, CONFIG_SERVICE):
                 self._config(ev.request)
             elif isinstance(ev, rs.Connected):
                 self._set_connected(True, "")
+                self._publish_now()
             elif isinstance(ev, rs.Disconnected):
                 self._set_connected(False, ev.reason)
             elif isinstance(ev, rs.DecodeFailed):
@@ -123,7 +151,7 @@ class Board:
             return
         resp = self.firmware.configure(req.command, req.data)
         self.on_event("config", f"{req.command} {req.data} -> {resp.result}")
-        out = self.session.respond(CONFIG_SERVICE, resp)
+        out = self.session.respond(self._config_name or CONFIG_SERVICE, resp)
         if out:
             self.send(out)
 
@@ -141,10 +169,21 @@ class Board:
         if due and self.message_hook is not None:
             due = self.message_hook(t_ms, due)
         if due and session.connected:
-            data = session.publish_many([(_NAME_BY_KEY[key], msg) for key, msg in due])
+            names = self._name_by_key
+            data = session.publish_many([(names[key], msg) for key, msg in due])
             out = out + data if out else data
         if out:
             self.send(out)
         if session.has_events:
             self._drain_events()
         return due
+
+    def _publish_now(self) -> None:
+        """Synced: send the current state at once, as the real board's loop would within 50 ms."""
+        due = self.firmware.snapshot(self.t_ms)
+        if due and self.message_hook is not None:
+            due = self.message_hook(self.t_ms, due)
+        if due and self.session.connected:
+            data = self.session.publish_many([(self._name_by_key[key], msg) for key, msg in due])
+            if data:
+                self.send(data)

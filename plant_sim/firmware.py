@@ -8,11 +8,14 @@ Message objects are built here; framing and the rosserial session live in
 
 Facts carried over from the stock firmware (husarion/rosbot-firmware-new,
 ``src/main.cpp``): joint names ``front_left_wheel_hinge`` ...; joint_states
-carries positions only, frame ``base_link``; pose frame ``odom``; range frames
+carries positions only, frame ``base_link``; pose frame ``odom`` (``rosbot``
+in the June 2019 build); velocity is a bare Twist (no header); range frames
 ``range_fr`` ..., radiation type INFRARED, and all four published in the
 order fr, fl, rr, rl with one stamp; the watchdog stops the drive when more
-than ``watchdog_s`` has passed since the last cmd_vel; config commands answer
-SUCCESS (0), FAILURE (1) or COMMAND_NOT_FOUND (2).
+than ``watchdog_s`` has passed since the last cmd_vel (builds before 0.4.0,
+like June 2019's, have no watchdog); config commands answer SUCCESS (0),
+FAILURE (1) or COMMAND_NOT_FOUND (2). What differs between builds comes from
+the robot file's ``firmware`` (:mod:`pmpc.wire.rosbot_firmware`).
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from pmpc.wire import ros_msgs as rm
+from pmpc.wire.rosbot_firmware import DEFAULT_FIRMWARE, PROFILES
 
 from plant_sim.world import SimRobot, World
 
@@ -120,14 +124,19 @@ class Firmware:
         self.periods = topic_periods_ms(cfg.rates_hz, self.tick_ms)
         self._cycle_ms = math.lcm(*self.periods.values())
         self._due_by_phase: dict[int, tuple[str, ...]] = {}
-        self.joint_states_enabled = bool(joint_states_on or cfg.joint_states_default_on)
-        self.watchdog_enabled = True
+        self.profile = PROFILES[getattr(cfg, "firmware", DEFAULT_FIRMWARE)]
+        self.joint_states_enabled = bool(joint_states_on or cfg.joint_states_default_on
+                                         or self.profile.joint_states_always_on)
+        self.watchdog_enabled = self.profile.has_watchdog
+        self._pose_frame = self.profile.pose_frame
         self.watchdog_ms = int(round(float(cfg.watchdog_s) * 1000))
         self.last_cmd_ms = 0
         self.watchdog_tripped = False
         self.watchdog_trips = 0
         self.command = (robot.drive.left.target + robot.drive.right.target) / 2.0, 0.0
         self.odom = Odometry()
+        # The robots may start rolling: report that speed until the first velocity period.
+        self.odom.lin_vel = float(robot.drive.surface_speed)
         self._r = float(cfg.wheel_diameter_m) / 2.0
         self._track = float(cfg.track_width_m)
         self._vel_dist = 0.0
@@ -183,6 +192,30 @@ class Firmware:
         for key in self._due_keys(t_ms):
             if key == "velocity":
                 out.append((key, self._velocity(t_ms)))
+            elif key == "joint_states":
+                if self.joint_states_enabled:
+                    out.append((key, self._joint_states(t_ms)))
+            elif key == "range":
+                out.extend(self._ranges(t_ms))
+            elif key == "battery":
+                out.append((key, self._battery(t_ms)))
+            else:
+                out.append((key, self._pose(t_ms)))
+        return out
+
+    def snapshot(self, t_ms: int) -> list[tuple[str, Any]]:
+        """Every topic's current value stamped ``t_ms``, without advancing anything.
+
+        What the board sends as soon as a host is synced (see
+        :mod:`plant_sim.board`): velocity is the last one computed, not a new
+        average, so the next regular period is unchanged.
+        """
+        out: list[tuple[str, Any]] = []
+        for key in PUBLISH_ORDER:
+            if key == "velocity":
+                o = self.odom
+                out.append((key, rm.Twist.trusted(linear=rm.Vector3.trusted(x=o.lin_vel),
+                                                  angular=rm.Vector3.trusted(z=o.ang_vel))))
             elif key == "joint_states":
                 if self.joint_states_enabled:
                     out.append((key, self._joint_states(t_ms)))
@@ -251,7 +284,7 @@ class Firmware:
     def _pose(self, t_ms: int) -> rm.PoseStamped:
         o = self.odom
         q = rm.Quaternion.trusted(z=math.sin(o.yaw / 2.0), w=math.cos(o.yaw / 2.0))
-        return rm.PoseStamped.trusted(header=_header(t_ms, "odom"),
+        return rm.PoseStamped.trusted(header=_header(t_ms, self._pose_frame),
                                       pose=rm.Pose.trusted(position=rm.Point.trusted(x=o.x, y=o.y),
                                                            orientation=q))
 

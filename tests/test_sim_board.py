@@ -27,13 +27,17 @@ MD5 = {
     "geometry_msgs/PoseStamped": "d3812c3cbc69362b77dc0b19b345f8f5",
     "sensor_msgs/JointState": "3066dcd76a6cfaef579bd0f34173e9fd",
     "sensor_msgs/Range": "c005c34273dc426c67a020a87bc24148",
+    "rosbot_ekf/Imu": "3d83bdcabfe2927ed38c36f102a9f646",
+    "std_msgs/UInt8": "7c8164229e7d2c17eb95e9231617fdee",
 }
 BATTERY_MD5S = {"476f837fa6771f6e16e3bf4ef96f8770", "4ddae7f048e32fda22cac764685e3974"}
+# Names as firmware v0.13.1 announces them: relative, no leading slash.
 PUBLISHED = {
-    "/velocity": "geometry_msgs/Twist", "/pose": "geometry_msgs/PoseStamped",
-    "/joint_states": "sensor_msgs/JointState", "/range/fl": "sensor_msgs/Range",
-    "/range/fr": "sensor_msgs/Range", "/range/rl": "sensor_msgs/Range",
-    "/range/rr": "sensor_msgs/Range", "/battery": "sensor_msgs/BatteryState",
+    "velocity": "geometry_msgs/Twist", "pose": "geometry_msgs/PoseStamped",
+    "joint_states": "sensor_msgs/JointState", "range/fl": "sensor_msgs/Range",
+    "range/fr": "sensor_msgs/Range", "range/rl": "sensor_msgs/Range",
+    "range/rr": "sensor_msgs/Range", "battery": "sensor_msgs/BatteryState",
+    "mpu9250": "rosbot_ekf/Imu", "buttons": "std_msgs/UInt8",   # announced, never sent by the emulation
 }
 
 
@@ -167,11 +171,11 @@ class Stepper:
         self.last_cmd_at = -1.0  # the boundary a cmd_vel was sent at (it applies from there)
 
     def last_boundary(self) -> float:
-        poses = [t for t, _ in self.host.stamped("/pose") if round(t * 1000) % 100 == 0]
+        poses = [t for t, _ in self.host.stamped("pose") if round(t * 1000) % 100 == 0]
         return max(poses) if poses else -1.0
 
     def step(self, vx: float | None) -> float:
-        cmd_id = self.host.infos[(1, "/cmd_vel")][0]
+        cmd_id = self.host.infos[(1, "cmd_vel")][0]
         start = self.last_boundary()
         if vx is not None:
             self.host.send(frame(cmd_id, twist(vx)))
@@ -183,7 +187,7 @@ class Stepper:
 
 def handshake(host: RawHost) -> None:
     host.send(b"\xff\xfe\x00\x00\xff\x00\x00\xff")  # topic request: empty frame on id 0
-    host.pump(lambda: (1, "/cmd_vel") in host.infos and len(host.infos) >= 11)
+    host.pump(lambda: (1, "cmd_vel") in host.infos and len(host.infos) >= 14)
 
 
 @pytest.fixture()
@@ -223,21 +227,21 @@ def test_handshake_rates_speed_watchdog_garbage_reopen(sim_single):
             assert pubs[name][1] in BATTERY_MD5S
         else:
             assert pubs[name][1] == MD5[mtype], name
-    assert host.infos[(1, "/cmd_vel")][1:] == ("geometry_msgs/Twist", MD5["geometry_msgs/Twist"])
-    assert host.infos[(2, "/config")][1] == "rosbot_ekf/Configuration"
-    assert host.infos[(3, "/config")][1] == "rosbot_ekf/Configuration"
+    assert host.infos[(1, "cmd_vel")][1:] == ("geometry_msgs/Twist", MD5["geometry_msgs/Twist"])
+    assert host.infos[(2, "config")][1] == "rosbot_ekf/Configuration"
+    assert host.infos[(3, "config")][1] == "rosbot_ekf/Configuration"
 
     st = Stepper(host)
     for _ in range(10):  # 1 s at rest: joint_states stays off until EJSM 1
         st.step(0.0)
-    assert not host.stamped("/joint_states")
-    req_id, resp_id = host.infos[(3, "/config")][0], host.infos[(2, "/config")][0]
+    assert not host.stamped("joint_states")
+    req_id, resp_id = host.infos[(3, "config")][0], host.infos[(2, "config")][0]
     host.send(frame(req_id, ros_str("EJSM") + ros_str("1")))
-    host.pump(lambda: any(n == "/config" for n, _ in host.log))
-    resp = next(p for n, p in host.log if n == "/config")
+    host.pump(lambda: any(n == "config" for n, _ in host.log))
+    resp = next(p for n, p in host.log if n == "config")
     _data, off = read_str(resp, 0)
     assert resp[off] == 0  # SUCCESS
-    assert host.ids[resp_id] == "/config"
+    assert host.ids[resp_id] == "config"
 
     t_start = st.step(0.3)
     for _ in range(40):
@@ -249,38 +253,38 @@ def test_handshake_rates_speed_watchdog_garbage_reopen(sim_single):
     w0, w1 = t_start + 1.0, t_start + 4.0
     def count(topic):
         return sum(1 for t, _ in host.stamped(topic) if w0 < t <= w1 + 1e-9)
-    for topic, hz in (("/pose", 20), ("/joint_states", 20), ("/range/fl", 10), ("/range/fr", 10),
-                      ("/range/rl", 10), ("/range/rr", 10), ("/battery", 2.5)):
+    for topic, hz in (("pose", 20), ("joint_states", 20), ("range/fl", 10), ("range/fr", 10),
+                      ("range/rl", 10), ("range/rr", 10), ("battery", 2.5)):
         assert count(topic) == pytest.approx(hz * 3.0, rel=0.10), topic
     # velocity (Twist) carries no stamp: count the frames between the poses stamped w0 and w1.
     names = [n for n, _ in host.log]
-    stamps = [header_stamp(p)[0] if n == "/pose" else None for n, p in host.log]
+    stamps = [header_stamp(p)[0] if n == "pose" else None for n, p in host.log]
     i0 = next(i for i, s in enumerate(stamps) if s is not None and abs(s - w0) < 1e-6)
     i1 = next(i for i, s in enumerate(stamps) if s is not None and abs(s - w1) < 1e-6)
-    assert names[i0 + 1:i1 + 1].count("/velocity") == pytest.approx(20 * 3.0, rel=0.10)
+    assert names[i0 + 1:i1 + 1].count("velocity") == pytest.approx(20 * 3.0, rel=0.10)
 
-    joints = [(t, joint_positions(p)[2]) for t, p in host.stamped("/joint_states")]
-    _t, jnames, _ = joint_positions(host.stamped("/joint_states")[0][1])
+    joints = [(t, joint_positions(p)[2]) for t, p in host.stamped("joint_states")]
+    _t, jnames, _ = joint_positions(host.stamped("joint_states")[0][1])
     assert jnames == ["front_left_wheel_hinge", "front_right_wheel_hinge",
                       "rear_left_wheel_hinge", "rear_right_wheel_hinge"]
     speeds = _speed(joints, t_start + 1.0, t_end)
     assert speeds == pytest.approx([0.3] * 4, rel=0.05)
 
     # Garbage on the line (noise, a frame with a bad checksum, a torn header) is ignored.
-    bad = bytearray(frame(host.infos[(1, "/cmd_vel")][0], twist(5.0)))
+    bad = bytearray(frame(host.infos[(1, "cmd_vel")][0], twist(5.0)))
     bad[-1] ^= 0xFF
     host.send(bytes(np.random.default_rng(1).integers(0, 256, 300, dtype=np.uint8)) + bytes(bad) + b"\xff\xfe\x05")
     for _ in range(10):
         st.step(0.3)
     assert _speed([(t, p) for t, p in
-                   [(t, joint_positions(p)[2]) for t, p in host.stamped("/joint_states")]],
+                   [(t, joint_positions(p)[2]) for t, p in host.stamped("joint_states")]],
                   st.boundary - 0.8, st.boundary) == pytest.approx([0.3] * 4, rel=0.05)
 
     # Watchdog: stop commanding; the clock runs on by stalls; motors stop 1 s after the last cmd.
     t_cmd = st.last_cmd_at  # the last cmd_vel was applied from this boundary on
     while st.boundary < t_cmd + 2.5:
         st.step(None)
-    joints = [(t, joint_positions(p)[2]) for t, p in host.stamped("/joint_states")]
+    joints = [(t, joint_positions(p)[2]) for t, p in host.stamped("joint_states")]
     assert _speed(joints, t_cmd + 0.3, t_cmd + 0.95) == pytest.approx([0.3] * 4, rel=0.05)
     assert np.all(np.abs(_speed(joints, t_cmd + 1.45, t_cmd + 2.5)) < 0.005)
     # The slow-down starts between 1.0 and 1.1 s after the last command.
@@ -298,7 +302,7 @@ def test_handshake_rates_speed_watchdog_garbage_reopen(sim_single):
     t_again = st2.step(0.2)
     assert t_again > t_cmd + 2.5
     st2.step(0.2)
-    assert len(host2.stamped("/pose")) >= 2
+    assert len(host2.stamped("pose")) >= 2
     host2.close()
 
 
@@ -314,12 +318,12 @@ def test_joint_states_flag_and_config_errors(tmp_path):
         st = Stepper(host)
         st.step(0.0)
         st.step(0.0)
-        assert host.stamped("/joint_states")  # on without EJSM
-        req_id = host.infos[(3, "/config")][0]
+        assert host.stamped("joint_states")  # on without EJSM
+        req_id = host.infos[(3, "config")][0]
         host.send(frame(req_id, ros_str("NOPE") + ros_str("1")))
         host.send(frame(req_id, ros_str("EJSM") + ros_str("x")))
-        host.pump(lambda: sum(1 for n, _ in host.log if n == "/config") >= 2)
-        results = [p[read_str(p, 0)[1]] for n, p in host.log if n == "/config"]
+        host.pump(lambda: sum(1 for n, _ in host.log if n == "config") >= 2)
+        results = [p[read_str(p, 0)[1]] for n, p in host.log if n == "config"]
         assert results == [2, 1]  # COMMAND_NOT_FOUND, FAILURE
         host.close()
     finally:

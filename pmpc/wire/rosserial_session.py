@@ -14,6 +14,11 @@ rosserial_python ``SerialClient.py`` (the host):
   connection when no time answer came for 11 s, or on TX_STOP (id 11). Its
   user topics (ids >= 100) flow only while connected.
 
+Names are compared as rosserial_python resolves them (:mod:`pmpc.wire.ros_names`):
+a board announcing ``cmd_vel`` (firmware 0.10 and later) and one announcing
+``/cmd_vel`` (earlier builds) offer the same topic to a host in the root
+namespace, and either spelling finds it on both sides.
+
 Both classes are pure state machines: ``receive(data)`` takes bytes from the
 line, ``tick(now_s)`` advances timers, and every method that has something to
 put on the line *returns those bytes* (possibly ``b""``) for the caller to
@@ -27,6 +32,7 @@ from dataclasses import dataclass
 from typing import Any, Iterable, Union
 
 from pmpc.wire import ros_msgs as rm
+from pmpc.wire.ros_names import resolve_name
 from pmpc.wire.rosserial import (
     FIRST_USER_TOPIC,
     TOPIC_LOG,
@@ -258,6 +264,13 @@ def _decode(cls: type[rm.RosMessage] | None, payload: bytes, md5: str | None) ->
         return None, str(exc)
 
 
+def _type_and_md5(cls: type[rm.RosMessage] | None, md5: str | None, message_type: str | None) -> tuple[str, str]:
+    """The (type, md5) to announce: the class's unless given."""
+    if cls is None and (md5 is None or message_type is None):
+        raise SessionError("an endpoint without a message class needs message_type and md5")
+    return message_type or cls.TYPE, md5 or cls.MD5  # type: ignore[union-attr]
+
+
 class _Session:
     """Parser, event queue and clock common to both ends."""
 
@@ -313,8 +326,12 @@ class DeviceSession(_Session):
     then feed the line to ``receive`` and call ``tick`` regularly.
     """
 
-    def __init__(self, buffer_size: int = DEFAULT_BUFFER_SIZE) -> None:
-        super().__init__(max_payload=buffer_size)
+    def __init__(self, buffer_size: int = DEFAULT_BUFFER_SIZE, input_size: int | None = None) -> None:
+        """``buffer_size``: the node handle's OUTPUT_SIZE (what it can send, announced for its
+        publishers); ``input_size``: its INPUT_SIZE (what it can receive, announced for its
+        subscribers), the same unless given."""
+        self.input_size = buffer_size if input_size is None else input_size
+        super().__init__(max_payload=self.input_size)
         self.buffer_size = buffer_size
         self.connected = False
         self._pubs: list[_Endpoint] = []
@@ -327,15 +344,25 @@ class DeviceSession(_Session):
 
     # -- registration -------------------------------------------------------
 
-    def advertise(self, topic: str, cls: type[rm.RosMessage], md5: str | None = None) -> int:
-        """Register a publisher; returns its topic id (125, 126, ...)."""
-        ep = self._add_pub(topic, cls, cls.TYPE, md5 or cls.MD5, KIND_PUBLISHER)
+    def advertise(self, topic: str, cls: type[rm.RosMessage] | None, md5: str | None = None,
+                  message_type: str | None = None) -> int:
+        """Register a publisher; returns its topic id (125, 126, ...).
+
+        ``cls`` None announces a type we only name (``message_type`` and
+        ``md5`` required): the real board announces endpoints, like its IMU,
+        that an emulation never needs to fill.
+        """
+        mtype, mmd5 = _type_and_md5(cls, md5, message_type)
+        ep = self._add_pub(topic, cls, mtype, mmd5, KIND_PUBLISHER)
         self._by_name[topic] = ep
+        self._by_name.setdefault(resolve_name(topic), ep)
         return ep.topic_id
 
-    def subscribe(self, topic: str, cls: type[rm.RosMessage], md5: str | None = None) -> int:
-        """Register a subscriber; returns its topic id (100, 101, ...)."""
-        ep = self._add_sub(topic, cls, cls.TYPE, md5 or cls.MD5, KIND_SUBSCRIBER)
+    def subscribe(self, topic: str, cls: type[rm.RosMessage] | None, md5: str | None = None,
+                  message_type: str | None = None) -> int:
+        """Register a subscriber; returns its topic id (100, 101, ...). ``cls`` None: as in advertise."""
+        mtype, mmd5 = _type_and_md5(cls, md5, message_type)
+        ep = self._add_sub(topic, cls, mtype, mmd5, KIND_SUBSCRIBER)
         return ep.topic_id
 
     def advertise_service(
@@ -346,12 +373,13 @@ class DeviceSession(_Session):
         resp = self._add_pub(name, response_cls, service_type, response_cls.MD5, KIND_SERVICE_RESPONSE)
         req = self._add_sub(name, request_cls, service_type, request_cls.MD5, KIND_SERVICE_REQUEST)
         self._services[name] = (req, resp)
+        self._services.setdefault(resolve_name(name), (req, resp))
         return req.topic_id, resp.topic_id
 
     def _add_pub(self, name: str, cls: Any, mtype: str, md5: str, kind: str) -> _Endpoint:
         if len(self._pubs) >= MAX_PUBLISHERS:
             raise SessionError(f"more than {MAX_PUBLISHERS} publishers")
-        if name in self._by_name and kind == KIND_PUBLISHER:
+        if kind == KIND_PUBLISHER and (name in self._by_name or resolve_name(name) in self._by_name):
             raise SessionError(f"publisher {name!r} registered twice")
         ep = _Endpoint(FIRST_USER_TOPIC + MAX_SUBSCRIBERS + len(self._pubs), name, cls, mtype, md5, kind)
         self._pubs.append(ep)
@@ -368,7 +396,7 @@ class DeviceSession(_Session):
 
     def publish(self, topic: str, msg: Any) -> bytes:
         """Bytes for one message on ``topic``; ``b""`` while not connected."""
-        ep = self._by_name.get(topic)
+        ep = self._by_name.get(topic) or self._by_name.get(resolve_name(topic))
         if ep is None:
             raise SessionError(f"no publisher {topic!r} registered")
         return self._send(ep, msg)
@@ -379,15 +407,15 @@ class DeviceSession(_Session):
         Same bytes as joining ``publish`` of each; a simulated board calls this
         once per firmware tick, so the per-message overhead matters.
         """
+        by_name = self._by_name
         if not self.connected:
             for topic, _msg in items:  # same errors as publish() would raise
-                if topic not in self._by_name:
+                if topic not in by_name and resolve_name(topic) not in by_name:
                     raise SessionError(f"no publisher {topic!r} registered")
             return b""
-        by_name = self._by_name
         out = []
         for topic, msg in items:
-            ep = by_name.get(topic)
+            ep = by_name.get(topic) or by_name.get(resolve_name(topic))
             if ep is None:
                 raise SessionError(f"no publisher {topic!r} registered")
             out.append(self._send(ep, msg))
@@ -395,9 +423,10 @@ class DeviceSession(_Session):
 
     def respond(self, service: str, response: Any) -> bytes:
         """Bytes answering the last ``ServiceRequest`` of ``service``."""
-        if service not in self._services:
+        pair = self._services.get(service) or self._services.get(resolve_name(service))
+        if pair is None:
             raise SessionError(f"no service {service!r} registered")
-        return self._send(self._services[service][1], response)
+        return self._send(pair[1], response)
 
     def log(self, level: int, text: str) -> bytes:
         """A rosserial_msgs/Log frame (sent even while disconnected, like the board)."""
@@ -460,9 +489,10 @@ class DeviceSession(_Session):
         """Answer a topic request like negotiateTopics(): time request, then TopicInfos."""
         self._emit(TopicsRequested())
         out = [self.time_request()]
-        for ep in self._pubs + self._subs:
-            info = rm.TopicInfo(ep.topic_id, ep.name, ep.message_type, ep.md5, self.buffer_size)
-            out.append(encode_frame(_FRAME_ID_BY_KIND[ep.kind], info.serialize()))
+        for eps, size in ((self._pubs, self.buffer_size), (self._subs, self.input_size)):
+            for ep in eps:
+                info = rm.TopicInfo(ep.topic_id, ep.name, ep.message_type, ep.md5, size)
+                out.append(encode_frame(_FRAME_ID_BY_KIND[ep.kind], info.serialize()))
         self._last_sync_answer = self.now_s
         if not self.connected:
             self.connected = True
@@ -561,12 +591,12 @@ class HostSession(_Session):
     # -- declarations ------------------------------------------------------------
 
     def subscribe(self, topic: str, cls: type[rm.RosMessage], required: bool = True) -> None:
-        """Expect the board to publish ``topic`` as ``cls``."""
-        self._subs[topic] = _Want(topic, cls, cls.TYPE, rm.accepted_md5s(cls), required)
+        """Expect the board to publish ``topic`` as ``cls`` (any spelling that resolves the same)."""
+        self._subs[resolve_name(topic)] = _Want(topic, cls, cls.TYPE, rm.accepted_md5s(cls), required)
 
     def advertise(self, topic: str, cls: type[rm.RosMessage], required: bool = True) -> None:
-        """We publish ``topic``; it is matched to the board's subscriber of that name."""
-        self._pubs[topic] = _Want(topic, cls, cls.TYPE, rm.accepted_md5s(cls), required)
+        """We publish ``topic``; it is matched to the board's subscriber of that (resolved) name."""
+        self._pubs[resolve_name(topic)] = _Want(topic, cls, cls.TYPE, rm.accepted_md5s(cls), required)
 
     def use_service(
         self, name: str, request_cls: type[rm.RosMessage], response_cls: type[rm.RosMessage],
@@ -576,7 +606,7 @@ class HostSession(_Session):
         stype = getattr(request_cls, "SERVICE", request_cls.TYPE)
         req = _Want(name, request_cls, stype, (request_cls.MD5,), required)
         resp = _Want(name, response_cls, stype, (response_cls.MD5,), required)
-        self._services[name] = _WantService(name, req, resp, required)
+        self._services[resolve_name(name)] = _WantService(name, req, resp, required)
 
     # -- sending -------------------------------------------------------------------
 
@@ -599,12 +629,12 @@ class HostSession(_Session):
 
     def can_publish(self, topic: str) -> bool:
         """True once the board's subscriber for ``topic`` is matched."""
-        want = self._pubs.get(topic)
+        want = self._pubs.get(resolve_name(topic))
         return want is not None and want.topic_id is not None
 
     def publish(self, topic: str, msg: Any) -> bytes:
         """Bytes for ``msg`` on the board's subscriber id; ``b""`` until matched."""
-        want = self._pubs.get(topic)
+        want = self._pubs.get(resolve_name(topic))
         if want is None:
             raise SessionError(f"no publisher {topic!r} declared (call advertise first)")
         if want.topic_id is None:
@@ -613,14 +643,14 @@ class HostSession(_Session):
 
     def service_ready(self, name: str) -> bool:
         """True once both sides of service ``name`` are matched."""
-        srv = self._services.get(name)
+        srv = self._services.get(resolve_name(name))
         return srv is not None and srv.request.topic_id is not None and srv.response.topic_id is not None
 
     def call_service(self, name: str, request: Any) -> bytes:
         """Bytes calling ``name``; the answer comes as ServiceResponse (one call at a time)."""
-        if name not in self._services:
+        srv = self._services.get(resolve_name(name))
+        if srv is None:
             raise SessionError(f"no service {name!r} declared (call use_service first)")
-        srv = self._services[name]
         if not self.service_ready(name):
             raise SessionError(f"service {name!r} is not announced by the board yet")
         if srv.pending_since is not None:
@@ -700,7 +730,9 @@ class HostSession(_Session):
             self._route(kind, info, want)
         self._check_connected()
 
-    def _want_for(self, kind: str, name: str) -> _Want | None:
+    def _want_for(self, kind: str, announced: str) -> _Want | None:
+        """What we declared under the name the board announced, resolved as rosserial_python does."""
+        name = resolve_name(announced)
         if kind == KIND_PUBLISHER:
             return self._subs.get(name)
         if kind == KIND_SUBSCRIBER:
@@ -728,14 +760,14 @@ class HostSession(_Session):
         if cls is not None and info.md5sum not in rm.accepted_md5s(cls):
             self._emit(Md5Mismatch(kind, info, cls.TYPE, rm.accepted_md5s(cls), False))
             cls = None
-        self._routes[info.topic_id] = _Route(info.topic_name, cls, info.md5sum)
+        self._routes[info.topic_id] = _Route(resolve_name(info.topic_name), cls, info.md5sum)
 
     def _deliver(self, tid: int, route: _Route, payload: bytes) -> None:
         msg, err = _decode(route.cls, payload, route.md5)
         if err is not None:
             self._emit(DecodeFailed(tid, route.name, err))
         elif route.service is not None:
-            srv = self._services[route.service]
+            srv = self._services[resolve_name(route.service)]
             srv.pending_since = None
             self._emit(ServiceResponse(route.service, payload, msg))
         else:
