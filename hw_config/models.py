@@ -62,7 +62,7 @@ class RobotConfig:
     rates_hz: dict[str, float]
     range_sensors: dict[str, RangeSensorConfig]
     #: Which CORE2 firmware build the board runs (``"0.13"``: v0.13.1, ``"2019-06"``: v0.1.0 of
-    #: June 2019); plant_sim emulates what that build announces and does.
+    #: June 2019, ``"0.9"``: v0.9.2, every name slashed); plant_sim emulates what it announces and does.
     firmware: str = "0.13"
 
 

@@ -1,7 +1,10 @@
 """The onboard stack hardware-in-the-loop: real `pmpc onboard` process, plant_sim pty.
 
 A scripted leader (the simulator drives it from the scenario) and one
-follower whose only link to the world is its emulated CORE2 board.
+follower whose only link to the world is its emulated CORE2 board. The board
+runs each firmware the simulator emulates (the robot file's ``firmware``):
+v0.13.1's relative names, the June 2019 build's mixed names, v0.9.2's
+all-slashed names; the onboard stack is given no hint which.
 """
 
 from __future__ import annotations
@@ -35,15 +38,33 @@ def fleet2(tmp_path_factory):
     return out / "f"
 
 
-def _run_follower(tmp_path, fleet2, scenario: str, duration: float, extra=(), stop_after: float | None = None):
+def firmware_files(tmp_path: Path, firmware: str) -> tuple[Path, Path]:
+    """(robot file, fleet file) for a platoon2-robot fleet whose boards run ``firmware``."""
+    if firmware == "0.13":
+        return bundled("robots/rosbot2.yaml"), bundled("fleets/platoon2-robot.yaml")
+    if firmware == "2019-06":
+        robot = bundled("robots/rosbot2-fw2019.yaml")
+    else:  # 0.9: rosbot2.yaml with the firmware swapped; rates kept (its 60 ms pose fits no 0.1 s period)
+        robot = tmp_path / f"rosbot2-fw{firmware}.yaml"
+        robot.write_text(bundled("robots/rosbot2.yaml").read_text().replace(
+            "kind: robot\n", f'kind: robot\nfirmware: "{firmware}"\n'))
+    fleet = tmp_path / f"platoon2-fw{firmware}.yaml"
+    fleet.write_text(bundled("fleets/platoon2-robot.yaml").read_text().replace(
+        "robot: ../robots/rosbot2.yaml", f"robot: {robot}"))
+    return robot, fleet
+
+
+def _run_follower(tmp_path, fleet2, scenario: str, duration: float, extra=(), stop_after: float | None = None,
+                  firmware: str = "0.13"):
     links = tmp_path / "links"
-    sim = _start(["sim", "--fleet", str(bundled("fleets/platoon2-robot.yaml")), "--scenario", scenario,
+    robot, fleet = firmware_files(tmp_path, firmware)
+    sim = _start(["sim", "--fleet", str(fleet), "--scenario", scenario,
                   "--script-leader", "--links", str(links), "--trace", str(tmp_path / "sim.jsonl"),
                   "--duration", str(duration)], tmp_path / "sim.log")
     deadline = time.monotonic() + 30
     while not (links / "r2").exists() and time.monotonic() < deadline:
         time.sleep(0.05)
-    onboard = _start(["onboard", "--robot", str(bundled("robots/rosbot2.yaml")), "--keystore", str(fleet2 / "robots" / "r2"),
+    onboard = _start(["onboard", "--robot", str(robot), "--keystore", str(fleet2 / "robots" / "r2"),
                       "--port", str(links / "r2"), "--clock", "lockstep", "--trace", str(tmp_path / "r2.jsonl"),
                       "--status-interval", "0", *extra], tmp_path / "onboard.log")
     try:
@@ -66,8 +87,13 @@ def _run_follower(tmp_path, fleet2, scenario: str, duration: float, extra=(), st
     return load_trace(tmp_path / "sim.jsonl")
 
 
-def test_follower_keeps_its_gap_behind_a_scripted_braking_leader(tmp_path, fleet2):
-    trace = _run_follower(tmp_path, fleet2, "brake", 16.0, ["--controller", "baseline"])
+@pytest.mark.parametrize("firmware", ["0.13", "2019-06", "0.9"])
+def test_follower_keeps_its_gap_behind_a_scripted_braking_leader(tmp_path, fleet2, firmware):
+    trace = _run_follower(tmp_path, fleet2, "brake", 16.0, ["--controller", "baseline"], firmware=firmware)
+    sim_log = (tmp_path / "sim.log").read_text()
+    assert " 0 stalls" in sim_log, sim_log[-500:]  # the board published once synced: no start stall
+    onboard_log = (tmp_path / "onboard.log").read_text()
+    assert "not connected" not in onboard_log and "md5 mismatch" not in onboard_log, onboard_log[-2000:]
     assert trace.collisions == []
     # the AUTOTRAC law stops at d_stop = d_safe / 2 = 0.25 m; the follower settles above it
     assert float(np.min(trace.gap)) > 0.25

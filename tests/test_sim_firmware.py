@@ -62,6 +62,11 @@ def test_the_june_2019_board_announces_exactly_what_556cdd8_announces():
     assert got == JUNE_2019
 
 
+def test_the_0_9_board_announces_exactly_what_6f8f24f_announces():
+    _frames_, got = _announced("0.9")
+    assert got == ALL_SLASHED
+
+
 def test_firmware_names_agree_with_the_robot_file_loader():
     assert tuple(hw_config.loader.FIRMWARES) == FIRMWARES
 

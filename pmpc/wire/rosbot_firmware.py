@@ -18,6 +18,12 @@ recognises them):
   ``/range/..``, ``/joint_states`` with a slash, ``velocity`` and ``cmd_vel``
   without; no service, no IMU, no buttons; buffers 768; 230400 baud.
 
+- ``0.9``: v0.9.2 (6f8f24f, December 2019), the last build with a leading
+  slash on every name (``/cmd_vel``, ``/config``, ``/mpu9250``, ...); like
+  0.13 but no ``cmd_ser``; buffers 768; 500000 baud. (Its main loop publishes
+  pose every 60 ms, which no 0.1 s lockstep period divides: a robot file
+  for it in lockstep must round that rate.)
+
 Pure data and functions (sans-IO): used by :mod:`plant_sim.board` and
 ``pmpc doctor``.
 """
@@ -131,7 +137,27 @@ _V2019_06 = FirmwareProfile(
     has_config_service=False, joint_states_always_on=True, has_watchdog=False, pose_frame="rosbot",
 )
 
-PROFILES: dict[str, FirmwareProfile] = {p.name: p for p in (_V0_13, _V2019_06)}
+_V0_9 = FirmwareProfile(
+    name="0.9", version="0.9.2", commit="6f8f24f",
+    publishers=(
+        _service("/config", "publisher"),
+        _pub("/battery", "battery", rm.BatteryState),
+        _pub("/pose", "pose", rm.PoseStamped),
+        _pub("/velocity", "velocity", rm.Twist),
+        *_ranges("/"),
+        _pub("/joint_states", "joint_states", rm.JointState),
+        _pub("/mpu9250", None, mtype=IMU_TYPE, md5=IMU_MD5),
+        _pub("/buttons", None, mtype=UINT8_TYPE, md5=UINT8_MD5),
+    ),
+    subscribers=(
+        _service("/config", "subscriber"),
+        Announced("subscriber", "/cmd_vel", "cmd_vel", rm.Twist.TYPE, rm.Twist.MD5),
+    ),
+    input_size=768, output_size=768, baud=500000,
+    has_config_service=True, joint_states_always_on=False, has_watchdog=True, pose_frame="odom",
+)
+
+PROFILES: dict[str, FirmwareProfile] = {p.name: p for p in (_V0_13, _V2019_06, _V0_9)}
 FIRMWARES = tuple(PROFILES)
 DEFAULT_FIRMWARE = "0.13"
 
