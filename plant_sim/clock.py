@@ -42,7 +42,8 @@ Lockstep rule (the onboard stack relies on it)
 Real time
 ---------
 Time stays at 0 until every expected host is connected and has sent its
-first ``cmd_vel`` (the control stacks are up); from then on simulated time
+first ``cmd_vel`` (the control stacks are up; ``start_when="any"``: the
+first one that is); from then on simulated time
 follows the wall clock in firmware-loop ticks (10 ms): tick ``k`` runs once
 the wall clock is ``k`` ticks past the start. Hosts never
 hold the clock, so their compute latency is felt as on the robot. If the
@@ -108,7 +109,25 @@ class LockstepClock:
         A real-time run that started before its control stacks were up would
         let the robots roll uncommanded until the watchdog stops them.
         """
-        return self._start_ready() and self.expected <= (self._connected & self._stepped)
+        driving = self._connected & self._stepped
+        if self.start_when == "any":
+            return bool(driving & self.expected)
+        return self._start_ready() and self.expected <= driving
+
+    def waiting_for(self, need_command: bool) -> dict[str, str]:
+        """Expected robots not ready to start, with what is missing (for a status line).
+
+        ``need_command``: the real-time start also waits for a first cmd_vel.
+        """
+        out = {}
+        for robot in self.robots:
+            if robot not in self.expected:
+                continue
+            if robot not in self._connected:
+                out[robot] = "no rosserial host connected"
+            elif need_command and robot not in self._stepped:
+                out[robot] = "host connected, no cmd_vel yet"
+        return out
 
     def may_advance(self, wall_now: float) -> bool:
         """True when the next period may run now; call ``advanced`` after running it."""

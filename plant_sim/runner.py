@@ -177,6 +177,23 @@ class Simulator:
         return {lk.name: (lk.path, str(lk.link) if lk.link else None) for lk in self.links}
 
     @property
+    def started(self) -> bool:
+        """Whether simulated time has begun (the start rule of the clock in use is met)."""
+        return self.rt.started if self.opt.realtime else self.clock.started
+
+    def waiting_for(self) -> dict[str, str]:
+        """Robot -> what its board still waits for before time can start (empty once started)."""
+        if self.started:
+            return {}
+        waits = self.clock.waiting_for(need_command=self.opt.realtime)
+        by_name = {lk.name: lk for lk in self.links}
+        for robot, why in waits.items():
+            link = by_name.get(robot)
+            if link is not None and not link.is_open:
+                waits[robot] = f"nobody has {link.link or link.path} open"
+        return waits
+
+    @property
     def done(self) -> bool:
         return self.world.time_ms >= self.duration_ms
 

@@ -66,3 +66,18 @@ def test_realtime_pacing():
         rt.tick_done()
     assert rt.due(5.039) == 0
     assert abs(rt.wait_hint(5.039) - 0.001) < 1e-9
+
+
+def test_realtime_start_any_needs_one_driving_host_all_needs_every_one():
+    for start, after_one in (("any", True), ("all", False)):
+        c = LockstepClock(["a", "b"], start_when=start)
+        assert not c.hosts_driving()
+        c.set_connected("b", True)
+        assert c.waiting_for(need_command=True) == {"a": "no rosserial host connected",
+                                                    "b": "host connected, no cmd_vel yet"}
+        assert c.waiting_for(need_command=False) == {"a": "no rosserial host connected"}
+        c.note_command("b")
+        assert c.hosts_driving() is after_one
+        c.set_connected("a", True)
+        c.note_command("a")
+        assert c.hosts_driving() and c.waiting_for(need_command=True) == {}

@@ -17,7 +17,15 @@ with --links DIR).
 
 Lockstep (default): simulated time advances one control period (0.1 s) once
 every connected host has sent a cmd_vel; the `pose` message stamped at the
-period's end is the last of the period. --realtime paces time to the wall clock.
+period's end is the last of the period. --realtime paces time to the wall clock
+from the moment the control stacks drive (every host connected and sent a
+first cmd_vel). Like the real board, an emulated board publishes as soon as its
+host's rosserial handshake is done. While time has not started, a line a second
+says which boards are still waiting and for what.
+
+--start all (default) waits for every robot's host; --start any starts with the
+first one, so one robot's stack can be tried against the simulator alone (the
+others stand still, uncommanded).
 
 Examples:
   pmpc sim --fleet platoon4-robot --scenario join --links /tmp/pmpc-ptys
@@ -40,6 +48,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="lockstep control period (s, multiple of 0.05; default 0.1)")
     parser.add_argument("--stall-timeout", type=float, default=5.0, metavar="S",
                         help="lockstep: run a period anyway after S wall seconds held (0 = never; default 5)")
+    parser.add_argument("--start", choices=("all", "any"), default="all",
+                        help="start time once every robot's host (all, default) or the first one (any) is up")
     parser.add_argument("--seed", type=int, help="override the scenario's seed")
     parser.add_argument("--faults", metavar="FILE",
                         help="inject sensor/serial faults from a JSON/YAML schedule (see plant_sim.faults)")
@@ -71,7 +81,8 @@ def _options(args: argparse.Namespace) -> Any:
     return SimOptions(faults=faults, faults_seed=faults_seed, realtime=args.realtime, period_ms=period_ms, duration_s=args.duration,
                       links_dir=args.links, trace_path=args.trace, script_leader=args.script_leader,
                       joint_states_on=args.joint_states_on,
-                      stall_timeout_s=args.stall_timeout or None, seed=args.seed)
+                      stall_timeout_s=args.stall_timeout or None, seed=args.seed,
+                      start_when=getattr(args, "start", "all"))
 
 
 def _faults(args: argparse.Namespace) -> tuple[list, int]:
@@ -85,6 +96,30 @@ def _faults(args: argparse.Namespace) -> tuple[list, int]:
         return load_schedule(args.faults, getattr(args, "robot_names", None))
     except FaultError as exc:
         raise UserError(f"--faults {exc}") from None
+
+
+def _waiting_text(waits: dict[str, str], start: str) -> str:
+    what = "; ".join(f"{robot}: {why}" for robot, why in waits.items())
+    return f"waiting for {'any of ' if start == 'any' and len(waits) > 1 else ''}{what}"
+
+
+def _waiting_reporter(sim: Any, start: str, every_s: float = 1.0) -> Any:
+    """A ``should_stop`` hook for ``Simulator.run`` that, until time starts, prints once a second
+    which boards are still waiting (a silent "0 s simulated" told the user nothing)."""
+    import time
+
+    last = [time.monotonic()]
+
+    def hook() -> bool:
+        now = time.monotonic()
+        if now - last[0] >= every_s and not sim.started:
+            last[0] = now
+            waits = sim.waiting_for()
+            if waits:
+                print(_waiting_text(waits, start), flush=True)
+        return False
+
+    return hook
 
 
 def run(args: argparse.Namespace) -> int:
@@ -110,11 +145,12 @@ def run(args: argparse.Namespace) -> int:
             print(f"{name} {path}" + (f" {link}" if link else ""), flush=True)
         print(f"running {scenario.name} with {fleet.name} for {sim.duration_ms / 1000:g} s "
               f"({'real time' if args.realtime else 'lockstep'})", flush=True)
-        sim.run()
+        sim.run(should_stop=_waiting_reporter(sim, args.start))
         t = sim.world.time_s
-        ratio = f", {t / sim.wall_s:.1f}x real time" if sim.wall_s else ""
+        ratio = f", {t / sim.wall_s:.1f}x real time" if sim.wall_s and t else ""
+        never = "" if sim.started else f" (time never started: {_waiting_text(sim.waiting_for(), args.start)})"
         print(f"done: {t:g} s simulated in {sim.wall_s:.2f} s{ratio}, "
-              f"{len(sim.world.collisions)} collisions, {sim.clock.stalls} stalls", flush=True)
+              f"{len(sim.world.collisions)} collisions, {sim.clock.stalls} stalls{never}", flush=True)
     finally:
         sim.close()
         for s, handler in previous.items():
