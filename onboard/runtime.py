@@ -8,7 +8,10 @@ key, its private model slice and controller parameters, TLS identity).
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable
 
 from onboard.core2_link import Core2Link
 from onboard.fallback import AutotracController
@@ -30,12 +33,50 @@ class Runtime:
     link: Core2Link
     client: object | None
     connect_timeout_s: float = 30.0
+    _stop: threading.Event = field(default_factory=threading.Event)
 
-    def start(self) -> None:
+    def request_stop(self) -> None:
+        """Stop soon (signal handlers call this): also ends a wait for the board at once."""
+        self._stop.set()
+        self.service.stop()
+
+    def start(self, say: Callable[[str], None] | None = None, every_s: float = 1.0) -> None:
+        """Start the link and wait for the board (EJSM acknowledged or joint_states flowing).
+
+        Says once every ``every_s`` what it is waiting for (``say``, else the
+        log); returns after ``connect_timeout_s`` anyway (the control loop then
+        brakes without sensing while the link keeps trying) or when a stop is
+        requested.
+        """
         self.link.start()
-        if not self.link.wait_connected(self.connect_timeout_s, joint_states=True):
-            log.warning("CORE2 board not connected after %.0f s; driving on regardless (supervisor brakes "
-                        "without sensing)", self.connect_timeout_s)
+        t0 = next_say = time.monotonic()
+        next_say += every_s
+        while not self._stop.is_set():
+            if self.link.wait_connected(0.1, joint_states=True):
+                return
+            now = time.monotonic()
+            if now - t0 >= self.connect_timeout_s:
+                log.warning("CORE2 board not connected after %.0f s; driving on regardless (supervisor brakes "
+                            "without sensing)", self.connect_timeout_s)
+                return
+            if now >= next_say:
+                next_say = now + every_s
+                (say or log.warning)(self.waiting_line("not driving until it answers"))
+
+    def waiting_line(self, mode: str) -> str:
+        """One line: which board we wait for, what we saw so far, the mode we are in."""
+        st = self.link.status()
+        where = f"CORE2 board on {self.link.port} at {self.link.baud} baud"
+        if not st.port_open:
+            why = f"port not open ({st.last_error or 'opening'})"
+        elif st.connected:
+            why = "connected, waiting for joint_states (config EJSM 1)"
+        elif st.frames:
+            why = (f"it answers ({st.frames} frames) but the topic negotiation is not complete "
+                   f"({st.topic_requests} topic requests)")
+        else:
+            why = f"no answer to {st.topic_requests} topic request(s)"
+        return f"waiting for the {where}: {why}; still trying ({mode})"
 
     def close(self) -> None:
         try:

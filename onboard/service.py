@@ -149,7 +149,7 @@ class OnboardService:
         if self.cfg.clock == "lockstep":
             first = self.periods == 0
             self.k = self.periods
-            ok = self.link.wait_for_stamp("pose", self.periods * dt - 1e-6, self.cfg.lockstep_wait_s)
+            ok = self._wait_pose(self.periods * dt - 1e-6)
             if ok and first:
                 self._align_to_board()
             return ok
@@ -162,6 +162,17 @@ class OnboardService:
             time.sleep(delay)
         self.k = k
         return True
+
+    def _wait_pose(self, stamp_s: float) -> bool:
+        """The period-closing pose, waited for in short slices so a stop request ends the wait."""
+        end = time.monotonic() + self.cfg.lockstep_wait_s
+        while not self.stopping:
+            left = end - time.monotonic()
+            if left <= 0:
+                return False
+            if self.link.wait_for_stamp("pose", stamp_s, min(0.1, left)):
+                return True
+        return False
 
     def _align_to_board(self) -> None:
         """A stack (re)started into a world that is already running takes its step
@@ -269,8 +280,9 @@ class OnboardService:
         try:
             while not self.stopping and (periods is None or self.periods < periods):
                 if not self.wait_period():
-                    log.warning("no period-closing message from the board within %.1f s",
-                                self.cfg.lockstep_wait_s)
+                    if not self.stopping:
+                        log.warning("no period-closing message from the board within %.1f s",
+                                    self.cfg.lockstep_wait_s)
                     continue
                 self.tick()
         finally:

@@ -15,14 +15,19 @@ Facts about Linux ptys this module is built around:
   handed to the next opener, so nothing is written while closed and pending
   output is dropped on close (a real UART with no listener loses them too).
 - A pty ignores the baud rate; ``bytes_per_s`` throttles output (real-time
-  mode: baud / 10 for 8N1). Output beyond ``max_buffer`` is dropped a whole
+  mode: baud / 10 for 8N1). With ``baud`` set, the link behaves like a real
+  UART at that rate: bytes from a host whose port is set to another speed
+  (the slave's termios, read from the master with TCGETS2) are dropped, as a
+  receiver at the wrong baud hears only noise (``baud_mismatch_bytes``). Output beyond ``max_buffer`` is dropped a whole
   write at a time (frames are never cut).
 - One ``selectors`` loop serves every link; no thread per robot or byte.
 """
 
 from __future__ import annotations
 
+import array
 import errno
+import fcntl
 import os
 import selectors
 import time
@@ -45,6 +50,19 @@ def _open_raw_pty() -> tuple[int, str]:
     return master, path
 
 
+_TCGETS2 = 0x802C542A  # Linux: struct termios2 with c_ispeed / c_ospeed as ints 9 and 10
+
+
+def pty_speed(master_fd: int) -> int | None:
+    """The baud rate the slave side of a pty is set to (None when the platform cannot tell)."""
+    buf = array.array("i", [0] * 16)
+    try:
+        fcntl.ioctl(master_fd, _TCGETS2, buf)
+    except OSError:
+        return None
+    return int(buf[10]) or None
+
+
 class PtyLink:
     """One robot's pty: master end for the simulator, slave path for the host.
 
@@ -53,8 +71,10 @@ class PtyLink:
     """
 
     def __init__(self, name: str, link: str | Path | None = None, bytes_per_s: float | None = None,
-                 max_buffer: int = 65536):
+                 max_buffer: int = 65536, baud: int | None = None):
         self.name = name
+        self.baud = baud
+        self.baud_mismatch_bytes = 0
         self.fd, self.path = _open_raw_pty()
         self.is_open = False
         self.bytes_per_s = bytes_per_s
@@ -91,6 +111,9 @@ class PtyLink:
                 return False
             self._mark_open()
             self.bytes_in += len(data)
+            if self.baud is not None and pty_speed(self.fd) not in (None, self.baud):
+                self.baud_mismatch_bytes += len(data)
+                continue
             self.on_data(data)
 
     def _mark_open(self) -> None:

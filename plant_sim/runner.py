@@ -50,6 +50,7 @@ class SimOptions:
     use_ptys: bool = True
     faults: Sequence[Any] = field(default_factory=tuple)   # plant_sim.faults.Fault schedule
     faults_seed: int = 0
+    strict_baud: bool = False   # a host at another baud than the robot file's is not heard (like a UART)
 
 
 class Simulator:
@@ -102,7 +103,8 @@ class Simulator:
         for i, (name, fw) in enumerate(zip(self.names, self.firmwares)):
             if opt.use_ptys:
                 link_path = Path(opt.links_dir) / name if opt.links_dir is not None else None
-                link = PtyLink(name, link_path, bytes_per_s=baud / 10.0 if opt.realtime else None)
+                link = PtyLink(name, link_path, bytes_per_s=baud / 10.0 if opt.realtime else None,
+                               baud=int(baud) if opt.strict_baud else None)
                 send: Callable[[bytes], None] = link.send
                 self.links.append(link)
             else:

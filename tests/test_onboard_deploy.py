@@ -47,7 +47,14 @@ def test_unit_restarts_and_stops_with_sigterm():
 
 
 def test_doctor_reports_missing_port_and_bad_keystore(tmp_path, capsys):
-    rc = main(["doctor", "--port", str(tmp_path / "ttyS1"), "--keystore", str(tmp_path / "nostore")])
+    # The robot file's port is diagnosed (a FAIL line among the others); a mistyped --port
+    # is a command-line mistake instead (one line, exit 2: tests/test_onboard_cli.py).
+    from hw_config import bundled
+
+    robot = tmp_path / "robot.yaml"
+    robot.write_text(bundled("robots/rosbot2.yaml").read_text().replace(
+        "serial_device: /dev/ttyS1", f"serial_device: {tmp_path / 'ttyS1'}"))
+    rc = main(["doctor", "--robot", str(robot), "--keystore", str(tmp_path / "nostore")])
     out = capsys.readouterr().out
     assert rc == 1
     assert "FAIL  serial port" in out and "does not exist" in out

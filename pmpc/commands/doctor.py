@@ -20,13 +20,23 @@ line per check (ok / WARN / FAIL) with what to do about a failure. Exit code 0
 when nothing failed, 1 otherwise.
 
   --port         the CORE2 serial device exists, is a character device, and this
-                 user may read and write it (dialout group); --probe also opens it
-                 and waits for the board's rosserial answer to a topic request
+                 user may read and write it (dialout group); --probe also:
+                   - names another process holding the port (husarnet-configurator
+                     is the known one), from /proc/*/fd;
+                   - asks for the board's topics at the configured baud, and at
+                     500000, 525000 and 230400 if nothing answers, and says which does;
+                   - tells "Unable to sync" (the board answers but never completes
+                     the topic negotiation) from no answer at all;
+                   - names the firmware version from what the board announces;
+                   - warns about a BatteryState md5 a ROS Noetic host would reject
   --keystore     the key store loads (permissions 0600, fingerprints, passphrase),
                  and holds a model slice and a TLS identity
   --coordinator  TCP reachable, and a TLS 1.3 handshake with this robot's
                  certificate succeeds (skipped with --offline)
   gmpy2          installed, its version, and the time of one half decryption
+
+Mistakes (exit code 2, one line): a --coordinator that is not HOST:PORT, a --port
+that does not exist.
 """
 
 
@@ -42,12 +52,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--keystore", help="this robot's key store directory")
     parser.add_argument("--coordinator", help="coordinator HOST:PORT")
     parser.add_argument("--port", help="serial device of the CORE2 board (default from --robot)")
-    parser.add_argument("--probe", action="store_true", help="open the port and wait for the board's answer")
+    parser.add_argument("--baud", type=int, help="serial baud rate (default from --robot, else 500000)")
+    parser.add_argument("--probe", action="store_true", help="open the port and diagnose the board's answer")
+    parser.add_argument("--probe-timeout", type=float, default=3.0, metavar="S",
+                        help="how long to listen at each baud rate (default 3)")
     parser.add_argument("--offline", action="store_true", help="skip the network checks")
     parser.add_argument("--passphrase-file", help="file holding the key store passphrase")
 
 
-def _port_checks(port: str, probe: bool, baud: int) -> list[Check]:
+def _port_checks(port: str, probe: bool, baud: int, timeout_s: float = 3.0) -> list[Check]:
     p = Path(port)
     if not p.exists():
         return [Check("serial port", "FAIL", f"{port} does not exist (is the CORE2 cable in? on the "
@@ -60,28 +73,10 @@ def _port_checks(port: str, probe: bool, baud: int) -> list[Check]:
                                               "add it to the dialout group (sudo usermod -aG dialout $USER)")]
     checks = [Check("serial port", "ok", f"{port} is a readable and writable character device")]
     if probe:
-        checks.append(_probe(port, baud))
+        from onboard.board_probe import diagnose
+
+        checks += [Check(f.name, f.status, f.detail) for f in diagnose(port, baud, timeout_s)]
     return checks
-
-
-def _probe(port: str, baud: int) -> Check:
-    import serial
-
-    from pmpc.wire.rosserial import FrameParser, topic_request
-
-    try:
-        with serial.Serial(port, baud, timeout=0.1) as ser:
-            ser.write(topic_request())
-            parser = FrameParser()
-            deadline = time.monotonic() + 3.0
-            while time.monotonic() < deadline:
-                parser.feed(ser.read(4096))
-                if any(f.topic_id == 0 for f in parser.frames()):
-                    return Check("CORE2 board", "ok", f"answered the topic request at {baud} baud")
-    except (OSError, serial.SerialException) as exc:
-        return Check("CORE2 board", "FAIL", f"cannot open {port}: {exc}")
-    return Check("CORE2 board", "FAIL", f"no rosserial answer within 3 s at {baud} baud (firmware flashed? "
-                                        "try --baud 525000 for newer firmware)")
 
 
 def _keystore_checks(path: str, passphrase: str | None):
@@ -156,11 +151,19 @@ def _gmpy2_check(store) -> Check:
 
 
 def run(args: argparse.Namespace) -> int:
+    from pmpc.commands._args import host_port, serial_port
+    from pmpc.errors import UserError
+
+    if args.coordinator is not None:
+        host_port(args.coordinator)
+    if args.port:
+        serial_port(args.port)
+    if args.probe_timeout <= 0:
+        raise UserError(f"--probe-timeout must be positive, got {args.probe_timeout:g}")
     checks = [Check("python", "ok", f"{platform.python_version()} on {platform.machine()}")]
     baud, port = 500000, args.port
     if args.robot:
         from hw_config import load_robot
-        from pmpc.errors import UserError
 
         try:
             robot = load_robot(args.robot)
@@ -168,8 +171,10 @@ def run(args: argparse.Namespace) -> int:
             checks.append(Check("robot file", "ok", f"{args.robot} ({robot.name})"))
         except UserError as exc:
             checks.append(Check("robot file", "FAIL", "; ".join(exc.lines)))
+    if args.baud:
+        baud = args.baud
     if port:
-        checks += _port_checks(port, args.probe, baud)
+        checks += _port_checks(port, args.probe, baud, args.probe_timeout)
     store = None
     if args.keystore:
         passphrase = Path(args.passphrase_file).read_text().rstrip("\n") if args.passphrase_file else \

@@ -27,7 +27,19 @@ Clocks: --clock lockstep waits for the board's period-closing message
 (plant_sim's lockstep clock); --clock realtime runs on the wall clock (a real
 robot, or plant_sim --realtime).
 
-SIGTERM / SIGINT: the motors are commanded to zero speed, then it exits.
+Board names: the CORE2's topics are matched as rosserial_python resolves them
+(cmd_vel and /cmd_vel are the same topic), so firmware 0.13.x, the June 2019
+build and the all-slashed 0.4-0.9 builds all work without configuration.
+
+While the board does not answer, a line a second on stderr says so, what was
+tried, and the mode the stack is in (it keeps trying; after 30 s the control
+loop runs anyway and the supervisor brakes, as it has no sensing).
+
+SIGTERM / SIGINT: the motors are commanded to zero speed, then it exits
+(within a second, also while it is still waiting for the board).
+
+Mistakes (exit code 2, one line): a --coordinator that is not HOST:PORT, a
+serial port that does not exist.
 
 Example (robot r2 of a provisioned fleet, against a simulator pty):
   pmpc onboard --robot hw_config/robots/rosbot2.yaml --keystore fleet/robots/r2 \\
@@ -78,32 +90,50 @@ def run(args: argparse.Namespace) -> int:
         raise UserError("--coordinator HOST:PORT is required with --controller pmpc")
     if args.robot_cpu_factor < 1.0:
         raise UserError(f"--robot-cpu-factor must be >= 1, got {args.robot_cpu_factor}")
+    from pmpc.commands._args import host_port, serial_port
+
+    if args.coordinator is not None:
+        host_port(args.coordinator)
 
     from hw_config import load_robot, load_scenario
     from onboard.runtime import build_runtime
     from pmpc.crypto.keystore import load_robot_store
 
     robot = load_robot(args.robot)
+    if args.port:
+        serial_port(args.port)
+    else:
+        serial_port(robot.serial_device, f"serial_device {robot.serial_device!r} of {args.robot}: the port")
     store = load_robot_store(args.keystore, _passphrase(args))
     scenario = load_scenario(args.scenario) if args.scenario else None
     rt = build_runtime(args, robot, store, scenario)
 
     def _stop(signum, frame):  # noqa: ARG001
-        rt.service.stop()
+        rt.request_stop()
 
     signal.signal(signal.SIGTERM, _stop)
     signal.signal(signal.SIGINT, _stop)
     trace = open(args.trace, "w") if args.trace else None
     last_status = [0.0]
 
+    last_board = [0.0]
+
+    def say(text: str) -> None:
+        print(f"{store.info.robot}: {text}", file=sys.stderr, flush=True)
+
     def on_tick(rec) -> None:
         if trace is not None:
             trace.write(json.dumps(rec.__dict__) + "\n")
             trace.flush()
         now = time.monotonic()
+        board_up = rt.link.status().connected
+        if not board_up and now - last_board[0] >= 1.0:
+            last_board[0] = now
+            say(rt.waiting_line(f"mode {rec.mode}"))
         if args.status_interval and now - last_status[0] >= args.status_interval:
             last_status[0] = now
-            gap = "-" if rec.gap is None else f"{rec.gap:.3f}"
+            # Without the board the fusion only has its prior: do not print it as a measurement.
+            gap = "-" if rec.gap is None or not board_up else f"{rec.gap:.3f}"
             print(f"{store.info.robot} t={rec.t:6.1f}s mode={rec.mode:8s} gap={gap} v={rec.v:.3f} "
                   f"cmd={rec.v_cmd:.3f} rounds={rec.rounds} lat={rec.latency_ms:.1f}ms "
                   f"link={rec.link} misses={rt.service.supervisor.counts.get('late', 0)}",
@@ -111,7 +141,7 @@ def run(args: argparse.Namespace) -> int:
 
     rt.service.on_tick = on_tick
     try:
-        rt.start()
+        rt.start(say)
         rt.service.run(args.periods)
     finally:
         rt.close()

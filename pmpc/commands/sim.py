@@ -50,6 +50,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="lockstep: run a period anyway after S wall seconds held (0 = never; default 5)")
     parser.add_argument("--start", choices=("all", "any"), default="all",
                         help="start time once every robot's host (all, default) or the first one (any) is up")
+    parser.add_argument("--strict-baud", action="store_true",
+                        help="like a real UART: ignore a host whose port is set to another baud than the robot file's")
     parser.add_argument("--seed", type=int, help="override the scenario's seed")
     parser.add_argument("--faults", metavar="FILE",
                         help="inject sensor/serial faults from a JSON/YAML schedule (see plant_sim.faults)")
@@ -82,7 +84,7 @@ def _options(args: argparse.Namespace) -> Any:
                       links_dir=args.links, trace_path=args.trace, script_leader=args.script_leader,
                       joint_states_on=args.joint_states_on,
                       stall_timeout_s=args.stall_timeout or None, seed=args.seed,
-                      start_when=getattr(args, "start", "all"))
+                      start_when=getattr(args, "start", "all"), strict_baud=getattr(args, "strict_baud", False))
 
 
 def _faults(args: argparse.Namespace) -> tuple[list, int]:

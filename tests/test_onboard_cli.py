@@ -1,0 +1,107 @@
+"""``pmpc onboard`` and ``pmpc doctor``: mistakes are one line and exit 2; a silent board is reported.
+
+The silent board is a pty nobody answers on (it exists, like /dev/ttyS1 with
+no firmware running). Stop times are measured against a generous bound (the
+machine is shared) and printed (``pytest -s``) for the record.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+import tty
+
+import pytest
+
+from hw_config import bundled
+from pmpc.cli import main
+
+ROBOT = str(bundled("robots/rosbot2.yaml"))
+
+
+@pytest.fixture(scope="module")
+def fleet2(tmp_path_factory):
+    out = tmp_path_factory.mktemp("fleet2")
+    proc = subprocess.run([sys.executable, "-m", "pmpc", "provision", "--fleet",
+                           str(bundled("fleets/platoon2-robot.yaml")), "--out", str(out / "f"), "--key-bits", "1024"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    return out / "f"
+
+
+@pytest.fixture()
+def silent_pty():
+    """A pty whose other end never answers (a board that is powered off or not flashed)."""
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    path = os.ttyname(slave)
+    os.close(slave)
+    yield path
+    os.close(master)
+
+
+def _one_line_error(capsys, command: str, *needles: str) -> None:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"pmpc {command}: error:"), err
+    for n in needles:
+        assert n in err[0], err
+
+
+@pytest.mark.parametrize("command", ["onboard", "doctor"])
+def test_coordinator_without_port_is_one_line_exit_2(command, capsys, tmp_path):
+    extra = ["--keystore", str(tmp_path)] if command == "onboard" else ["--offline"]
+    assert main([command, "--robot", ROBOT, *extra, "--coordinator", "nohostport"]) == 2
+    _one_line_error(capsys, command, "--coordinator", "'nohostport'")
+
+
+@pytest.mark.parametrize("command", ["onboard", "doctor"])
+def test_a_port_that_does_not_exist_is_one_line_exit_2(command, capsys, tmp_path):
+    extra = ["--keystore", str(tmp_path), "--controller", "baseline"] if command == "onboard" else []
+    assert main([command, "--robot", ROBOT, *extra, "--port", "/dev/ttyNOPE9"]) == 2
+    _one_line_error(capsys, command, "/dev/ttyNOPE9", "does not exist")
+
+
+def _onboard(fleet2, port: str, *extra: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "pmpc", "onboard", "--robot", ROBOT,
+                             "--keystore", str(fleet2 / "robots" / "r2"), "--controller", "baseline",
+                             "--port", port, "--status-interval", "0", *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+
+
+def _read_lines(proc: subprocess.Popen, n: int, timeout_s: float) -> list[str]:
+    lines: list[str] = []
+    end = time.monotonic() + timeout_s
+    while len(lines) < n and time.monotonic() < end:
+        line = proc.stderr.readline()
+        if not line:
+            break
+        lines.append(line)
+    return lines
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_silent_board_is_reported_every_second_and_a_signal_stops_the_wait(fleet2, silent_pty, sig):
+    proc = _onboard(fleet2, silent_pty)
+    try:
+        t0 = time.monotonic()
+        lines = [ln for ln in _read_lines(proc, 3, 20.0) if "waiting for the CORE2 board" in ln]
+        spread = time.monotonic() - t0
+        assert len(lines) == 3, lines
+        assert f"on {silent_pty} at 500000 baud: no answer to" in lines[0]
+        assert "still trying (not driving until it answers)" in lines[0]
+        assert lines[0].startswith("r2: ")
+        assert spread < 10.0  # about one a second (3 lines ~3 s), generous on a shared machine
+        t_sig = time.monotonic()
+        proc.send_signal(sig)
+        proc.communicate(timeout=20)
+        stop_s = time.monotonic() - t_sig
+        print(f"\nstopped {stop_s:.2f} s after {signal.Signals(sig).name} while waiting for the board")
+        assert proc.returncode == 0
+        assert stop_s < 5.0  # the wait ends at once (it took 30 s before); measured ~0.6 s
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
