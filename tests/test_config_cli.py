@@ -16,10 +16,10 @@ ALL = [str(p) for p in sorted(Path(bundled("robots/rosbot2.yaml")).parents[1].gl
 
 
 def test_check_all_bundled_ok(capsys: pytest.CaptureFixture[str]) -> None:
-    assert len(ALL) == 11
+    assert len(ALL) == 12  # rosbot2-fw2019.yaml: the June 2019 firmware
     assert main(["config", "check", *ALL]) == 0
     out = capsys.readouterr().out.splitlines()
-    assert out == [line for line in out if line.startswith("ok: ")] and len(out) == 11
+    assert out == [line for line in out if line.startswith("ok: ")] and len(out) == 12
     assert f"ok: {bundled('fleets/platoon4-robot.yaml')} (fleet, platoon4-robot: 4 rosbot2 robots, robot scale, " \
            f"d_safe 0.5 m)" in out
 
@@ -78,3 +78,24 @@ def test_subprocess_exit_codes(tmp_path: Path) -> None:
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "Traceback" not in bad.stderr
     assert f"{tmp_path / 'x.yaml'}: robots: a platoon needs 2 to 100 robots, got 1 (line 2)" in bad.stdout.splitlines()
+
+
+@pytest.mark.parametrize("value, reason", [
+    ('"0.7"', "firmware: must be one of 0.13, 2019-06, 0.9; got '0.7' (line 4)"),
+    ("0.13", 'firmware: write it as a string: firmware: "0.13" (YAML reads 0.13 as a number) (line 4)'),
+])
+def test_the_firmware_field_is_validated(tmp_path: Path, capsys: pytest.CaptureFixture[str], value, reason) -> None:
+    bad = tmp_path / "robot.yaml"
+    bad.write_text(bundled("robots/rosbot2.yaml").read_text().replace("kind: robot\n", f"kind: robot\nfirmware: {value}\n"))
+    assert main(["config", "check", str(bad)]) == 2
+    assert capsys.readouterr().out.strip().splitlines() == [f"{bad}: {reason}"]
+
+
+def test_june_2019_firmware_needs_joint_states_on(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / "robot.yaml"
+    bad.write_text(bundled("robots/rosbot2-fw2019.yaml").read_text().replace(
+        "joint_states_default_on: true", "joint_states_default_on: false"))
+    assert main(["config", "check", str(bad)]) == 2
+    out = capsys.readouterr().out
+    assert f"{bad}: joint_states_default_on: firmware 2019-06 always publishes joint_states" in out and "(line " in out
+    assert load_robot(bundled("robots/rosbot2.yaml")).firmware == "0.13"  # the default when absent

@@ -145,8 +145,12 @@ def run(args: argparse.Namespace) -> int:
     try:
         for name, (path, link) in sim.paths.items():
             print(f"{name} {path}" + (f" {link}" if link else ""), flush=True)
+        from plant_sim.board import profile_of
+
+        fw = profile_of(fleet.robot)
         print(f"running {scenario.name} with {fleet.name} for {sim.duration_ms / 1000:g} s "
-              f"({'real time' if args.realtime else 'lockstep'})", flush=True)
+              f"({'real time' if args.realtime else 'lockstep'}, CORE2 firmware {fw.version} "
+              f"of {fw.commit})", flush=True)
         sim.run(should_stop=_waiting_reporter(sim, args.start))
         t = sim.world.time_s
         ratio = f", {t / sim.wall_s:.1f}x real time" if sim.wall_s and t else ""
