@@ -439,3 +439,38 @@ def test_loop_url_opens(tmp_path):
         assert st.port_open and not st.connected and st.io_errors == 0
     finally:
         link.stop()
+
+
+# --- every firmware's exact announcement (tests/firmware_facts.py) ------------------------------
+
+
+@pytest.mark.parametrize("firmware", ["0.13.1", "June 2019", "all slashed (0.9.2)"])
+def test_link_drives_on_every_firmwares_names(board, firmware):
+    from tests.firmware_facts import FIRMWARES
+
+    entries = FIRMWARES[firmware]
+    ids = {(fid, name.lstrip("/")): tid for fid, tid, name, *_ in entries}
+    link = make_link(board.link_path)
+    link.start()
+    try:
+        board.expect(lambda tid, p: tid == 0 and p == b"")
+        board.announce([e[:5] for e in entries])
+        board.expect(lambda tid, p: tid == 10)
+        if (3, "config") in ids:  # EJSM 1 goes to the config service's request id, whatever its spelling
+            tid, payload = board.expect(lambda tid, p: tid == ids[(3, "config")])
+            assert payload == rstr("EJSM") + rstr("1")
+            board.send(frame(ids[(2, "config")], rstr("") + b"\x00"))
+        else:  # no config service (June 2019): joint_states flow anyway, and that counts
+            assert not link.wait_connected(0.3, joint_states=True)
+            board.send(frame(ids[(0, "joint_states")], joint_state(1, 0.05, [0.0] * 4)))
+        wait(lambda: link.wait_connected(0.01, joint_states=True), board=board)
+        assert link.status().config_calls == (1 if (3, "config") in ids else 0)
+        link.send_velocity(0.25)
+        _tid, payload = board.expect(lambda tid, p: tid == ids[(1, "cmd_vel")])
+        assert twist_of(payload)[0] == 0.25
+        board.send(frame(ids[(0, "range/fl")], range_msg(2, 0.1, 0.42)))
+        events = drain_until(link, "range/fl", 0.1, board)
+        assert [(e.topic, e.msg.range) for e in events if e.topic == "range/fl"] == [("range/fl", pytest.approx(0.42))]
+        assert not link.status().md5_warnings
+    finally:
+        link.stop()
