@@ -17,7 +17,9 @@ Lockstep rule (the onboard stack relies on it)
   *currently connected* host has sent at least one ``cmd_vel`` since the
   previous advance. A host whose port is closed, or whose rosserial session
   is not connected (no handshake yet, TX_STOP, sync timeout) does not hold
-  the clock. Several cmd_vel in one period: the last one wins; a cmd_vel is
+  the clock; a host that commanded the period and then left (a stack that
+  ran its last period and sent TX_STOP) still counts for that period, so the
+  period it commanded runs. Several cmd_vel in one period: the last one wins; a cmd_vel is
   applied at the boundary it arrives at (before the next advance), exactly as
   the firmware applies it when it is received.
 - **No host connected.** The clock holds (nobody is driving; the world does
@@ -86,8 +88,7 @@ class LockstepClock:
             self._connected.add(robot)
             self._ever.add(robot)
         else:
-            self._connected.discard(robot)
-            self._stepped.discard(robot)
+            self._connected.discard(robot)  # its cmd_vel of this period (if any) stands
 
     def note_command(self, robot: str) -> None:
         """The robot's host sent a cmd_vel: its step for this period."""
@@ -136,7 +137,7 @@ class LockstepClock:
                 return False
             self.started = True
             self._held_since = wall_now
-        if self._connected and self._connected <= self._stepped:
+        if self._commanded():
             return True
         if not self.expected and not self._connected:
             return True
@@ -147,9 +148,13 @@ class LockstepClock:
             return True
         return False
 
+    def _commanded(self) -> bool:
+        """Every connected host sent its cmd_vel, and someone did (a host that left after it counts)."""
+        return bool(self._connected or self._stepped) and self._connected <= self._stepped
+
     def is_stall(self) -> bool:
         """Whether the period about to run is a stall (not every connected host stepped)."""
-        return not (self._connected and self._connected <= self._stepped)
+        return not self._commanded()
 
     def advanced(self, wall_now: float) -> None:
         """A period ran: every host owes a new cmd_vel."""

@@ -81,3 +81,17 @@ def test_realtime_start_any_needs_one_driving_host_all_needs_every_one():
         c.set_connected("a", True)
         c.note_command("a")
         assert c.hosts_driving() and c.waiting_for(need_command=True) == {}
+
+
+def test_a_host_that_commanded_and_left_still_gets_its_period():
+    """A stack's last period: cmd_vel, then TX_STOP. The period it commanded runs, the next one holds."""
+    c = LockstepClock(["r1", "r2"], stall_timeout_s=None)
+    for r in ("r1", "r2"):
+        c.set_connected(r, True)
+    assert c.may_advance(0.0) is False
+    for r in ("r1", "r2"):
+        c.note_command(r)
+        c.set_connected(r, False)
+    assert c.may_advance(0.1) and not c.is_stall()
+    c.advanced(0.1)
+    assert not c.may_advance(100.0)  # nobody connected, nobody commanded: hold
