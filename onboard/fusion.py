@@ -141,6 +141,25 @@ class Fusion:
         self._odo_zero: float | None = None
         self._odo_var = (2 * math.pi / cfg.ticks_per_rev * cfg.wheel_radius_m) ** 2 / 12.0 + 1e-8
 
+    def seed_speed(self, v: float) -> None:
+        """Start from a speed the board reported (its ``velocity`` topic) instead of the unknown prior.
+
+        For the first period only: a world that starts rolling (or a stack
+        restarted on a moving robot) has one wheel reading then, which gives
+        no speed, and a prior of 0 made the first command brake. Afterwards
+        the wheel updates own the speed.
+        """
+        if not math.isfinite(v):
+            return
+        idx = [1] if self.cfg.leader else [1, 3]
+        for i in idx:
+            self.x[i] = v
+            self.P[i, :] = 0.0
+            self.P[:, i] = 0.0
+        self.P[1, 1] = 0.05**2
+        if not self.cfg.leader:
+            self.P[3, 3] = 0.2**2
+
     # --- model --------------------------------------------------------------
     def set_command(self, accel: float) -> None:
         """The acceleration being commanded from now on (the filter's input)."""

@@ -33,6 +33,10 @@ class Runtime:
     link: Core2Link
     client: object | None
     connect_timeout_s: float = 30.0
+    #: Lockstep: join the coordinator before opening the board, for up to this long (0: do not).
+    #: The simulated world starts once every board's host is connected, so a stack that joins
+    #: first never opens step 0 without its fleet (the coordinator would close it degraded).
+    coordinator_first_s: float = 0.0
     _stop: threading.Event = field(default_factory=threading.Event)
 
     def request_stop(self) -> None:
@@ -48,6 +52,7 @@ class Runtime:
         brakes without sensing while the link keeps trying) or when a stop is
         requested.
         """
+        self._join_coordinator_first(say, every_s)
         self.link.start()
         t0 = next_say = time.monotonic()
         next_say += every_s
@@ -62,6 +67,23 @@ class Runtime:
             if now >= next_say:
                 next_say = now + every_s
                 (say or log.warning)(self.waiting_line("not driving until it answers"))
+
+    def _join_coordinator_first(self, say: Callable[[str], None] | None, every_s: float) -> None:
+        client = self.client
+        if not self.coordinator_first_s or client is None or not hasattr(client, "wait_connected"):
+            return
+        t0 = time.monotonic()
+        next_say = t0 + every_s
+        while not self._stop.is_set() and not client.wait_connected(0.1):
+            now = time.monotonic()
+            if now - t0 >= self.coordinator_first_s:
+                log.warning("coordinator not joined after %.0f s; opening the board anyway (fallback drives)",
+                            self.coordinator_first_s)
+                return
+            if now >= next_say:
+                next_say = now + every_s
+                (say or log.warning)(f"waiting for the coordinator before opening the board (lockstep: the "
+                                     f"world starts when every robot is in); still trying (not driving)")
 
     def waiting_line(self, mode: str) -> str:
         """One line: which board we wait for, what we saw so far, the mode we are in."""
@@ -144,4 +166,5 @@ def build_runtime(args, robot, store, scenario) -> Runtime:
                         step_budget_s=args.step_budget_ms / 1000.0)
     service = OnboardService(cfg, link, fusion, supervisor, fallback, client, model.slice, setpoint, leader,
                              speed_cap=speed_cap)
-    return Runtime(service=service, link=link, client=client)
+    return Runtime(service=service, link=link, client=client,
+                   coordinator_first_s=10.0 if args.clock == "lockstep" else 0.0)

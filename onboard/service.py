@@ -139,6 +139,7 @@ class OnboardService:
         self.stopping = False
         self.last_v_cmd = 0.0
         self._stash: list = []   # board messages read while aligning to the board's clock
+        self._speed_seeded = False
         self._t_board_seen = 0.0
         self._t_board_wall = time.monotonic()
 
@@ -206,7 +207,10 @@ class OnboardService:
         for ev in events:
             if ev.stamp_s == ev.stamp_s:  # not NaN (velocity carries the last stamp)
                 self.t_board = max(self.t_board, ev.stamp_s)
-            if ev.topic == "joint_states":
+            if ev.topic == "velocity" and not self._speed_seeded:
+                self._speed_seeded = True  # the board's odometry speed: the first period's speed
+                self.fusion.seed_speed(float(ev.msg.linear.x))
+            elif ev.topic == "joint_states":
                 self.fusion.update_wheels(ev.stamp_s, list(ev.msg.position))
             elif ev.topic in ("range/fl", "range/fr"):
                 self.fusion.update_range(ev.stamp_s, ev.topic.split("/")[1], float(ev.msg.range))

@@ -14,7 +14,10 @@ Like the real board, it publishes as soon as the host's topic request has
 been answered (rosserial is synced), not only once the host commands: on
 connection it sends the current state stamped "now" (in lockstep the world
 holds until the host answers, and a host waiting for its first sensor
-message must get one).
+message must get one). ``may_publish_on_sync`` lets the simulator hold that
+first message while its lockstep start rule holds the world at 0 (every
+expected host connected first, so that no stack starts its step 0 alone);
+it then calls :meth:`publish_now` for every connected board.
 
 The session (:class:`pmpc.wire.rosserial_session.DeviceSession`) is rebuilt
 when the host closes the port, as a board sees a fresh host after a reopen:
@@ -76,6 +79,8 @@ class Board:
         self.on_command: Callable[[float, float], None] = lambda lin, ang: None
         self.on_connection: Callable[[bool], None] = lambda up: None
         self.on_event: Callable[[str, str], None] = lambda what, detail: None
+        #: Whether a fresh connection gets the current state at once (the simulator's start rule).
+        self.may_publish_on_sync: Callable[[], bool] = lambda: True
         #: ``(t_ms, due) -> due``: lets :mod:`plant_sim.faults` alter what the board publishes.
         self.message_hook: Callable[[int, list], list] | None = None
         self.t_ms = 0
@@ -127,7 +132,8 @@ class Board:
                 self._config(ev.request)
             elif isinstance(ev, rs.Connected):
                 self._set_connected(True, "")
-                self._publish_now()
+                if self.may_publish_on_sync():
+                    self.publish_now()
             elif isinstance(ev, rs.Disconnected):
                 self._set_connected(False, ev.reason)
             elif isinstance(ev, rs.DecodeFailed):
@@ -178,8 +184,8 @@ class Board:
             self._drain_events()
         return due
 
-    def _publish_now(self) -> None:
-        """Synced: send the current state at once, as the real board's loop would within 50 ms."""
+    def publish_now(self) -> None:
+        """Send the current state at once, as the real board's loop would within 50 ms of a sync."""
         due = self.firmware.snapshot(self.t_ms)
         if due and self.message_hook is not None:
             due = self.message_hook(self.t_ms, due)

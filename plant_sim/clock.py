@@ -12,7 +12,12 @@ Lockstep rule (the onboard stack relies on it)
   simulated-time stamp, in time order.
 - **Start.** ``t`` stays at 0 until every robot whose host is expected (all
   robots, except a leader the simulator scripts itself) has a connected host
-  (``start_when="all"``; ``"any"`` starts at the first connection).
+  (``start_when="all"``; ``"any"`` starts at the first connection). At the
+  start every connected board publishes its state stamped 0 (a board
+  publishes as soon as it is synced; in lockstep that first message waits
+  for the start, so no control stack runs its step 0 before the others are
+  in), and the first period runs once every host has answered it with a
+  ``cmd_vel``. No period runs uncommanded at the start.
 - **Advance.** After the start, the period ``(t, t+T]`` runs as soon as every
   *currently connected* host has sent at least one ``cmd_vel`` since the
   previous advance. A host whose port is closed, or whose rosserial session
@@ -129,6 +134,14 @@ class LockstepClock:
             elif need_command and robot not in self._stepped:
                 out[robot] = "host connected, no cmd_vel yet"
         return out
+
+    def may_advance_start(self, wall_now: float) -> bool:
+        """Before the start: True once the start rule is met (then ``started``); no period runs yet."""
+        if self.started or not self._start_ready():
+            return False
+        self.started = True
+        self._held_since = wall_now
+        return True
 
     def may_advance(self, wall_now: float) -> bool:
         """True when the next period may run now; call ``advanced`` after running it."""

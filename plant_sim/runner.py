@@ -126,6 +126,8 @@ class Simulator:
 
         board.on_command = on_command
         board.on_connection = on_connection
+        # Lockstep: the stamp-0 state goes out once the start rule is met (see _start_publishing).
+        board.may_publish_on_sync = lambda: self.opt.realtime or self.clock.started
         board.on_event = lambda what, detail: self._record("event", robot=name, what=what, detail=detail)
         if link is not None:
             link.on_data = board.receive
@@ -264,7 +266,10 @@ class Simulator:
                 self.rt.tick_done()
             hint = self.rt.wait_hint(time.monotonic())
         else:
-            if self.clock.may_advance(now):
+            if not self.clock.started and self.clock.may_advance_start(now):
+                self._start_publishing()
+                hint = 0.0
+            elif self.clock.may_advance(now):
                 if self.clock.is_stall():
                     self._record("event", robot=None, what="stall", detail="")
                 self.run_period()
@@ -277,6 +282,16 @@ class Simulator:
             self.loop.run_once(timeout, time.monotonic)
         elif timeout:
             time.sleep(timeout)
+
+    def _start_publishing(self) -> None:
+        """The lockstep start rule is met: every connected board sends its stamp-0 state now.
+
+        The hosts then run their first period on it and command; no period
+        runs uncommanded (that was the 1-5 s start stall).
+        """
+        for board in self.boards:
+            if board.connected:
+                board.publish_now()
 
     def close(self) -> None:
         """Write the end record, close the trace and every pty."""

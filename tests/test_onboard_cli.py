@@ -105,3 +105,64 @@ def test_silent_board_is_reported_every_second_and_a_signal_stops_the_wait(fleet
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+class _QuietLink:
+    """A link whose board never answers: what Runtime.start sees on a silent port."""
+
+    port, baud = "/dev/ttyS1", 500000
+
+    def __init__(self, **status):
+        from onboard.core2_link import LinkStatus
+
+        base = dict(connected=False, port_open=True, joint_states_enabled=False, reconnects=0, reopens=0,
+                    open_failures=0, io_errors=0, last_error="", frames=0, bad_frames=0, bad_checksums=0,
+                    garbage_bytes=0, decode_failures=0, unknown_topics=0, topic_requests=3, config_calls=0,
+                    last_message_age_s=None, commands_sent=0, dropped_commands=0, events_dropped=0, md5_warnings=())
+        base.update(status)
+        self._status = LinkStatus(**base)
+
+    def start(self):
+        pass
+
+    def wait_connected(self, timeout_s, joint_states=False):
+        time.sleep(timeout_s)
+        return False
+
+    def status(self):
+        return self._status
+
+
+class _Service:
+    stopping = False
+
+    def stop(self):
+        self.stopping = True
+
+
+def test_runtime_says_what_it_waits_for_then_drives_on_after_the_timeout():
+    from onboard.runtime import Runtime
+
+    said: list[str] = []
+    rt = Runtime(service=_Service(), link=_QuietLink(), client=None, connect_timeout_s=0.45)
+    rt.start(said.append, every_s=0.1)
+    assert 2 <= len(said) <= 5, said
+    assert said[0] == ("waiting for the CORE2 board on /dev/ttyS1 at 500000 baud: no answer to 3 topic request(s); "
+                       "still trying (not driving until it answers)")
+    talks = Runtime(service=_Service(), link=_QuietLink(frames=7), client=None)
+    assert "it answers (7 frames) but the topic negotiation is not complete" in talks.waiting_line("mode brake")
+    closed = Runtime(service=_Service(), link=_QuietLink(port_open=False, last_error="cannot open /dev/ttyS1: busy"),
+                     client=None)
+    assert "port not open (cannot open /dev/ttyS1: busy)" in closed.waiting_line("mode brake")
+
+
+def test_a_stop_request_ends_the_wait_for_the_board():
+    import threading
+
+    from onboard.runtime import Runtime
+
+    rt = Runtime(service=_Service(), link=_QuietLink(), client=None, connect_timeout_s=60.0)
+    threading.Timer(0.2, rt.request_stop).start()
+    t0 = time.monotonic()
+    rt.start(lambda line: None)
+    assert time.monotonic() - t0 < 5.0 and rt.service.stopping

@@ -83,6 +83,7 @@ def _published_right_after_sync(firmware: str | None):
     """What the board sends in answer to a topic request alone (no cmd_vel, no time passing)."""
     sim, board, out = _board(firmware)
     board.receive(encode_frame(0, b""))
+    sim.step_loop(max_wait=0.0)  # the start rule is met (its only host is connected): boards publish
     frames = _frames(out)
     ids = {rm.TopicInfo.deserialize(f.payload).topic_id: rm.TopicInfo.deserialize(f.payload).topic_name
            for f in frames if f.topic_id in (0, 2)}
@@ -109,3 +110,20 @@ def test_the_june_2019_board_differs_where_its_main_cpp_does():
     assert not fw.watchdog_enabled  # the speed watchdog came in 0.4.0
     assert fw.periods["battery"] == 500 and fw.periods["range"] == 200  # every 50th / 20th 10 ms turn
     assert PROFILES["2019-06"].baud == 230400 == sim.world.robots[0].cfg.serial_baud
+
+
+def test_in_lockstep_the_first_state_waits_until_every_host_is_connected():
+    """No stack may start its step 0 (and the coordinator's) before the others are in."""
+    sim = Simulator(_robot(None), ["r1", "r2"], [0.6], [0.2, 0.2], 10.0,
+                    options=SimOptions(use_ptys=False, stall_timeout_s=None))
+    outs: list[list[bytes]] = [[], []]
+    for board, out in zip(sim.boards, outs):
+        board.send = out.append
+    sim.boards[0].receive(encode_frame(0, b""))
+    sim.step_loop(max_wait=0.0)
+    user = lambda out: [f for f in _frames(out) if f.topic_id >= 100]  # noqa: E731
+    assert user(outs[0]) == [] and not sim.clock.started
+    sim.boards[1].receive(encode_frame(0, b""))
+    sim.step_loop(max_wait=0.0)
+    assert sim.clock.started and sim.world.time_ms == 0
+    assert user(outs[0]) and user(outs[1])  # both got their stamp-0 state at the start
