@@ -13,7 +13,8 @@ What the Husarion forum sees most, and how each shows on the wire:
 - which firmware it is, told from what it announces
   (:func:`pmpc.wire.rosbot_firmware.identify_firmware`).
 - BatteryState announced with the pre-Noetic md5: pmpc accepts it, a ROS
-  Noetic host's rosserial_python refuses the topic.
+  Noetic host's rosserial_python refuses the topic ("Creation of publisher
+  failed: Checksum does not match"), as the field layout changed in Noetic.
 
 ``probe`` does the I/O (one pyserial port, a few seconds); ``diagnose``
 turns probe results into one-line findings. Both are used by ``pmpc doctor``.
@@ -198,6 +199,7 @@ def _battery_findings(infos: list[rm.TopicInfo]) -> list[Finding]:
             what = "the pre-Noetic BatteryState" if old else "an unknown BatteryState"
             return [Finding("battery md5", "WARN",
                             f"{resolve_name(info.topic_name)} is announced as {what} (md5 {info.md5sum}); pmpc "
-                            f"accepts it, but a ROS Noetic host (rosserial_python) refuses the topic; fix for "
+                            f"accepts it, but a ROS Noetic host's rosserial_python refuses the topic (\"Creation of "
+                            f"publisher failed: Checksum does not match\"); fix for "
                             f"Noetic: rebuild the firmware with Noetic's sensor_msgs (md5 {rm.BatteryState.MD5})")]
     return []
