@@ -166,3 +166,14 @@ def test_a_stop_request_ends_the_wait_for_the_board():
     t0 = time.monotonic()
     rt.start(lambda line: None)
     assert time.monotonic() - t0 < 5.0 and rt.service.stopping
+
+
+def test_the_status_line_does_not_print_a_gap_nobody_measured():
+    from onboard.service import TickRecord
+    from pmpc.commands.onboard import status_line
+
+    rec = TickRecord(k=5, t=0.5, mode="brake", link="ok", gap=0.5, gap_std=1.0, v=0.0, accel=None, v_cmd=0.0,
+                     rounds=0, latency_ms=0.0, cut=False)
+    down = status_line("r2", rec, board_up=False, misses=0)
+    assert "gap=- v=-" in down and "board=not connected" in down and "mode=brake" in down
+    assert "gap=0.500" in status_line("r2", rec, board_up=True, misses=0)

@@ -83,6 +83,16 @@ def _passphrase(args) -> str | None:
     return os.environ.get("PMPC_KEY_PASSPHRASE")
 
 
+def status_line(robot: str, rec, board_up: bool, misses: int) -> str:
+    """The periodic status line. Without the board the fusion has only its prior (a gap of
+    0.500 that nobody measured), so gap and speed show as ``-`` and the board as down."""
+    gap = "-" if rec.gap is None or not board_up else f"{rec.gap:.3f}"
+    v = f"{rec.v:.3f}" if board_up else "-"
+    board = "" if board_up else " board=not connected"
+    return (f"{robot} t={rec.t:6.1f}s mode={rec.mode:8s} gap={gap} v={v} cmd={rec.v_cmd:.3f} "
+            f"rounds={rec.rounds} lat={rec.latency_ms:.1f}ms link={rec.link} misses={misses}{board}")
+
+
 def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
@@ -132,11 +142,7 @@ def run(args: argparse.Namespace) -> int:
             say(rt.waiting_line(f"mode {rec.mode}"))
         if args.status_interval and now - last_status[0] >= args.status_interval:
             last_status[0] = now
-            # Without the board the fusion only has its prior: do not print it as a measurement.
-            gap = "-" if rec.gap is None or not board_up else f"{rec.gap:.3f}"
-            print(f"{store.info.robot} t={rec.t:6.1f}s mode={rec.mode:8s} gap={gap} v={rec.v:.3f} "
-                  f"cmd={rec.v_cmd:.3f} rounds={rec.rounds} lat={rec.latency_ms:.1f}ms "
-                  f"link={rec.link} misses={rt.service.supervisor.counts.get('late', 0)}",
+            print(status_line(store.info.robot, rec, board_up, rt.service.supervisor.counts.get("late", 0)),
                   file=sys.stderr, flush=True)
 
     rt.service.on_tick = on_tick
