@@ -25,7 +25,8 @@ says which boards are still waiting and for what.
 
 --start all (default) waits for every robot's host; --start any starts with the
 first one, so one robot's stack can be tried against the simulator alone (the
-others stand still, uncommanded).
+others roll on uncommanded from their start speeds until their firmware's
+cmd_vel watchdog stops them; the June 2019 firmware has none).
 
 Examples:
   pmpc sim --fleet platoon4-robot --scenario join --links /tmp/pmpc-ptys
