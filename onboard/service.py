@@ -156,6 +156,7 @@ class OnboardService:
         self._stash: list = []   # board messages read while aligning to the board's clock
         self._modes: tuple[str, ...] | None = None   # last relayed modes ...
         self._modes_k = -1                           # ... and the step they came with
+        self._speed_seeded = False
         self._t_board_seen = 0.0
         self._t_board_wall = time.monotonic()
 
@@ -166,7 +167,7 @@ class OnboardService:
         if self.cfg.clock == "lockstep":
             first = self.periods == 0
             self.k = self.periods
-            ok = self.link.wait_for_stamp("pose", self.periods * dt - 1e-6, self.cfg.lockstep_wait_s)
+            ok = self._wait_pose(self.periods * dt - 1e-6)
             if ok and first:
                 self._align_to_board()
             return ok
@@ -179,6 +180,17 @@ class OnboardService:
             time.sleep(delay)
         self.k = k
         return True
+
+    def _wait_pose(self, stamp_s: float) -> bool:
+        """The period-closing pose, waited for in short slices so a stop request ends the wait."""
+        end = time.monotonic() + self.cfg.lockstep_wait_s
+        while not self.stopping:
+            left = end - time.monotonic()
+            if left <= 0:
+                return False
+            if self.link.wait_for_stamp("pose", stamp_s, min(0.1, left)):
+                return True
+        return False
 
     def _align_to_board(self) -> None:
         """A stack (re)started into a world that is already running takes its step
@@ -212,7 +224,10 @@ class OnboardService:
         for ev in events:
             if ev.stamp_s == ev.stamp_s:  # not NaN (velocity carries the last stamp)
                 self.t_board = max(self.t_board, ev.stamp_s)
-            if ev.topic == "joint_states":
+            if ev.topic == "velocity" and not self._speed_seeded:
+                self._speed_seeded = True  # the board's odometry speed: the first period's speed
+                self.fusion.seed_speed(float(ev.msg.linear.x))
+            elif ev.topic == "joint_states":
                 self.fusion.update_wheels(ev.stamp_s, list(ev.msg.position))
             elif ev.topic in ("range/fl", "range/fr"):
                 self.fusion.update_range(ev.stamp_s, ev.topic.split("/")[1], float(ev.msg.range))
@@ -323,8 +338,9 @@ class OnboardService:
         try:
             while not self.stopping and (periods is None or self.periods < periods):
                 if not self.wait_period():
-                    log.warning("no period-closing message from the board within %.1f s",
-                                self.cfg.lockstep_wait_s)
+                    if not self.stopping:
+                        log.warning("no period-closing message from the board within %.1f s",
+                                    self.cfg.lockstep_wait_s)
                     continue
                 self.tick()
         finally:

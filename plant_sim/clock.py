@@ -12,12 +12,19 @@ Lockstep rule (the onboard stack relies on it)
   simulated-time stamp, in time order.
 - **Start.** ``t`` stays at 0 until every robot whose host is expected (all
   robots, except a leader the simulator scripts itself) has a connected host
-  (``start_when="all"``; ``"any"`` starts at the first connection).
+  (``start_when="all"``; ``"any"`` starts at the first connection). At the
+  start every connected board publishes its state stamped 0 (a board
+  publishes as soon as it is synced; in lockstep that first message waits
+  for the start, so no control stack runs its step 0 before the others are
+  in), and the first period runs once every host has answered it with a
+  ``cmd_vel``. No period runs uncommanded at the start.
 - **Advance.** After the start, the period ``(t, t+T]`` runs as soon as every
   *currently connected* host has sent at least one ``cmd_vel`` since the
   previous advance. A host whose port is closed, or whose rosserial session
   is not connected (no handshake yet, TX_STOP, sync timeout) does not hold
-  the clock. Several cmd_vel in one period: the last one wins; a cmd_vel is
+  the clock; a host that commanded the period and then left (a stack that
+  ran its last period and sent TX_STOP) still counts for that period, so the
+  period it commanded runs. Several cmd_vel in one period: the last one wins; a cmd_vel is
   applied at the boundary it arrives at (before the next advance), exactly as
   the firmware applies it when it is received.
 - **No host connected.** The clock holds (nobody is driving; the world does
@@ -42,7 +49,8 @@ Lockstep rule (the onboard stack relies on it)
 Real time
 ---------
 Time stays at 0 until every expected host is connected and has sent its
-first ``cmd_vel`` (the control stacks are up); from then on simulated time
+first ``cmd_vel`` (the control stacks are up; ``start_when="any"``: the
+first one that is); from then on simulated time
 follows the wall clock in firmware-loop ticks (10 ms): tick ``k`` runs once
 the wall clock is ``k`` ticks past the start. Hosts never
 hold the clock, so their compute latency is felt as on the robot. If the
@@ -85,8 +93,7 @@ class LockstepClock:
             self._connected.add(robot)
             self._ever.add(robot)
         else:
-            self._connected.discard(robot)
-            self._stepped.discard(robot)
+            self._connected.discard(robot)  # its cmd_vel of this period (if any) stands
 
     def note_command(self, robot: str) -> None:
         """The robot's host sent a cmd_vel: its step for this period."""
@@ -108,7 +115,33 @@ class LockstepClock:
         A real-time run that started before its control stacks were up would
         let the robots roll uncommanded until the watchdog stops them.
         """
-        return self._start_ready() and self.expected <= (self._connected & self._stepped)
+        driving = self._connected & self._stepped
+        if self.start_when == "any":
+            return bool(driving & self.expected)
+        return self._start_ready() and self.expected <= driving
+
+    def waiting_for(self, need_command: bool) -> dict[str, str]:
+        """Expected robots not ready to start, with what is missing (for a status line).
+
+        ``need_command``: the real-time start also waits for a first cmd_vel.
+        """
+        out = {}
+        for robot in self.robots:
+            if robot not in self.expected:
+                continue
+            if robot not in self._connected:
+                out[robot] = "no rosserial host connected"
+            elif need_command and robot not in self._stepped:
+                out[robot] = "host connected, no cmd_vel yet"
+        return out
+
+    def may_advance_start(self, wall_now: float) -> bool:
+        """Before the start: True once the start rule is met (then ``started``); no period runs yet."""
+        if self.started or not self._start_ready():
+            return False
+        self.started = True
+        self._held_since = wall_now
+        return True
 
     def may_advance(self, wall_now: float) -> bool:
         """True when the next period may run now; call ``advanced`` after running it."""
@@ -117,7 +150,7 @@ class LockstepClock:
                 return False
             self.started = True
             self._held_since = wall_now
-        if self._connected and self._connected <= self._stepped:
+        if self._commanded():
             return True
         if not self.expected and not self._connected:
             return True
@@ -128,9 +161,13 @@ class LockstepClock:
             return True
         return False
 
+    def _commanded(self) -> bool:
+        """Every connected host sent its cmd_vel, and someone did (a host that left after it counts)."""
+        return bool(self._connected or self._stepped) and self._connected <= self._stepped
+
     def is_stall(self) -> bool:
         """Whether the period about to run is a stall (not every connected host stepped)."""
-        return not (self._connected and self._connected <= self._stepped)
+        return not self._commanded()
 
     def advanced(self, wall_now: float) -> None:
         """A period ran: every host owes a new cmd_vel."""

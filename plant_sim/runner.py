@@ -50,6 +50,7 @@ class SimOptions:
     use_ptys: bool = True
     faults: Sequence[Any] = field(default_factory=tuple)   # plant_sim.faults.Fault schedule
     faults_seed: int = 0
+    strict_baud: bool = False   # a host at another baud than the robot file's is not heard (like a UART)
 
 
 class Simulator:
@@ -102,7 +103,8 @@ class Simulator:
         for i, (name, fw) in enumerate(zip(self.names, self.firmwares)):
             if opt.use_ptys:
                 link_path = Path(opt.links_dir) / name if opt.links_dir is not None else None
-                link = PtyLink(name, link_path, bytes_per_s=baud / 10.0 if opt.realtime else None)
+                link = PtyLink(name, link_path, bytes_per_s=baud / 10.0 if opt.realtime else None,
+                               baud=int(baud) if opt.strict_baud else None)
                 send: Callable[[bytes], None] = link.send
                 self.links.append(link)
             else:
@@ -124,6 +126,8 @@ class Simulator:
 
         board.on_command = on_command
         board.on_connection = on_connection
+        # Lockstep: the stamp-0 state goes out once the start rule is met (see _start_publishing).
+        board.may_publish_on_sync = lambda: self.opt.realtime or self.clock.started
         board.on_event = lambda what, detail: self._record("event", robot=name, what=what, detail=detail)
         if link is not None:
             link.on_data = board.receive
@@ -175,6 +179,23 @@ class Simulator:
     def paths(self) -> dict[str, tuple[str, str | None]]:
         """Robot name -> (pty slave path, stable symlink or None)."""
         return {lk.name: (lk.path, str(lk.link) if lk.link else None) for lk in self.links}
+
+    @property
+    def started(self) -> bool:
+        """Whether simulated time has begun (the start rule of the clock in use is met)."""
+        return self.rt.started if self.opt.realtime else self.clock.started
+
+    def waiting_for(self) -> dict[str, str]:
+        """Robot -> what its board still waits for before time can start (empty once started)."""
+        if self.started:
+            return {}
+        waits = self.clock.waiting_for(need_command=self.opt.realtime)
+        by_name = {lk.name: lk for lk in self.links}
+        for robot, why in waits.items():
+            link = by_name.get(robot)
+            if link is not None and not link.is_open:
+                waits[robot] = f"nobody has {link.link or link.path} open"
+        return waits
 
     @property
     def done(self) -> bool:
@@ -245,7 +266,10 @@ class Simulator:
                 self.rt.tick_done()
             hint = self.rt.wait_hint(time.monotonic())
         else:
-            if self.clock.may_advance(now):
+            if not self.clock.started and self.clock.may_advance_start(now):
+                self._start_publishing()
+                hint = 0.0
+            elif self.clock.may_advance(now):
                 if self.clock.is_stall():
                     self._record("event", robot=None, what="stall", detail="")
                 self.run_period()
@@ -258,6 +282,16 @@ class Simulator:
             self.loop.run_once(timeout, time.monotonic)
         elif timeout:
             time.sleep(timeout)
+
+    def _start_publishing(self) -> None:
+        """The lockstep start rule is met: every connected board sends its stamp-0 state now.
+
+        The hosts then run their first period on it and command; no period
+        runs uncommanded (that was the 1-5 s start stall).
+        """
+        for board in self.boards:
+            if board.connected:
+                board.publish_now()
 
     def close(self) -> None:
         """Write the end record, close the trace and every pty."""
