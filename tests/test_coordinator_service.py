@@ -294,6 +294,9 @@ def test_robot_of_one_fleet_cannot_join_another(fleets, tmp_path):
         with pytest.raises((ssl.SSLError, ConnectionError)):
             if peer.recv() is None:
                 raise ConnectionError("closed by the coordinator")
+        deadline = time.monotonic() + 5  # the second refusal is counted when its handshake ends
+        while svc.service.refused < 2 and time.monotonic() < deadline:
+            time.sleep(0.02)
         assert svc.service.refused == 2  # both handshakes fail, both are logged
     finally:
         svc.stop()
