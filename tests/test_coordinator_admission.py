@@ -54,17 +54,14 @@ def test_the_quantile_follows_recent_rounds_only():
         RoundClock(quantile=0.0)
 
 
-def test_steps_that_cannot_fit_close_cut_not_late(fleets):  # noqa: F811
-    a, _ = fleets
-    svc = ServiceThread([a.coordinator_dir], step_budget_ms=90)
-    proxy = FaultProxy(svc.service.port)
-    proxy.delay_s = 0.010
-    clients = [PmpcClient(_store(a, n), proxy.address) for n in a.robot_dirs]
+def _run_transient(svc, address: str, a, steps: int = 20) -> list:
+    """The thesis start of the 2-robot fleet for ``steps`` steps; robot r1's outcomes."""
+    clients = [PmpcClient(_store(a, n), address) for n in a.robot_dirs]
     try:
         assert all(c.wait_connected(10) for c in clients)
         pos, vel = np.array([0.0, -0.65]), np.array([0.65, 0.78625])
         outcomes = []
-        for k in range(20):
+        for k in range(steps):
             outs = [None, None]
 
             def go(i, k=k, gap=pos[0] - pos[1]):
@@ -79,16 +76,38 @@ def test_steps_that_cannot_fit_close_cut_not_late(fleets):  # noqa: F811
             a_ = np.array([clients[i].model.slice.inputs(outs[i].mu, vel[i])[0] for i in range(2)])
             pos, vel = pos + 0.1 * vel, vel + 0.1 * a_
             outcomes.append(outs[0])
-        runner = svc.service.runners["platoon2-robot"]
-        cut = [o for o in outcomes if o.timings.get("reason", "").startswith("round ")]
-        late = [o for o in outcomes if o.timings.get("status") == "late"]
-        assert cut, [(o.status, o.rounds, o.timings.get("reason")) for o in outcomes]
-        assert all(o.status is LinkStatus.OK and o.cut for o in cut)      # the robots apply it
-        assert all("would end past the step's deadline" in o.timings["reason"] for o in cut)
-        assert len(late) <= 2, [(o.rounds, o.timings.get("reason")) for o in late]
-        assert runner.clock.refused == len(cut)
+        return outcomes
     finally:
         for c in clients:
             c.close()
-        proxy.close()
-        svc.stop()
+
+
+def test_steps_that_cannot_fit_close_cut_not_late(fleets):  # noqa: F811
+    """Same fleet, same slow link, one coordinator with admission and one without."""
+    a, _ = fleets
+    late = {}
+    for admit in (True, False):
+        svc = ServiceThread([a.coordinator_dir], step_budget_ms=90)
+        runner = svc.service.runners["platoon2-robot"]
+        if not admit:
+            runner.clock = RoundClock(min_samples=10**9)   # never enough history: admits every round
+        proxy = FaultProxy(svc.service.port)
+        proxy.delay_s = 0.010
+        try:
+            outcomes = _run_transient(svc, proxy.address, a)
+        finally:
+            proxy.close()
+            svc.stop()
+        cut = [o for o in outcomes if o.timings.get("reason", "").startswith("round ")]
+        late[admit] = [o for o in outcomes if o.timings.get("status") == "late"]
+        if admit:
+            assert cut, [(o.status, o.rounds, o.timings.get("reason")) for o in outcomes]
+            assert all(o.status is LinkStatus.OK and o.cut for o in cut)      # the robots apply it
+            assert all("would end past the step's deadline" in o.timings["reason"] for o in cut)
+            assert runner.clock.refused == len(cut)
+        else:
+            assert runner.clock.refused == 0
+    # Without admission the transient steps run into the deadline; with it they close cut.
+    # (A round slower than the recent p90 can still overrun: a stall of the machine.)
+    assert len(late[False]) >= 5, late[False]
+    assert len(late[True]) <= len(late[False]) // 3, (len(late[True]), len(late[False]))
