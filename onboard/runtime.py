@@ -19,7 +19,7 @@ from onboard.fusion import Fusion, FusionConfig
 from onboard.service import OnboardService, ServiceConfig
 from onboard.supervisor import Supervisor, SupervisorConfig
 
-__all__ = ["Runtime", "build_runtime", "HARD_MIN_FRACTION"]
+__all__ = ["Runtime", "build_runtime", "HARD_MIN_FRACTION", "mission_end", "MISSION_END_DECEL_MPS2"]
 
 #: The supervisor brakes below this fraction of d_safe (0.30 m at robot scale).
 HARD_MIN_FRACTION = 0.6
@@ -108,6 +108,28 @@ class Runtime:
             self.link.stop(final_speed_zero=True)
 
 
+#: How gently a mission's end brings the leader (and through the plan, the platoon) to a stop.
+MISSION_END_DECEL_MPS2 = 0.5
+
+
+def mission_end(setpoint, t_end: float, decel: float = MISSION_END_DECEL_MPS2):
+    """The set-point profile of a mission that ends at ``t_end``: from then on it ramps
+    down to zero at ``decel``, well under the firmware's ramp.
+
+    Why: a run that simply stops its processes leaves moving robots to the
+    firmware's watchdog (a 1.5 m/s^2 stop 1 s later, each robot on its own);
+    ending the mission through the leader's set-point drops its speed cap too,
+    and the previewed cap lets the whole platoon brake with it, under control.
+    """
+    def profile(t: float) -> float:
+        v = setpoint(t)
+        if t <= t_end:
+            return v
+        return min(v, max(0.0, setpoint(t_end) - decel * (t - t_end)))
+
+    return profile
+
+
 def leader_speed_cap(setpoint, v_cruise: float, v_platoon: float):
     """The leader's hard speed cap for a set-point profile.
 
@@ -156,12 +178,15 @@ def build_runtime(args, robot, store, scenario) -> Runtime:
         client = PmpcClient(store, args.coordinator, server_name=args.server_name,
                             robot_cpu_factor=args.robot_cpu_factor)
     speed_cap = None
+    v_set = float(model.slice.v_set)
     if leader and scenario is not None:
         setpoint = scenario.leader.setpoint
-        speed_cap = leader_speed_cap(setpoint, float(model.slice.v_set), float(ctl["v_platoon"]))
     else:
-        v_set = float(model.slice.v_set)
         setpoint = lambda t: v_set  # noqa: E731
+    if leader and getattr(args, "mission_end_s", None) is not None:
+        setpoint = mission_end(setpoint, float(args.mission_end_s))
+    if leader and (scenario is not None or getattr(args, "mission_end_s", None) is not None):
+        speed_cap = leader_speed_cap(setpoint, v_set, float(ctl["v_platoon"]))
     cfg = ServiceConfig(dt=model.dt, max_speed=robot.max_speed_mps, ramp=robot.ramp_mps2, clock=args.clock,
                         step_budget_s=args.step_budget_ms / 1000.0, speed_cap=args.controller == "pmpc")
     service = OnboardService(cfg, link, fusion, supervisor, fallback, client, model.slice, setpoint, leader,

@@ -66,6 +66,8 @@ def test_join_pmpc_is_safe_and_on_time(join_run):
     for key in ("time_gap_s", "distance_m", "step_latency_ms", "wall_s"):
         assert key in m
     assert "collisions" in proc.stdout and (out / "report.png").read_bytes()[:4] == b"\x89PNG"
+    # the mission ends with the scenario: the platoon stops under control before the run does
+    assert m["standing_at_end"], m["simulated_s"]
 
 
 def test_nothing_left_behind(join_run):

@@ -236,3 +236,16 @@ def test_command_shaper_holds_a_cap_reached_at_the_ramp():
     assert sh.from_accel(0.5, 0.75, cap=0.5) == pytest.approx(0.6)   # ramps down toward the cap
     assert sh.toward(0.9, 0.6, cap=0.5) == pytest.approx(0.5)        # ... and holds it
     assert sh.toward(0.3, 0.5, cap=0.5) == pytest.approx(0.35)       # a lower target still ramps
+
+
+def test_a_mission_end_ramps_the_set_point_to_a_stop():
+    from onboard.runtime import leader_speed_cap, mission_end
+
+    prof = mission_end(lambda t: 0.65, t_end=10.0, decel=0.5)
+    assert prof(9.9) == 0.65 and prof(10.0) == 0.65
+    assert prof(11.0) == pytest.approx(0.15) and prof(11.3) == 0.0 and prof(50.0) == 0.0
+    # a scenario's own stop before the end is kept (never above the original profile)
+    braking = mission_end(lambda t: 0.65 if t < 10.5 else 0.0, t_end=10.0, decel=0.5)
+    assert braking(10.6) == 0.0
+    cap = leader_speed_cap(prof, 0.65, 0.7)
+    assert cap(5.0) == pytest.approx(0.7) and cap(11.0) == pytest.approx(0.7 * 0.15 / 0.65) and cap(12.0) == 0.0

@@ -66,6 +66,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--robot-cpu-factor", type=float, default=1.0,
                         help="stretch this robot's cryptographic work by F (emulate a slower CPU)")
     parser.add_argument("--periods", type=int, help="stop after this many control periods")
+    parser.add_argument("--mission-end-s", type=float, metavar="S",
+                        help="leader only: the mission ends at S seconds; its set-point (and the platoon "
+                             "with it, through the speed cap) then ramps down to a stop at 0.5 m/s^2")
     parser.add_argument("--trace", help="write one JSON line per control period to this file")
     parser.add_argument("--status-interval", type=float, default=2.0,
                         help="seconds between status lines on stderr (0: none)")
@@ -100,6 +103,8 @@ def run(args: argparse.Namespace) -> int:
         raise UserError("--coordinator HOST:PORT is required with --controller pmpc")
     if args.robot_cpu_factor < 1.0:
         raise UserError(f"--robot-cpu-factor must be >= 1, got {args.robot_cpu_factor}")
+    if args.mission_end_s is not None and not 0.0 <= args.mission_end_s <= 1e7:
+        raise UserError(f"--mission-end-s must be 0..1e7 seconds, got {args.mission_end_s}")
     from pmpc.commands._args import host_port, serial_port
 
     if args.coordinator is not None:

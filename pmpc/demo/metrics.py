@@ -22,6 +22,9 @@ __all__ = ["load_onboard_trace", "compute_metrics", "WINDOWS", "MOVING_MPS"]
 #: A follower slower than this is standing, and its time gap is not defined.
 MOVING_MPS = 0.05
 
+#: At most this fast counts as standing (the run's end).
+STANDING_MPS = 0.02
+
 #: What each figure of ``metrics.json`` is taken over (written into it as ``windows``).
 WINDOWS = {
     "collisions": "whole run, every pair of robots (the simulator's contacts)",
@@ -41,6 +44,8 @@ WINDOWS = {
     "step_latency_ms": "steps that ran the protocol; per step the slowest robot's wall-clock time from its "
                        "contribution to the final mu",
     "wall_s": "the whole demo run on this machine, provisioning (key generation) included",
+    "standing_at_end": f"every robot slower than {STANDING_MPS} m/s at the last simulator sample "
+                       "(the mission ends at the scenario's duration and the platoon stops before the run does)",
     "worst_step": "the coordinator's slowest step (wall clock); its parts add up to wall_ms",
 }
 
@@ -121,6 +126,7 @@ def compute_metrics(trace, onboard: dict[str, list[dict]], *, scenario: str, con
         "iterations_max": int(max(iterations)) if iterations else 0,
         "step_latency_ms": _latency(onboard),
         "simulated_s": float(trace.t[-1]) if trace.t.size else 0.0,
+        "standing_at_end": bool(trace.v.size and np.all(np.abs(trace.v[-1]) < STANDING_MPS)),
         "wall_s": round(wall_s, 2),
         "key_bits": key_bits,
         "windows": dict(WINDOWS),

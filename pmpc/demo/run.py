@@ -50,12 +50,24 @@ class DemoOptions:
     step_budget_ms: float | None = None
     robot_cpu_factor: float = 1.0
     duration_s: float | None = None
+    end_with_stop: bool = True       # the mission ends at duration_s: the platoon stops before the processes do
     seed: int | None = None
     progress: bool = True
     # Hooks for fault-injection harnesses (tests/faults); the defaults change nothing.
     sim_args: tuple[str, ...] = ()                     # extra ``pmpc sim`` arguments (e.g. --faults FILE)
     coordinator_addresses: dict[str, str] | None = None  # robot -> HOST:PORT it dials (e.g. a proxy)
     on_running: Callable[[ProcessSet], None] | None = None  # called every ~50 ms while the run is on
+
+
+def stop_tail_s(fleet) -> float:
+    """How long after the mission's end the run goes on: the leader's set-point ramps from
+    the fastest set-point to zero (``onboard.runtime.mission_end``), then 2 s for the
+    followers to stand too."""
+    from onboard.runtime import MISSION_END_DECEL_MPS2
+
+    ctl = fleet.controller
+    v = max(ctl.v_lead, ctl.v_follow, ctl.v_platoon)
+    return round(v / MISSION_END_DECEL_MPS2 + 2.0, 1)
 
 
 def free_port() -> int:
@@ -188,7 +200,8 @@ def run_demo(opts: DemoOptions) -> dict:
         from pmpc.provision import provision
 
         provision(fleet_path, work / "fleet", key_bits=opts.key_bits, solver=opts.solver)
-        duration = opts.duration_s or scenario.duration_s
+        mission = opts.duration_s or scenario.duration_s
+        duration = mission + (stop_tail_s(fleet) if opts.end_with_stop else 0.0)
         periods = int(round(duration / fleet.controller.dt_s))
         with ProcessSet(out) as procs:
             links = work / "links"
@@ -225,8 +238,11 @@ def run_demo(opts: DemoOptions) -> dict:
                     o_args += ["--step-budget-ms", str(robot_budget)]
                 if i == 0:
                     o_args += ["--scenario", str(scenario_path)]
+                    if opts.end_with_stop:
+                        o_args += ["--mission-end-s", str(mission)]
                 procs.start(f"onboard-{name}", pmpc_command(*o_args))
-            _say(opts, f"running {opts.scenario} ({duration:.0f} s simulated, "
+            stop = f" + {duration - mission:.1f} s to stop" if opts.end_with_stop else ""
+            _say(opts, f"running {opts.scenario} ({mission:.0f} s simulated{stop}, "
                        f"{'real time' if opts.realtime else 'lockstep'}) with {opts.controller} ...")
             _supervise(opts, procs, out, robots)
         wall = time.monotonic() - t_start
