@@ -75,7 +75,7 @@ def test_reusing_the_previous_products_is_exact_and_cheaper_for_small_moves():
     expect = ColumnPart(key.n2, len(lay.blocks), cols, 6, digit_positions(lay.exponent_bits + 1, 6)).partials(k2)
     assert got == expect
     # back to zero: starting afresh (nothing) is cheaper than undoing every exponent
-    assert part.partials([0] * 11) == fresh.partials([0] * 11) == [1, 1]
+    assert part.partials([0] * 11) == fresh.partials([0] * 11) == [1] * len(lay.blocks)
     assert part.last_multiplications == 0
 
 

@@ -19,15 +19,15 @@ def _compare(qp, engine, solver, steps, scale=1.0):
     return ref, enc
 
 
-@pytest.mark.parametrize("V, solver, mode", [(2, FISTA, "auto"), (3, PGS, "auto"), (3, FISTA, "half")])
+@pytest.mark.parametrize("V, solver, mode", [(2, FISTA, "full"), (3, PGS, "full"), (3, FISTA, "auto")])
 def test_engine_matches_plaintext_closed_loop(V, solver, mode):
     qp = build_qp(PlatoonParams(V))
     pk, sk = fixed_key(1024)
     eng = Engine(qp, pk, sk, mode=mode, coord_workers=2 if V == 3 else 1, pool_size=4,
-                 robot_workers=2 if mode == "half" else 1)
+                 robot_workers=2 if mode == "auto" else 1)
     try:
-        assert eng.layout.mode == ("full" if mode == "auto" else "half")
-        if mode == "half":  # 1024-bit key: 5 slots below p, so each group spans 2 blocks
+        assert eng.layout.mode == ("half" if mode == "auto" else mode)
+        if mode == "auto":  # 1024-bit key: 5 slots below p, so each group spans 2 blocks
             assert all(len(eng.layout.blocks_of(i)) == 2 for i in range(V))
         ref, enc = _compare(qp, eng, solver, steps=40)
         assert ref.iterations.sum() > 40  # the transient really iterates

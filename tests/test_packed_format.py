@@ -140,18 +140,25 @@ def test_encode_public_matches_slots():
 
 
 def test_plan_layout_modes_and_splitting():
-    # 10-duals groups fit below p at 2048 bits; larger slots force full (CRT) mode.
+    # 10-duals groups fit below p at 2048 bits; larger slots are split, auto stays in half mode
     assert layout().mode == "half"
-    assert layout(int_bits=40, mode="auto").mode == "full"
-    assert len(layout(int_bits=40, mode="half").blocks) == 4  # split to stay below p
+    wide = layout(int_bits=40, mode="auto")
+    assert wide.mode == "half" and len(wide.blocks) == 4  # split to stay below p
+    assert [len(b.rows) for b in wide.blocks] == [5, 5, 5, 5]  # near-equal parts, not 8 + 2
     # a 512-bit key holds 2 slots below p, 5 below n: groups are split into blocks
-    lay = plan_layout(512, (1 << 511) + 3, [range(0, 7), range(7, 10)], np.eye(10, dtype=bool),
-                      [np.ones(10, bool), np.zeros(10, bool)], mode="auto")
-    assert lay.mode == "full"
-    assert [b.rows for b in lay.blocks] == [(0, 1, 2, 3, 4), (5, 6), (7, 8, 9)]
-    assert [b.owner for b in lay.blocks] == [0, 0, 1]
-    assert lay.blocks[1].cols == (5, 6) and lay.blocks[2].contributors == (0,)
-    assert lay.blocks_of(0) == [0, 1]
+    groups, cols, contrib = [range(0, 7), range(7, 10)], np.eye(10, dtype=bool), [np.ones(10, bool), np.zeros(10, bool)]
+    full = plan_layout(512, (1 << 511) + 3, groups, cols, contrib, mode="full")
+    assert full.mode == "full"
+    assert [b.rows for b in full.blocks] == [(0, 1, 2, 3), (4, 5, 6), (7, 8, 9)]
+    assert [b.owner for b in full.blocks] == [0, 0, 1]
+    assert full.blocks[1].cols == (4, 5, 6) and full.blocks[2].contributors == (0,)
+    assert full.blocks_of(0) == [0, 1]
+    auto = plan_layout(512, (1 << 511) + 3, groups, cols, contrib, mode="auto")
+    assert auto.mode == "half"
+    assert [b.rows for b in auto.blocks] == [(0, 1), (2, 3), (4, 5), (6,), (7, 8), (9,)]
+    assert plan_layout(128, (1 << 127) + 3, groups, cols, contrib, mode="auto").mode == "full"  # no slot below p
+    with pytest.raises(PackedError, match="does not fit"):
+        plan_layout(64, (1 << 63) + 3, groups, cols, contrib, mode="auto")
 
 
 def test_layout_validation():

@@ -306,22 +306,30 @@ def plan_layout(
 
     ``col_nonzero[r, j]``: whether ``H_mu[r, j]`` may be non-zero (structure);
     ``contrib_nonzero[i][r]``: whether robot ``i``'s share touches dual ``r``.
-    ``mode="auto"`` picks half decryption when every group fits one block
-    below ``p``, else full (CRT) blocks; groups longer than a block's
-    capacity are split.
+    ``mode="auto"`` picks half decryption whenever one slot fits below
+    ``p``; a group longer than a block's capacity is split into blocks of
+    near-equal size (in either mode).
+
+    Why auto no longer falls back to full blocks when one group is too long
+    for a half block: at V = 20 the hard-constraint bound adds one integer
+    bit, the leader's 10 duals no longer fit 1023 bits, and every robot of
+    the fleet lost half decryption and tracking (a robot's later round went
+    from ~0.3 ms to a CRT decryption of ~3-5 ms, the cost growing with V).
+    Splitting that one group costs the coordinator one more block.
     """
     width = int_bits + h_frac_bits + y_frac_bits + 1 + guard_bits
     if mode == "auto":
-        half_slots = (key_bits // 2 - 1) // width
-        mode = "half" if all(len(g) <= half_slots for g in groups) else "full"
+        mode = "half" if (key_bits // 2 - 1) // width >= 1 else "full"
     cap = (key_bits // 2 - 1 if mode == "half" else key_bits - 1) // width
     if cap < 1:
         raise PackedError(f"a {width}-bit slot does not fit a {key_bits}-bit key in {mode} mode")
     blocks = []
     for owner, group in enumerate(groups):
         group = [int(r) for r in group]
-        for start in range(0, len(group), cap):
-            rows = tuple(group[start:start + cap])
+        parts = max(1, -(-len(group) // cap))
+        size = -(-len(group) // parts)
+        for start in range(0, len(group), size):
+            rows = tuple(group[start:start + size])
             cols = tuple(int(j) for j in np.flatnonzero(np.any(col_nonzero[list(rows)], axis=0)))
             contribs = tuple(i for i, nz in enumerate(contrib_nonzero) if np.any(nz[list(rows)]))
             blocks.append(Block(owner, rows, cols, contribs))
