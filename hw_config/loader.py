@@ -93,6 +93,11 @@ _CONTROLLER_NUMBERS: dict[str, dict[str, float]] = {
     "d_safe_m": {"gt": 0, "le": 1000},
     "delta": {"gt": 0, "le": 100},
 }
+#: Optional controller keys (robot-scale options; absent: the thesis's controller).
+_CONTROLLER_OPTIONAL: dict[str, dict[str, float]] = {
+    "headway_s": {"ge": 0, "le": 10},
+    "follow_margin_mps": {"gt": 0, "le": _MAX_SPEED},
+}
 _LEADER_KEYS = {
     "constant": ["speed_mps"],
     "brake": ["speed_mps", "brake_at_s", "brake_decel_mps2"],
@@ -169,13 +174,17 @@ def _robot(c: Checker, d: dict[str, Any]) -> RobotConfig | None:
 # ---------------------------------------------------------------- fleet
 
 def _controller(c: Checker, value: Any) -> ControllerConfig | None:
-    m = c.mapping(value, "controller", ["horizon", *_CONTROLLER_NUMBERS])
+    m = c.mapping(value, "controller", ["horizon", *_CONTROLLER_NUMBERS], _CONTROLLER_OPTIONAL)
     if m is None:
         return None
     vals: dict[str, Any] = {"horizon": c.integer(m, "controller", "horizon", ge=1, le=1000)}
     vals.update({k: c.number(m, "controller", k, **b) for k, b in _CONTROLLER_NUMBERS.items()})
     if None in vals.values():
         return None
+    options = {k: c.number(m, "controller", k, **b) for k, b in _CONTROLLER_OPTIONAL.items() if k in m}
+    if None in options.values():
+        return None
+    vals.update(options)
     if vals["v_platoon"] >= vals["v_follow"]:
         c.issue("controller.v_platoon", f"must be < v_follow ({vals['v_follow']:g}) so followers can close "
                                         f"up to the platoon, got {vals['v_platoon']:g}")

@@ -77,6 +77,12 @@ class ControllerConfig:
     v_platoon: float
     d_safe_m: float
     delta: float
+    #: Time headway of the coupling constraint: a follower keeps ``d_safe_m + headway_s * v``
+    #: (0: the thesis's constant spacing). See ``pmpc.control.qp.PlatoonParams.headway``.
+    headway_s: float = 0.0
+    #: A follower's speed set-point tracks the robot ahead as its own sensors see it:
+    #: ``min(v_follow, v_ahead + follow_margin_mps)``; ``None``: the fixed ``v_follow`` (thesis).
+    follow_margin_mps: float | None = None
 
 
 @dataclass(frozen=True)

@@ -20,6 +20,8 @@ __all__ = ["Runtime", "build_runtime", "HARD_MIN_FRACTION"]
 
 #: The supervisor brakes below this fraction of d_safe (0.30 m at robot scale).
 HARD_MIN_FRACTION = 0.6
+#: A follower's set-point tracks the robot ahead (``follow_margin_mps``) within this many d_safe.
+FOLLOW_WITHIN_D_SAFE = 2.0
 
 log = logging.getLogger("pmpc.onboard")
 
@@ -99,8 +101,11 @@ def build_runtime(args, robot, store, scenario) -> Runtime:
     else:
         v_set = float(model.slice.v_set)
         setpoint = lambda t: v_set  # noqa: E731
+    margin = ctl.get("follow_margin_mps")   # absent in key stores provisioned before the option
     cfg = ServiceConfig(dt=model.dt, max_speed=robot.max_speed_mps, ramp=robot.ramp_mps2, clock=args.clock,
-                        step_budget_s=args.step_budget_ms / 1000.0, speed_cap=args.controller == "pmpc")
+                        step_budget_s=args.step_budget_ms / 1000.0, speed_cap=args.controller == "pmpc",
+                        follow_margin=None if margin is None else float(margin),
+                        follow_within_m=FOLLOW_WITHIN_D_SAFE * ctl["d_safe_m"])
     service = OnboardService(cfg, link, fusion, supervisor, fallback, client, model.slice, setpoint, leader,
                              speed_cap=speed_cap)
     return Runtime(service=service, link=link, client=client)

@@ -85,6 +85,11 @@ class ServiceConfig:
     lockstep_wait_s: float = 30.0    # lockstep: how long to wait for the period-closing message
     speed_cap: bool = True           # the supervisor's RSS speed cap (off for the plain AUTOTRAC baseline)
     modes_valid_steps: int = 2       # a relayed mode of the robot ahead is trusted this many steps
+    #: A follower's set-point tracks the robot ahead it senses, ``v_ahead + follow_margin``
+    #: (never above its provisioned one), while the gap is within ``follow_within_m``;
+    #: ``None``: the fixed provisioned set-point (the thesis). See :meth:`OnboardService.v_set`.
+    follow_margin: float | None = None
+    follow_within_m: float = float("inf")
 
 
 @dataclass(frozen=True)
@@ -105,6 +110,7 @@ class TickRecord:
     cut: bool
     ahead: str = "none"      # the robot ahead's mode as last relayed (none: the leader)
     v_cap: float | None = None  # the supervisor's speed cap this period
+    v_set: float | None = None  # the speed set-point of this robot's cost this period
 
 
 def preview_cap(cap: Callable[[float], float], t: float, dt: float, horizon: int) -> np.ndarray:
@@ -234,10 +240,29 @@ class OnboardService:
             return AHEAD_UNKNOWN
         return self._modes[i]
 
-    def _solve(self, est, t: float) -> tuple[StepOutcome, float | None]:
+    def v_set(self, est, t: float) -> float:
+        """This period's speed set-point of the robot's own cost.
+
+        The leader's comes from its mission. A follower's is the provisioned
+        ``v_follow`` or, with ``follow_margin``, the speed of the robot ahead as
+        its own fusion estimates it plus the margin: the follower then presses
+        on the coupling constraint by the margin only, whatever the platoon's
+        speed, so the (iteration-budgeted) dual that holds it back hardly moves
+        when the leader's speed does. It stays a separable cost: the reference
+        comes from this robot's own sensors. Without a reliable sighting
+        (sensing lost, or the robot ahead farther than ``follow_within_m``)
+        it is the provisioned set-point, which closes the gap.
+        """
+        v_set = self.setpoint(t)
+        margin = self.cfg.follow_margin
+        if self.leader or margin is None or not est.sensing_ok or est.v_ahead is None \
+                or est.gap is None or est.gap > self.cfg.follow_within_m:
+            return v_set
+        return min(v_set, max(0.0, est.v_ahead) + margin)
+
+    def _solve(self, est, t: float, v_set: float) -> tuple[StepOutcome, float | None]:
         if self.client is None:
             return StepOutcome(LinkStatus.UNREACHABLE), None
-        v_set = self.setpoint(t)
         v_cap = None
         if self.speed_cap is not None:
             v_cap = preview_cap(self.speed_cap, t, self.cfg.dt, len(self.slice.F_vel))
@@ -278,7 +303,8 @@ class OnboardService:
         est = self.fusion.estimate()
         if self.periods == 0:
             self.shaper.reset(est.v)
-        outcome, accel = self._solve(est, t)
+        v_set = self.v_set(est, t)
+        outcome, accel = self._solve(est, t, v_set)
         ahead = self._ahead_mode(outcome)
         closing = 0.0 if est.v_ahead is None else est.v - est.v_ahead
         mode = self.supervisor.update(t, est.gap, est.std_gap, est.sensing_ok, self._supervised_link(outcome),
@@ -289,7 +315,7 @@ class OnboardService:
         self.link.send_velocity(v_cmd)
         self.last_v_cmd = v_cmd
         rec = TickRecord(self.k, t, mode.value, outcome.status.value, est.gap, est.std_gap, est.v, accel,
-                         v_cmd, outcome.rounds, outcome.latency_s * 1e3, outcome.cut, ahead, cap)
+                         v_cmd, outcome.rounds, outcome.latency_s * 1e3, outcome.cut, ahead, cap, v_set)
         if self.on_tick is not None:
             self.on_tick(rec)
         self.periods += 1

@@ -222,7 +222,8 @@ def _params(fleet):
     # measured gap below d_safe must not make the dual explode (see PlatoonParams).
     return PlatoonParams(vehicles=fleet.vehicles, horizon=c.horizon, dt=c.dt_s, q_lead=c.q_lead,
                          q_follow=c.q_follow, r=c.r, v_lead=c.v_lead, v_follow=c.v_follow,
-                         v_platoon=c.v_platoon, d_safe=c.d_safe_m, delta=c.delta).soft()
+                         v_platoon=c.v_platoon, d_safe=c.d_safe_m, delta=c.delta,
+                         headway=c.headway_s).soft()
 
 
 def _pki(fleet, server_names: Sequence[str], server_ips: Sequence[str]):

@@ -61,6 +61,12 @@ class PlatoonParams:
     #: without useful bound (1 cm below d_safe: mu ~ 900, ~500 iterations)
     #: and the soft one caps the effort instead. ``None``: hard (the thesis).
     mu_max: float | None = None
+    #: Time headway ``h`` of the coupling constraint (s):
+    #: ``p_i(k) + h v_i(k) <= p_(i-1)(k) - d_safe``, i.e. follower ``i`` keeps
+    #: ``d_safe + h v_i`` (Ploeg et al.'s constant time-gap spacing policy, as
+    #: in Plexe's ACC/CACC). It only adds the follower's own speed to the rows
+    #: it owns, so it lives in its own slice. 0: the thesis's constant spacing.
+    headway: float = 0.0
 
     def __post_init__(self) -> None:
         if self.vehicles < 2:
@@ -70,6 +76,8 @@ class PlatoonParams:
         for name in ("dt", "q_lead", "q_follow", "r", "delta"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not self.headway >= 0:
+            raise ValueError(f"headway must be >= 0, got {self.headway}")
         if self.mu_max is not None and not self.mu_max > 0:
             raise ValueError(f"mu_max must be > 0 or None, got {self.mu_max}")
 
@@ -327,10 +335,11 @@ def _constraint_rows(params: PlatoonParams) -> tuple[np.ndarray, np.ndarray, np.
         rows.append(row)
         rhs.append(params.v_platoon)
         owner.append(0)
-    for i in range(1, V):  # p_i(k) - p_{i-1}(k) <= -d_safe for k = 2..N
+    for i in range(1, V):  # p_i(k) + h v_i(k) - p_{i-1}(k) <= -d_safe for k = 2..N
         for k in range(2, N + 1):
             row = np.zeros(n_x)
             row[col(i, k, 0)] = 1.0
+            row[col(i, k, 1)] = params.headway
             row[col(i - 1, k, 0)] = -1.0
             rows.append(row)
             rhs.append(-params.d_safe)
@@ -344,7 +353,7 @@ def _contribution_columns(qp_parts: dict, params: PlatoonParams) -> tuple[np.nda
     Derivation (module docstring): the ``F`` term gives each robot a column
     ``-E_i H_i^-1 F_i[:, v]`` on its speed error; ``-e`` adds ``+v_1`` and
     ``-v_platoon`` on the leader's rows, and on follower ``i``'s row for
-    step ``k``: ``+d_safe - gap_i + k t v_i - k t v_{i-1}``.
+    step ``k``: ``+d_safe - gap_i + (k t + h) v_i - k t v_{i-1}`` (``h`` the headway).
     """
     N, V, t = params.horizon, params.vehicles, params.dt
     E, owner, Hinv, F = qp_parts["E"], qp_parts["owner"], qp_parts["Hinv"], qp_parts["F"]
@@ -361,7 +370,7 @@ def _contribution_columns(qp_parts: dict, params: PlatoonParams) -> tuple[np.nda
             v_col[owner == 0] += 1.0
             const[owner == 0] -= params.v_platoon
         else:
-            v_col[owner == i] += kt[owner == i]
+            v_col[owner == i] += kt[owner == i] + params.headway
             const[owner == i] += params.d_safe
         if i + 1 < V:
             v_col[owner == i + 1] -= kt[owner == i + 1]

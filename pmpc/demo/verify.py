@@ -15,6 +15,14 @@ import numpy as np
 __all__ = ["replay_plaintext"]
 
 
+def _v_set(i: int, rec: dict, t: float, setpoint) -> float | None:
+    """The set-point robot ``i`` used: the leader's mission, a follower's as it recorded it
+    (it tracks the robot ahead with ``follow_margin_mps``), else the provisioned one."""
+    if i == 0:
+        return setpoint(t) if setpoint is not None else None
+    return rec.get("v_set")
+
+
 def replay_plaintext(run, fleet_path, solver_name: str, max_iter: int | None, setpoint=None,
                      speed_cap=None) -> dict:
     """Max |a_encrypted - a_plaintext| over the run's complete steps."""
@@ -40,7 +48,7 @@ def replay_plaintext(run, fleet_path, solver_name: str, max_iter: int | None, se
         shares = []
         for i, (sl, rec) in enumerate(zip(slices, recs)):
             s = np.array([rec["v"], 1.0]) if i == 0 else np.array([rec["gap"], rec["v"], 1.0])
-            v_set = setpoint(t) if (i == 0 and setpoint is not None) else None
+            v_set = _v_set(i, rec, t, setpoint)
             v_cap = None
             if i == 0 and speed_cap is not None:
                 v_cap = preview_cap(speed_cap, t, qp.params.dt, qp.params.horizon)
@@ -48,7 +56,7 @@ def replay_plaintext(run, fleet_path, solver_name: str, max_iter: int | None, se
         sol = solver.solve_qp(qp, np.sum(shares, axis=0), mu, max_iter, momentum=momentum)
         mu = sol.mu
         for i, (sl, rec) in enumerate(zip(slices, recs)):
-            v_set = setpoint(t) if (i == 0 and setpoint is not None) else None
+            v_set = _v_set(i, rec, t, setpoint)
             a = sl.inputs(mu, rec["v"], v_set=v_set)[0]
             worst = max(worst, abs(a - rec["accel"]))
         compared += 1
