@@ -104,6 +104,14 @@ def test_robot_scale_is_full_scale_over_20(v: int) -> None:
     assert (full.scale, robot.scale) == ("full", "robot")
 
 
+@pytest.mark.parametrize("v", [2, 4, 10])
+def test_string_stability_options_only_at_robot_scale(v: int) -> None:
+    full = load_fleet(bundled(f"fleets/platoon{v}-full.yaml")).controller
+    robot = load_fleet(bundled(f"fleets/platoon{v}-robot.yaml")).controller
+    assert (full.headway_s, full.follow_margin_mps) == (0.0, None)   # the thesis's controller
+    assert (robot.headway_s, robot.follow_margin_mps) == (0.1, 0.05)
+
+
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_bundled_scenarios_validate(name: str) -> None:
     s = load_scenario(bundled(name))
@@ -213,6 +221,9 @@ def test_robot_mistakes_give_one_issue(tmp_path: Path, old: str, new: str, key: 
     ("horizon: 10", "horizon: 10.5", "controller.horizon", "whole number"),
     ("d_safe_m: 0.5", "d_safe_n: 0.5", "controller.d_safe_n", "did you mean 'd_safe_m' (which is missing)?"),
     ("scale: robot", "scale: tiny", "scale", "must be one of full, robot"),
+    ("headway_s: 0.1 ", "headway_s: -0.1 ", "controller.headway_s", "must be >= 0"),
+    ("follow_margin_mps: 0.05", "follow_margin_mps: 0", "controller.follow_margin_mps", "must be > 0"),
+    ("headway_s: 0.1 ", "headway: 0.1 ", "controller.headway", "did you mean 'headway_s'?"),
     ("0.78625, 0.78625, 0.78625]", "0.78625, 1.5, 0.78625]", "start_speeds_mps[2]", "exceeds the robot's max_speed"),
 ])
 def test_fleet_mistakes_give_one_issue(tmp_path: Path, old: str, new: str, key: str, fragment: str) -> None:

@@ -128,3 +128,37 @@ def test_speed_cap_override_equals_a_qp_built_with_that_cap():
     got = nominal.robot_slice(0).contribution(state, v_cap=9.0)
     assert np.max(np.abs(got - capped.robot_slice(0).contribution(state))) < 1e-12
     assert nominal.robot_slice(1).cap_rows is None  # followers have no cap to lower
+
+
+def test_headway_zero_is_the_thesis_qp_bit_for_bit():
+    a, b = build_qp(PlatoonParams(4)), build_qp(PlatoonParams(4, headway=0.0))
+    for name in ("E", "H_mu", "Ex"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert all(np.array_equal(x, y) for x, y in zip(a.G, b.G)) and a.eta == b.eta
+
+
+@pytest.mark.parametrize("V", [2, 4])
+def test_headway_gap_form_equals_absolute_form_and_keeps_the_time_gap(V):
+    """With a headway h the follower's own speed enters only its own rows (its slice),
+    and the solution keeps p_(i-1)(k) - p_i(k) >= d_safe + h v_i(k)."""
+    h = 2.0  # s, full scale
+    qp = build_qp(PlatoonParams(V, headway=h))
+    rng = np.random.default_rng(10 + V)
+    for _ in range(10):
+        pos, speeds = _random_state(qp, rng)
+        c_gap = qp.c_mu(qp.local_states(pos[:-1] - pos[1:], speeds))
+        assert np.max(np.abs(c_gap - qp.c_mu_absolute(pos, speeds))) < 1e-9
+    thesis = build_qp(PlatoonParams(V))
+    for i in range(V):  # only follower i's own rows change (in its own slice): nobody else's share moves
+        diff = qp.G[i] - thesis.G[i]
+        assert np.allclose(diff[qp.owner != i], 0.0)
+        assert (i == 0) == np.allclose(diff, 0.0)
+    pos, speeds = thesis_start(qp.params)
+    gaps = pos[:-1] - pos[1:]
+    pos = pos.copy()
+    pos[1:] += gaps - (qp.params.d_safe + 1.0)   # every gap 1 m over d_safe: h v binds
+    u = primal_solution(qp, speeds, qp.rhs_absolute(pos, speeds)).reshape(V, -1)
+    x = [qp.P @ np.array([p, v]) + qp.S @ ui for p, v, ui in zip(pos, speeds, u)]
+    for i in range(1, V):
+        p_ahead, p_own, v_own = x[i - 1][2::2], x[i][2::2], x[i][3::2]
+        assert np.all(p_ahead - p_own >= qp.params.d_safe + h * v_own - 1e-6)

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
+from pmpc.demo.string_stability import trace_string_stability
+
 __all__ = ["load_onboard_trace", "compute_metrics"]
 
 #: A follower slower than this is standing, and its time gap is not defined.
@@ -82,6 +84,7 @@ def compute_metrics(trace, onboard: dict[str, list[dict]], *, scenario: str, con
         "d_safe_m": d_safe,
         "gap_below_d_safe_minus_2cm": bool(min_gap is not None and min_gap < d_safe - 0.02),
         "time_gap_s": _time_gaps(trace),
+        "string_stability": trace_string_stability(trace),
         "distance_m": {name: float(trace.x[-1, i] - trace.x[0, i]) for i, name in enumerate(robots)}
         if trace.x.size else {},
         "deadline_misses": int(misses),

@@ -82,6 +82,9 @@ def _panel_run(axes, run: Run) -> None:
     for i, name in enumerate(robots):
         ax_v.plot(tr.t, _smooth(tr.v[:, i], 10), lw=1, label=name)
     ax_v.set_ylabel("speed [m/s] (0.1 s mean)")
+    from pmpc.demo.string_stability import annotate
+
+    annotate(ax_v, m.get("string_stability"))
     ax_v.legend(fontsize=7, ncol=min(5, len(robots)), loc="lower right")
     for i in range(tr.gap.shape[1]):
         ax_g.plot(tr.t, tr.gap[:, i], lw=1, label=f"{robots[i]}-{robots[i + 1]}")
@@ -150,6 +153,9 @@ def summary_text(m: dict) -> str:
              f"\n  worst step {w['wall_ms']:.1f} ms ({w['status']}, {w['rounds']} rounds): coordinator compute "
              f"{w['compute_ms']:.1f} ms, waiting for the robots' decryption and answers {w['wait_ms']:.1f} ms, "
              f"contributions {w['contrib_ms']:.1f} ms, network {w['network_ms']:.1f} ms")
+    from pmpc.demo.string_stability import summary_line
+
+    ss = summary_line(m.get("string_stability"))
     return "\n".join([
         f"{m['controller']} / {m['scenario']} / {m['vehicles']} robots: {m['collisions']['count']} collisions, "
         f"min gap {m['min_gap_m']:.3f} m (d_safe {m['d_safe_m']:.3f} m)",
@@ -157,5 +163,6 @@ def summary_text(m: dict) -> str:
         f"  iterations {m['iterations_total']} (max {m['iterations_max']}/step, {m['steps_cut']} steps cut), "
         f"{m['deadline_misses']} deadline misses; {lat_s}",
         f"  fallback: {fb or 'none'}; {m['simulated_s']:.1f} s simulated in {m['wall_s']:.1f} s wall" + worst,
+        *([ss] if ss else []),
     ])
 

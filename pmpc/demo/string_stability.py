@@ -35,7 +35,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["STEADY_S", "MIN_EXCITATION_MPS", "steady_window", "string_stability", "trace_string_stability"]
+__all__ = ["STEADY_S", "MIN_EXCITATION_MPS", "steady_window", "string_stability", "trace_string_stability",
+           "summary_line", "annotate"]
 
 #: Length of the scored window at the end of a run (s).
 STEADY_S = 40.0
@@ -74,7 +75,7 @@ def string_stability(t: np.ndarray, v: np.ndarray, gap: np.ndarray, names: list[
     if t.size < 2 or v.shape[1] < 2:
         return {"window_s": None, "excited": False, "followers": [], "worst_speed_oscillation_ratio": None,
                 "worst_l2_spacing_error_ratio": None}
-    lo, hi = steady_window(float(t[-1]), float(t[0])) if window is None else window
+    lo, hi = steady_window(float(t[-1])) if window is None else window
     sel = (t >= lo - 1e-9) & (t <= hi + 1e-9)
     ts = t[sel]
     dt = float(np.median(np.diff(ts))) if ts.size > 1 else 0.0
@@ -111,3 +112,29 @@ def string_stability(t: np.ndarray, v: np.ndarray, gap: np.ndarray, names: list[
 def trace_string_stability(trace, window: tuple[float, float] | None = None) -> dict:
     """:func:`string_stability` of a loaded simulator trace (:class:`plant_sim.trace.Trace`)."""
     return string_stability(trace.t, trace.v, trace.gap, trace.robots, window)
+
+
+def _fmt(values) -> str:
+    return " / ".join("-" if x is None else f"{x:.3f}" for x in values)
+
+
+def summary_line(figures: dict | None) -> str | None:
+    """One line for the demo's text summary (None when the run has no figures)."""
+    if not figures or not figures.get("followers") or not figures.get("window_s"):
+        return None
+    lo, hi = figures["window_s"]
+    if not figures.get("excited"):
+        return f"  string stability {lo:g}-{hi:g} s: leader not excited (speed std < {MIN_EXCITATION_MPS:g} m/s)"
+    fol = figures["followers"]
+    return (f"  string stability {lo:g}-{hi:g} s: speed-oscillation ratios {_fmt(f['speed_oscillation_ratio'] for f in fol)}"
+            f", L2 spacing-error ratios {_fmt(f['l2_spacing_error_ratio'] for f in fol[1:])}")
+
+
+def annotate(ax, figures: dict | None) -> None:
+    """Write the figures into a report panel (the speed panel), upper left."""
+    line = summary_line(figures)
+    if line is None:
+        return
+    text = line.strip().replace(": speed", ":\nspeed").replace(", L2", "\nL2")
+    ax.text(0.01, 0.98, text, transform=ax.transAxes, fontsize=7, va="top", ha="left",
+            bbox={"facecolor": "white", "alpha": 0.7, "edgecolor": "none"})
