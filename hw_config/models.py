@@ -80,8 +80,8 @@ class ControllerConfig:
     #: Time headway of the coupling constraint: a follower keeps ``d_safe_m + headway_s * v``
     #: (0: the thesis's constant spacing). See ``pmpc.control.qp.PlatoonParams.headway``.
     headway_s: float = 0.0
-    #: A follower's speed set-point tracks the robot ahead as its own sensors see it:
-    #: ``min(v_follow, v_ahead + follow_margin_mps)``; ``None``: the fixed ``v_follow`` (thesis).
+    #: A follower's speed set-point is its own speed plus this margin,
+    #: ``min(v_follow, v + follow_margin_mps)``; ``None``: the fixed ``v_follow`` (thesis).
     follow_margin_mps: float | None = None
 
 

@@ -85,9 +85,9 @@ class ServiceConfig:
     lockstep_wait_s: float = 30.0    # lockstep: how long to wait for the period-closing message
     speed_cap: bool = True           # the supervisor's RSS speed cap (off for the plain AUTOTRAC baseline)
     modes_valid_steps: int = 2       # a relayed mode of the robot ahead is trusted this many steps
-    #: A follower's set-point tracks the robot ahead it senses, ``v_ahead + follow_margin``
-    #: (never above its provisioned one), while the gap is within ``follow_within_m``;
-    #: ``None``: the fixed provisioned set-point (the thesis). See :meth:`OnboardService.v_set`.
+    #: A follower's set-point is its own speed plus ``follow_margin`` (never above its
+    #: provisioned one) while the gap is within ``follow_within_m``; ``None``: the fixed
+    #: provisioned set-point (the thesis). See :meth:`OnboardService.v_set`.
     follow_margin: float | None = None
     follow_within_m: float = float("inf")
 
@@ -244,21 +244,24 @@ class OnboardService:
         """This period's speed set-point of the robot's own cost.
 
         The leader's comes from its mission. A follower's is the provisioned
-        ``v_follow`` or, with ``follow_margin``, the speed of the robot ahead as
-        its own fusion estimates it plus the margin: the follower then presses
-        on the coupling constraint by the margin only, whatever the platoon's
-        speed, so the (iteration-budgeted) dual that holds it back hardly moves
-        when the leader's speed does. It stays a separable cost: the reference
-        comes from this robot's own sensors. Without a reliable sighting
-        (sensing lost, or the robot ahead farther than ``follow_within_m``)
-        it is the provisioned set-point, which closes the gap.
+        ``v_follow`` or, with ``follow_margin``, its own estimated speed plus
+        the margin (never above ``v_follow``): the follower then presses on
+        the coupling constraint by the margin only, whatever the platoon's
+        speed, so the iteration-budgeted dual that holds it back hardly moves
+        when the leader's speed does (with ``v_follow`` the followers
+        overshoot the leader by the dual's lag at every rise of its speed).
+        Its cost stays its own: the reference is its own encoder speed, which
+        is also ~20x less noisy than the fused speed of the robot ahead (3.4
+        cm/s, which made the leader's plan jitter). Farther than
+        ``follow_within_m`` behind, or without a sighting, it is ``v_follow``,
+        which closes the gap.
         """
         v_set = self.setpoint(t)
         margin = self.cfg.follow_margin
-        if self.leader or margin is None or not est.sensing_ok or est.v_ahead is None \
-                or est.gap is None or est.gap > self.cfg.follow_within_m:
+        if self.leader or margin is None or not est.sensing_ok or est.gap is None \
+                or est.gap > self.cfg.follow_within_m:
             return v_set
-        return min(v_set, max(0.0, est.v_ahead) + margin)
+        return min(v_set, max(0.0, est.v) + margin)
 
     def _solve(self, est, t: float, v_set: float) -> tuple[StepOutcome, float | None]:
         if self.client is None:

@@ -11,7 +11,13 @@ the commanded speed, behind the firmware's 1.5 m/s^2 ramp). No sensor noise,
 no supervisor: a ranking tool, not a replacement for ``pmpc demo``.
 
     python3 scripts/string_sweep.py                       # the candidates of issue 15
-    python3 scripts/string_sweep.py --only base,ref-cap   # some of them
+    python3 scripts/string_sweep.py --only base,own+0.1   # some of them
+
+``follower_ref``: ``fixed`` (v_follow, the thesis), ``cap`` (the leader's
+previewed cap: needs the leader's mission at every follower), ``ahead`` (the
+robot ahead's speed a period ago, noise-free here; the fused estimate on the
+robots is 3.4 cm/s noisy), ``own`` (the follower's own speed), each plus
+``ref_margin`` and never above v_follow (except ``cap``).
 """
 
 from __future__ import annotations
@@ -99,30 +105,28 @@ def simulate(params, scenario, *, follower_ref: str = "fixed", ref_margin: float
     ss = string_stability(np.array(ts), np.array(vs), np.array(gs), names)
     ss["min_gap_m"] = float(np.min(gs))
     ss["max_speed"] = float(np.max(vs))
+    ss["max_gap"] = round(float(np.max(np.array(gs)[len(gs) // 5:])), 3)
     return ss
 
 
+# Each candidate changes one thing of the thesis's controller (``base``), except the last two.
 CANDIDATES = {
     "base": {},
-    "ref-cap": {"follower_ref": "cap"},
-    "ref-cap+0.01": {"follower_ref": "cap", "ref_margin": 0.01},
-    "ref-cap+0.03": {"follower_ref": "cap", "ref_margin": 0.03},
-    "ahead+0.01": {"follower_ref": "ahead", "ref_margin": 0.01},
-    "ahead+0.03": {"follower_ref": "ahead", "ref_margin": 0.03},
-    "ahead+0.05": {"follower_ref": "ahead", "ref_margin": 0.05},
-    "own+0.03": {"follower_ref": "own", "ref_margin": 0.03},
-    "own+0.05": {"follower_ref": "own", "ref_margin": 0.05},
+    "converged": {"max_iter": None},                      # no iteration budget (not real time)
     "budget=16": {"max_iter": 16},
-    "headway=0.05": {"params": {"headway": 0.05}},
-    "headway=0.1": {"params": {"headway": 0.1}},
-    "headway=0.2": {"params": {"headway": 0.2}},
-    "headway=0.1+ahead": {"params": {"headway": 0.1}, "follower_ref": "ahead", "ref_margin": 0.03},
+    "ref-cap+0.03": {"follower_ref": "cap", "ref_margin": 0.03},   # the leader's cap as followers' reference
     "v_follow=0.72": {"params": {"v_follow": 0.72}},
     "v_follow=0.75": {"params": {"v_follow": 0.75}},
     "q_follow=3": {"params": {"q_follow": 3.0}},
     "q_follow=30": {"params": {"q_follow": 30.0}},
-    "r=4": {"params": {"r": 4.0}},
-    "converged": {"max_iter": None},
+    "r=4": {"params": {"r": 4.0}},                          # heavier (smoother) inputs
+    "ahead+0.05": {"follower_ref": "ahead", "ref_margin": 0.05},
+    "own+0.1": {"follower_ref": "own", "ref_margin": 0.1},
+    "headway=0.05": {"params": {"headway": 0.05}},
+    "headway=0.1": {"params": {"headway": 0.1}},
+    "headway=0.2": {"params": {"headway": 0.2}},
+    "headway=0.05+own+0.1": {"params": {"headway": 0.05}, "follower_ref": "own", "ref_margin": 0.1},
+    "headway=0.1+own+0.1": {"params": {"headway": 0.1}, "follower_ref": "own", "ref_margin": 0.1},
 }
 
 
@@ -134,7 +138,8 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=None)
     args = ap.parse_args()
     fleet, scenario = load_fleet(args.fleet), load_scenario(args.scenario)
-    base = _params(fleet)
+    # the thesis's controller at robot scale, whatever the fleet file enables
+    base = dataclasses.replace(_params(fleet), headway=0.0)
     names = [n for n in args.only.split(",") if n] or list(CANDIDATES)
     for name in names:
         opts = dict(CANDIDATES[name])
@@ -145,7 +150,7 @@ def main() -> int:
         sp = " / ".join(f"{f['speed_oscillation_ratio']:.3f}" for f in r["followers"])
         l2 = " / ".join(f"{f['l2_spacing_error_ratio']:.3f}" for f in r["followers"][1:])
         mg = " / ".join(f"{f['gap_mean_m']:.3f}" for f in r["followers"])
-        print(f"{name:14s} speed ratios {sp}   L2 {l2}   min gap {r['min_gap_m']:.4f}   "
+        print(f"{name:21s} speed ratios {sp}   L2 {l2}   min gap {r['min_gap_m']:.4f}   "
               f"mean gaps {mg}   lead std {r['leader_speed_std_mps']:.4f}")
     return 0
 

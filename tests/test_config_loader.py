@@ -109,7 +109,7 @@ def test_string_stability_options_only_at_robot_scale(v: int) -> None:
     full = load_fleet(bundled(f"fleets/platoon{v}-full.yaml")).controller
     robot = load_fleet(bundled(f"fleets/platoon{v}-robot.yaml")).controller
     assert (full.headway_s, full.follow_margin_mps) == (0.0, None)   # the thesis's controller
-    assert (robot.headway_s, robot.follow_margin_mps) == (0.1, 0.05)
+    assert (robot.headway_s, robot.follow_margin_mps) == (0.1, 0.1)
 
 
 @pytest.mark.parametrize("name", SCENARIOS)
@@ -222,7 +222,7 @@ def test_robot_mistakes_give_one_issue(tmp_path: Path, old: str, new: str, key: 
     ("d_safe_m: 0.5", "d_safe_n: 0.5", "controller.d_safe_n", "did you mean 'd_safe_m' (which is missing)?"),
     ("scale: robot", "scale: tiny", "scale", "must be one of full, robot"),
     ("headway_s: 0.1 ", "headway_s: -0.1 ", "controller.headway_s", "must be >= 0"),
-    ("follow_margin_mps: 0.05", "follow_margin_mps: 0", "controller.follow_margin_mps", "must be > 0"),
+    ("follow_margin_mps: 0.1 ", "follow_margin_mps: 0 ", "controller.follow_margin_mps", "must be > 0"),
     ("headway_s: 0.1 ", "headway: 0.1 ", "controller.headway", "did you mean 'headway_s'?"),
     ("0.78625, 0.78625, 0.78625]", "0.78625, 1.5, 0.78625]", "start_speeds_mps[2]", "exceeds the robot's max_speed"),
 ])
