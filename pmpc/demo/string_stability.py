@@ -28,7 +28,12 @@ Two figures per follower, over one window of the run (its steady part):
 The window is the last :data:`STEADY_S` seconds of the run, but never its
 first third (a 30 s run is scored from 10 s on): the sinusoid's 60 s give
 20-60 s, eight whole periods of its 5 s oscillation after the platoon has
-formed.
+formed. The figures are made for such a periodic excitation. A leader that
+holds its speed over the window excites nothing and gets none
+(:data:`MIN_EXCITATION_MPS`); on a single stop (``brake``: 10-30 s) the std
+ratio mostly measures *when* each robot stops within the window (a 0.1 s
+later stop of a 0.65 m/s step near the window's start adds ~10 %), not an
+amplification.
 """
 
 from __future__ import annotations
