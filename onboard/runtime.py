@@ -20,7 +20,7 @@ __all__ = ["Runtime", "build_runtime", "HARD_MIN_FRACTION"]
 
 #: The supervisor brakes below this fraction of d_safe (0.30 m at robot scale).
 HARD_MIN_FRACTION = 0.6
-#: A follower's set-point tracks the robot ahead (``follow_margin_mps``) within this many d_safe.
+#: A follower's set-point is its own speed + ``follow_margin_mps`` only this many d_safe behind or closer.
 FOLLOW_WITHIN_D_SAFE = 2.0
 
 log = logging.getLogger("pmpc.onboard")

@@ -17,7 +17,7 @@ __all__ = ["replay_plaintext"]
 
 def _v_set(i: int, rec: dict, t: float, setpoint) -> float | None:
     """The set-point robot ``i`` used: the leader's mission, a follower's as it recorded it
-    (it tracks the robot ahead with ``follow_margin_mps``), else the provisioned one."""
+    (its own speed plus ``follow_margin_mps``), else the provisioned one."""
     if i == 0:
         return setpoint(t) if setpoint is not None else None
     return rec.get("v_set")
