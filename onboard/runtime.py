@@ -23,6 +23,8 @@ __all__ = ["Runtime", "build_runtime", "HARD_MIN_FRACTION", "mission_end", "MISS
 
 #: The supervisor brakes below this fraction of d_safe (0.30 m at robot scale).
 HARD_MIN_FRACTION = 0.6
+#: A follower's set-point is its own speed + ``follow_margin_mps`` only this many d_safe behind or closer.
+FOLLOW_WITHIN_D_SAFE = 2.0
 
 log = logging.getLogger("pmpc.onboard")
 
@@ -187,8 +189,11 @@ def build_runtime(args, robot, store, scenario) -> Runtime:
         setpoint = mission_end(setpoint, float(args.mission_end_s))
     if leader and (scenario is not None or getattr(args, "mission_end_s", None) is not None):
         speed_cap = leader_speed_cap(setpoint, v_set, float(ctl["v_platoon"]))
+    margin = ctl.get("follow_margin_mps")   # absent in key stores provisioned before the option
     cfg = ServiceConfig(dt=model.dt, max_speed=robot.max_speed_mps, ramp=robot.ramp_mps2, clock=args.clock,
-                        step_budget_s=args.step_budget_ms / 1000.0, speed_cap=args.controller == "pmpc")
+                        step_budget_s=args.step_budget_ms / 1000.0, speed_cap=args.controller == "pmpc",
+                        follow_margin=None if margin is None else float(margin),
+                        follow_within_m=FOLLOW_WITHIN_D_SAFE * ctl["d_safe_m"])
     service = OnboardService(cfg, link, fusion, supervisor, fallback, client, model.slice, setpoint, leader,
                              speed_cap=speed_cap)
     return Runtime(service=service, link=link, client=client,

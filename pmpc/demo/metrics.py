@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from pmpc.demo.plan_limits import clipped_inputs
+from pmpc.demo.string_stability import steady_window, trace_string_stability
 
 __all__ = ["load_onboard_trace", "compute_metrics", "WINDOWS", "MOVING_MPS"]
 
@@ -91,7 +92,7 @@ def _latency(onboard: dict[str, list[dict]]) -> dict:
 
 def compute_metrics(trace, onboard: dict[str, list[dict]], *, scenario: str, controller: str,
                     key_bits: int | None, wall_s: float, d_safe: float, dt: float,
-                    ramp_mps2: float = 1.5) -> dict:
+                    ramp_mps2: float = 1.5, mission_end_s: float | None = None) -> dict:
     """The ``metrics.json`` document of a run."""
     robots = trace.robots
     leader_rows = onboard.get(robots[0], []) if robots else []
@@ -112,6 +113,10 @@ def compute_metrics(trace, onboard: dict[str, list[dict]], *, scenario: str, con
         "d_safe_m": d_safe,
         "gap_below_d_safe_minus_2cm": bool(min_gap is not None and min_gap < d_safe - 0.02),
         "time_gap_s": _time_gaps(trace),
+        # scored over the mission's steady part, never the closing stop after its end
+        "string_stability": trace_string_stability(
+            trace, None if mission_end_s is None or not trace.t.size
+            else steady_window(min(mission_end_s, float(trace.t[-1])))),
         "distance_m": {name: float(trace.x[-1, i] - trace.x[0, i]) for i, name in enumerate(robots)}
         if trace.x.size else {},
         "deadline_misses": int(misses),

@@ -117,6 +117,9 @@ def _panel_speeds(ax, run: Run) -> None:
     for i, name in enumerate(tr.robots):
         ax.plot(tr.t, _smooth(tr.v[:, i], 10), lw=1, label=name)
     ax.set_ylabel("speed [m/s] (0.1 s mean)")
+    from pmpc.demo.string_stability import annotate
+
+    annotate(ax, run.metrics.get("string_stability"))
     ax.legend(fontsize=7, ncol=min(5, len(tr.robots)), loc="lower right")
 
 
@@ -274,10 +277,14 @@ def summary_text(m: dict) -> str:
     tg = ", ".join(f"{x['robot']} {x['median']:.2f}s" for x in m.get("time_gap_s", []) if x["median"] is not None)
     w = m.get("worst_step")
     worst = "" if not w else "\n  " + worst_step_text(w)
+    from pmpc.demo.string_stability import summary_line
+
+    ss = summary_line(m.get("string_stability"))
     return "\n".join([
         f"{m['controller']} / {m['scenario']} / {m['vehicles']} robots: {m['collisions']['count']} collisions, "
         f"min gap {m['min_gap_m']:.3f} m (d_safe {m['d_safe_m']:.3f} m)",
         f"  time gap medians: {tg}",
         _steps_text(m) + _lockstep_note(m),
         f"  {_modes_text(m)}; {m['simulated_s']:.1f} s simulated in {m['wall_s']:.1f} s wall" + worst,
+        *([ss] if ss else []),
     ])

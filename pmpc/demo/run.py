@@ -251,7 +251,7 @@ def run_demo(opts: DemoOptions) -> dict:
             _say(opts, f"kept the provisioned fleet and keys in {work}")
         else:
             shutil.rmtree(work, ignore_errors=True)
-    return _score(opts, out, fleet, wall)
+    return _score(opts, out, fleet, wall, mission)
 
 
 def _wait_links(procs: ProcessSet, links: Path, robots: list[str], timeout_s: float = 30.0) -> None:
@@ -354,7 +354,7 @@ def worst_coordinator_step(log: Path, start_step: int | None = None, times: dict
             "compute_ms": w["compute_ms"], "wait_ms": w["wait_ms"], "other_ms": round(other, 2)}
 
 
-def _score(opts: DemoOptions, out: Path, fleet, wall: float) -> dict:
+def _score(opts: DemoOptions, out: Path, fleet, wall: float, mission_s: float | None = None) -> dict:
     from plant_sim.trace import load_trace
 
     trace = load_trace(out / "sim-trace.jsonl")
@@ -365,7 +365,8 @@ def _score(opts: DemoOptions, out: Path, fleet, wall: float) -> dict:
     metrics = compute_metrics(trace, onboard, scenario=opts.scenario, controller=opts.controller,
                               key_bits=opts.key_bits if opts.controller == "pmpc" else None, wall_s=wall,
                               d_safe=fleet.controller.d_safe_m, dt=fleet.controller.dt_s,
-                              ramp_mps2=fleet.robot.ramp_mps2)
+                              ramp_mps2=fleet.robot.ramp_mps2,
+                              mission_end_s=mission_s if opts.end_with_stop else None)
     metrics["realtime"] = opts.realtime
     metrics["deadline_ms"] = step_deadlines_ms(opts)
     if opts.controller == "pmpc" and not opts.realtime:
