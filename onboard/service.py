@@ -111,6 +111,7 @@ class TickRecord:
     ahead: str = "none"      # the robot ahead's mode as last relayed (none: the leader)
     v_cap: float | None = None  # the supervisor's speed cap this period
     v_set: float | None = None  # the speed set-point of this robot's cost this period
+    cap_preview: list[float] | None = None  # the leader's previewed speed cap over the horizon (its cap rows)
 
 
 def _lower(a: float | None, b: float | None) -> float | None:
@@ -160,6 +161,7 @@ class OnboardService:
         self.stopping = False
         self.last_v_cmd = 0.0
         self._stash: list = []   # board messages read while aligning to the board's clock
+        self._cap_preview: list[float] | None = None  # the leader's cap rows' bounds this period
         self._modes: tuple[str, ...] | None = None   # last relayed modes ...
         self._modes_k = -1                           # ... and the step they came with
         self._speed_seeded = False
@@ -291,6 +293,7 @@ class OnboardService:
         v_cap = None
         if self.speed_cap is not None:
             v_cap = preview_cap(self.speed_cap, t, self.cfg.dt, len(self.slice.F_vel))
+        self._cap_preview = None if v_cap is None else [float(c) for c in v_cap]
         share = self.slice.contribution(self._local_state(est), v_set=v_set, v_cap=v_cap)
         budget = self.cfg.step_budget_s if self.cfg.clock == "realtime" else self.cfg.lockstep_budget_s
         try:
@@ -356,7 +359,8 @@ class OnboardService:
         self.link.send_velocity(v_cmd)
         self.last_v_cmd = v_cmd
         rec = TickRecord(self.k, t, mode.value, outcome.status.value, est.gap, est.std_gap, est.v, accel,
-                         v_cmd, outcome.rounds, outcome.latency_s * 1e3, outcome.cut, ahead, cap, v_set)
+                         v_cmd, outcome.rounds, outcome.latency_s * 1e3, outcome.cut, ahead, cap, v_set,
+                         self._cap_preview)
         if self.on_tick is not None:
             self.on_tick(rec)
         self.periods += 1

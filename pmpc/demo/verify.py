@@ -16,11 +16,14 @@ __all__ = ["replay_plaintext"]
 
 
 def _v_set(i: int, rec: dict, t: float, setpoint) -> float | None:
-    """The set-point robot ``i`` used: the leader's mission, a follower's as it recorded it
-    (its own speed plus ``follow_margin_mps``), else the provisioned one."""
+    """The set-point robot ``i`` used: as it recorded it (the leader's mission, its end
+    included; a follower's own speed plus ``follow_margin_mps``), else the leader's
+    mission given here, else the provisioned one."""
+    if "v_set" in rec and rec["v_set"] is not None:
+        return rec["v_set"]
     if i == 0:
         return setpoint(t) if setpoint is not None else None
-    return rec.get("v_set")
+    return None
 
 
 def replay_plaintext(run, fleet_path, solver_name: str, max_iter: int | None, setpoint=None,
@@ -50,7 +53,9 @@ def replay_plaintext(run, fleet_path, solver_name: str, max_iter: int | None, se
             s = np.array([rec["v"], 1.0]) if i == 0 else np.array([rec["gap"], rec["v"], 1.0])
             v_set = _v_set(i, rec, t, setpoint)
             v_cap = None
-            if i == 0 and speed_cap is not None:
+            if i == 0 and rec.get("cap_preview") is not None:
+                v_cap = np.asarray(rec["cap_preview"])   # as the leader recorded it (mission end included)
+            elif i == 0 and speed_cap is not None:
                 v_cap = preview_cap(speed_cap, t, qp.params.dt, qp.params.horizon)
             shares.append(sl.contribution(s, v_set=v_set, v_cap=v_cap))
         sol = solver.solve_qp(qp, np.sum(shares, axis=0), mu, max_iter, momentum=momentum)
