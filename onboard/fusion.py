@@ -66,7 +66,7 @@ class FusionConfig:
     front_x_m: float
     mounts: dict[str, RangeMount]
     leader: bool = False
-    accel_noise: float = 0.05         # std of unmodelled own acceleration [m/s^2] (tuned by pmpc.bench.fusion)
+    accel_noise: float = 0.05         # std of unmodelled own acceleration [m/s^2] (tuned by pmpc_app.bench.fusion)
     ahead_accel_noise: float = 1.0    # std of the robot ahead's acceleration [m/s^2]
     gate_chi2: float = 9.0            # 3-sigma innovation gate
     lost_after_s: float = 0.6         # no usable gap reading for this long: sensing lost

@@ -9,10 +9,11 @@ This shared package holds what every part of the system agrees on:
   solvers, the AUTOTRAC baseline). The coordinator never imports it.
 - ``pmpc.crypto``: Paillier helpers shared by the fleet owner, the robots and
   the coordinator (key fingerprints, ciphertext validation).
-- ``pmpc.cli``: the ``pmpc`` command; sub-commands live in ``pmpc.commands``.
 
 The deployable parts are the sibling top-level packages ``onboard``,
-``coordinator``, ``plant_sim`` and ``hw_config``.
+``coordinator``, ``plant_sim`` and ``hw_config``; the ``pmpc`` command, the
+demo and the benchmarks stand above them all in ``pmpc_app`` (this package
+never imports it; ``python -m pmpc`` only hands over to it).
 """
 
 __version__ = "0.1.0"

@@ -112,7 +112,7 @@ class MemorySampler(threading.Thread):
 
 
 def one_run(i: int, out: Path, key_bits: int, rng: random.Random) -> dict:
-    from pmpc.demo.run import DemoOptions, run_demo
+    from pmpc_app.demo.run import DemoOptions, run_demo
 
     folder = out / f"run{i:02d}"
     folder.mkdir(parents=True, exist_ok=True)

@@ -38,7 +38,7 @@ from onboard.runtime import leader_speed_cap  # noqa: E402
 from onboard.service import preview_cap  # noqa: E402
 from pmpc.control.dual import FISTA_CARRY  # noqa: E402
 from pmpc.control.qp import build_qp  # noqa: E402
-from pmpc.demo.string_stability import string_stability  # noqa: E402
+from pmpc_app.demo.string_stability import string_stability  # noqa: E402
 from pmpc.provision import _params  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent

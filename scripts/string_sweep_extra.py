@@ -22,7 +22,7 @@ from onboard.runtime import leader_speed_cap
 from onboard.service import preview_cap
 from pmpc.control.dual import FISTA_CARRY
 from pmpc.control.qp import build_qp
-from pmpc.demo.string_stability import string_stability
+from pmpc_app.demo.string_stability import string_stability
 from pmpc.provision import _params
 
 def run(rd, params, sc, gaps0, v0):

@@ -1,8 +1,8 @@
-"""Scoring of the real-time bench (pmpc.bench.realtime) against the issue's targets."""
+"""Scoring of the real-time bench (pmpc_app.bench.realtime) against the issue's targets."""
 
 from __future__ import annotations
 
-from pmpc.bench.realtime import DEFAULT_CASES, _row, _score
+from pmpc_app.bench.realtime import DEFAULT_CASES, _row, _score
 
 
 def _metrics(**kw):

@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from pmpc.cli import build_parser, plain_text
+from pmpc_app.cli import build_parser, plain_text
 from pmpc.dualstep import DEFAULT_SOLVER
 
 SPHINX = re.compile(r"``|:(?:mod|func|class|meth|data|attr|obj|exc):`")

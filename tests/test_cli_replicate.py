@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from pmpc.cli import main
+from pmpc_app.cli import main
 
 KEYS = {"vehicles", "n_mu", "steps", "solver", "iterations_total", "iterations_max", "min_gap_m",
         "max_gap_violation_m", "max_leader_speed", "final_speeds", "steps_cut", "wall_s"}

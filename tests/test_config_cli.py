@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from hw_config import bundled, load_robot, load_scenario
-from pmpc.cli import main
+from pmpc_app.cli import main
 
 ALL = [str(p) for p in sorted(Path(bundled("robots/rosbot2.yaml")).parents[1].glob("*/*.yaml"))]
 

@@ -16,8 +16,8 @@ from pathlib import Path
 import pytest
 
 from hw_config import bundled
-from pmpc.demo.report import load_run
-from pmpc.demo.verify import replay_plaintext
+from pmpc_app.demo.report import load_run
+from pmpc_app.demo.verify import replay_plaintext
 
 pytestmark = pytest.mark.slow  # hardware-in-the-loop / long runs: `pytest -m 'not slow'` skips them
 
@@ -84,7 +84,7 @@ def test_nothing_left_behind(join_run):
 
 
 def test_a_reused_folders_old_traces_are_removed_not_read(tmp_path):
-    from pmpc.demo.run import _progress_line, clear_previous_run
+    from pmpc_app.demo.run import _progress_line, clear_previous_run
 
     (tmp_path / "onboard-r1.jsonl").write_text(json.dumps(STALE) + "\n")
     (tmp_path / "sim-trace.jsonl").write_text("{}\n")
@@ -98,15 +98,15 @@ def test_a_reused_folders_old_traces_are_removed_not_read(tmp_path):
 
 
 def _parts_sum(w: dict) -> float:
-    from pmpc.demo.run import STEP_PARTS
+    from pmpc_app.demo.run import STEP_PARTS
 
     return sum(w[k] for k in STEP_PARTS)
 
 
 def test_worst_step_parts_partition_it_and_count_from_the_run_start(tmp_path):
     """The issue's real-time step: 103.8 + 118.9 + 22.2 + 161.6 (network) ms against 265.4 ms."""
-    from pmpc.demo.report import worst_step_text
-    from pmpc.demo.run import worst_coordinator_step
+    from pmpc_app.demo.report import worst_step_text
+    from pmpc_app.demo.run import worst_coordinator_step
 
     k0 = 17973138751
     log = tmp_path / "coordinator.log"
@@ -153,7 +153,7 @@ def _texts(ax) -> list[str]:
 
 
 def test_report_title_and_latency_deadline(join_run):
-    from pmpc.demo.report import build_figure
+    from pmpc_app.demo.report import build_figure
 
     out, _ = join_run
     run = load_run(out)
@@ -176,7 +176,7 @@ def test_report_title_and_latency_deadline(join_run):
 
 def test_compare_report_baseline_column(brake_compare):
     """No empty rounds panel, AUTOTRAC not "fallback", one gap axis for both columns."""
-    from pmpc.demo.report import build_figure
+    from pmpc_app.demo.report import build_figure
 
     out, _ = brake_compare
     pmpc, base = load_run(out / "pmpc"), load_run(out / "baseline")
@@ -194,7 +194,7 @@ def test_compare_report_baseline_column(brake_compare):
 
 
 def test_metrics_say_their_window_and_lockstep_latency_is_explained(join_run):
-    from pmpc.demo.metrics import WINDOWS
+    from pmpc_app.demo.metrics import WINDOWS
 
     out, proc = join_run
     m = json.loads((out / "metrics.json").read_text())
@@ -251,7 +251,7 @@ def test_compare_folder_redraws_as_two_columns(brake_compare, tmp_path):
 def test_brake_leader_never_exceeds_v_platoon(brake_compare):
     """Scored from the simulator's trace (true speeds), every sample of the run."""
     from hw_config import load_fleet
-    from pmpc.demo.report import _smooth
+    from pmpc_app.demo.report import _smooth
     from plant_sim.trace import load_trace
 
     out, _ = brake_compare

@@ -8,7 +8,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from pmpc.demo.string_stability import steady_window, string_stability, trace_string_stability
+from pmpc_app.demo.string_stability import steady_window, string_stability, trace_string_stability
 
 DT = 0.01
 PERIOD = 5.0

@@ -16,7 +16,7 @@ import pytest
 
 import hw_config
 from onboard.board_probe import port_holders
-from pmpc.cli import main
+from pmpc_app.cli import main
 from pmpc.wire import ros_msgs as rm
 from pmpc.wire import rosserial_session as rs
 from plant_sim.runner import SimOptions, Simulator

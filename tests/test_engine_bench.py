@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from pmpc.cli import main
+from pmpc_app.cli import main
 
 
 def test_bench_packed_json(capsys, tmp_path):

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from hw_config import bundled, load_fleet
-from pmpc.bench.network import ProcessFleet, run_world
+from pmpc_app.bench.network import ProcessFleet, run_world
 from pmpc.control.closed_loop import plaintext_step, run_closed_loop
 from pmpc.control.dual import FISTA
 from pmpc.control.qp import build_qp, thesis_start

@@ -10,7 +10,7 @@ import stat
 import phe
 import pytest
 
-from pmpc.cli import main
+from pmpc_app.cli import main
 from pmpc.crypto.keystore import (
     KeyStoreError, add_bundle_files, b64_to_int, fingerprint_bytes, format_fingerprint, int_to_b64,
     load_bundle, load_robot_store, parse_fingerprint, read_store_info, write_bundle, write_robot_store,

@@ -17,7 +17,7 @@ import tty
 import pytest
 
 from hw_config import bundled
-from pmpc.cli import main
+from pmpc_app.cli import main
 
 ROBOT = str(bundled("robots/rosbot2.yaml"))
 
@@ -170,7 +170,7 @@ def test_a_stop_request_ends_the_wait_for_the_board():
 
 def test_the_status_line_does_not_print_a_gap_nobody_measured():
     from onboard.service import TickRecord
-    from pmpc.commands.onboard import status_line
+    from pmpc_app.commands.onboard import status_line
 
     rec = TickRecord(k=5, t=0.5, mode="brake", link="ok", gap=0.5, gap_std=1.0, v=0.0, accel=None, v_cmd=0.0,
                      rounds=0, latency_ms=0.0, cut=False)

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from pmpc.cli import build_parser, main
+from pmpc_app.cli import build_parser, main
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -13,7 +13,7 @@ import math
 
 import pytest
 
-from pmpc.bench.fusion import TARGETS, format_table, main, run_fusion_bench, run_fusion_suite
+from pmpc_app.bench.fusion import TARGETS, format_table, main, run_fusion_bench, run_fusion_suite
 
 
 @pytest.fixture(scope="module")

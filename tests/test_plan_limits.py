@@ -1,8 +1,8 @@
-"""The clipped-input count from onboard traces (pmpc.demo.plan_limits)."""
+"""The clipped-input count from onboard traces (pmpc_app.demo.plan_limits)."""
 
 from __future__ import annotations
 
-from pmpc.demo.plan_limits import clipped_inputs
+from pmpc_app.demo.plan_limits import clipped_inputs
 
 
 def _row(t, mode, accel, gap):

@@ -45,7 +45,7 @@ import pytest
 from coordinator.audit import ENV_VAR
 from coordinator.bundle import load_fleet_bundle
 from hw_config import bundled, load_fleet
-from pmpc.bench.network import ProcessFleet
+from pmpc_app.bench.network import ProcessFleet
 from pmpc.control.qp import build_qp, thesis_start
 from pmpc.crypto.keystore import load_robot_store
 from pmpc.crypto.paillier_raw import RawPrivateKey

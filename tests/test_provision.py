@@ -14,7 +14,7 @@ import pytest
 
 from coordinator.bundle import load_fleet_bundle
 from hw_config import bundled, load_fleet
-from pmpc.cli import main as cli_main
+from pmpc_app.cli import main as cli_main
 from pmpc.control.qp import build_qp
 from pmpc.crypto.keystore import KeyStoreError, load_bundle, load_robot_store
 from pmpc.crypto.paillier_raw import RawPrivateKey

@@ -51,7 +51,7 @@ def test_every_third_party_import_of_the_tests_is_in_the_test_extra() -> None:
     declared |= {re.split(r"[<>=!~ ;\[]", d, 1)[0].lower() for d in project["optional-dependencies"]["test"]}
     # import name -> distribution name, for the packages whose names differ
     dist_of = {"serial": "pyserial", "yaml": "pyyaml", "cryptography": "cryptography"}
-    local = {"pmpc", "onboard", "coordinator", "plant_sim", "hw_config", "tests"}
+    local = {"pmpc", "pmpc_app", "onboard", "coordinator", "plant_sim", "hw_config", "tests"}
     imported: set[str] = set()
     for path in (ROOT / "tests").rglob("*.py"):
         for node in ast.walk(ast.parse(path.read_text())):

@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from pmpc.cli import main
+from pmpc_app.cli import main
 
 
 @pytest.mark.parametrize("argv", [

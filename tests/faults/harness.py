@@ -1,6 +1,6 @@
 """Hardware-in-the-loop platoon runs with faults injected mid-run, and their scoring.
 
-A run is :func:`pmpc.demo.run.run_demo` itself (``pmpc sim``, ``pmpc
+A run is :func:`pmpc_app.demo.run.run_demo` itself (``pmpc sim``, ``pmpc
 coordinator serve``, one ``pmpc onboard`` per robot, as separate processes),
 with three hooks: ``sim_args`` (the simulator's own ``--faults`` schedule for
 sensor and serial faults), ``coordinator_addresses`` (each robot dials its
@@ -26,8 +26,8 @@ from typing import Callable
 
 import numpy as np
 
-from pmpc.demo.processes import ProcessSet
-from pmpc.demo.run import DemoOptions, free_port, run_demo
+from pmpc_app.demo.processes import ProcessSet
+from pmpc_app.demo.run import DemoOptions, free_port, run_demo
 from tests.faults.proxy import FaultProxy
 
 __all__ = ["Action", "Run", "Ctx", "run_platoon", "kill", "restart", "analyse", "record_result", "RESULTS"]

@@ -166,6 +166,6 @@ def run(args: argparse.Namespace) -> int:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    from pmpc.cli import main
+    from pmpc_app.cli import main
 
     sys.exit(main(["sim", *sys.argv[1:]]))

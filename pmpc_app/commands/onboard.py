@@ -105,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--robot-cpu-factor must be >= 1, got {args.robot_cpu_factor}")
     if args.mission_end_s is not None and not 0.0 <= args.mission_end_s <= 1e7:
         raise UserError(f"--mission-end-s must be 0..1e7 seconds, got {args.mission_end_s}")
-    from pmpc.commands._args import host_port, serial_port
+    from pmpc_app.commands._args import host_port, serial_port
 
     if args.coordinator is not None:
         host_port(args.coordinator)

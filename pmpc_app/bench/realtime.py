@@ -1,6 +1,6 @@
 """Real-time bench: the whole demo paced to the wall clock, scored against issue 14's targets.
 
-Each case is one :func:`pmpc.demo.run.run_demo` in real time (simulator,
+Each case is one :func:`pmpc_app.demo.run.run_demo` in real time (simulator,
 coordinator and one onboard process per robot, 2048-bit keys by default),
 so what it measures is what a user of ``pmpc demo --realtime`` gets on this
 machine: late robot-steps (of all robot-steps), time in fallback per robot,
@@ -10,7 +10,7 @@ before the case started: a real-time figure holds only for the load it was
 measured under, and on a shared machine a stall of a few tens of
 milliseconds shows as late steps.
 
-``python -m pmpc.bench.realtime`` (or ``pmpc bench --realtime``) runs the
+``python -m pmpc_app.bench.realtime`` (or ``pmpc bench --realtime``) runs the
 README's table and writes JSON with ``--json``.
 """
 
@@ -89,7 +89,7 @@ def _score(case: Case, m: dict) -> dict:
 
 def run_case(case: Case, *, key_bits: int = 2048, out: Path | None = None) -> dict:
     """Run one case in real time and score it (load and CPU recorded before it starts)."""
-    from pmpc.demo.run import DemoOptions, run_demo
+    from pmpc_app.demo.run import DemoOptions, run_demo
 
     env = {"cpu": _cpu(), "cores": os.cpu_count(), "load_avg_1m_before": round(os.getloadavg()[0], 2)}
     with tempfile.TemporaryDirectory(prefix="pmpc-rt-") as tmp:
@@ -133,7 +133,7 @@ def run_realtime_bench(cases=DEFAULT_CASES, *, key_bits: int = 2048, duration_s:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m pmpc.bench.realtime", description=__doc__,
+    ap = argparse.ArgumentParser(prog="python -m pmpc_app.bench.realtime", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--key-bits", type=int, default=2048)
     ap.add_argument("--seconds", type=float, default=None, help="override the 60 s of the join case")

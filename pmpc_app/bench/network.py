@@ -249,7 +249,7 @@ def format_report(r: dict) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     import argparse
 
-    ap = argparse.ArgumentParser(prog="python -m pmpc.bench.network", description=__doc__,
+    ap = argparse.ArgumentParser(prog="python -m pmpc_app.bench.network", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--vehicles", type=int, default=4)
     ap.add_argument("--steps", type=int, default=300)

@@ -359,7 +359,7 @@ def bench_decrypt(args, keys) -> dict:
 
 def bench_fusion(args, keys) -> dict:  # noqa: ARG001 (no keys needed)
     """Onboard fusion against simulator truth (issue targets: ratios in one run)."""
-    from pmpc.bench.fusion import format_table, run_fusion_suite
+    from pmpc_app.bench.fusion import format_table, run_fusion_suite
 
     suite = run_fusion_suite(seconds=args.seconds or 60.0)
     print(format_table(suite))
@@ -379,7 +379,7 @@ def bench_sim(args, keys) -> dict:  # noqa: ARG001
 
 def bench_network(args, keys) -> dict:  # noqa: ARG001 (the bench provisions its own fleet)
     """The distributed system over loopback TLS (coordinator and robot processes)."""
-    from pmpc.bench.network import format_report, run_network_bench
+    from pmpc_app.bench.network import format_report, run_network_bench
 
     V = _parse_vehicles(args.vehicles)[0] if args.vehicles != "2,4,10" else 4
     row = run_network_bench(vehicles=V, steps=args.steps, key_bits=args.key_bits)
@@ -389,7 +389,7 @@ def bench_network(args, keys) -> dict:  # noqa: ARG001 (the bench provisions its
 
 def bench_realtime(args, keys) -> dict:  # noqa: ARG001 (each case provisions its own fleet)
     """The whole demo in real time, scored against the targets (README's real-time table)."""
-    from pmpc.bench.realtime import run_realtime_bench
+    from pmpc_app.bench.realtime import run_realtime_bench
 
     return run_realtime_bench(key_bits=args.key_bits, duration_s=args.seconds)
 

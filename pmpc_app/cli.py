@@ -1,6 +1,6 @@
 """The ``pmpc`` command line.
 
-Sub-commands are discovered in :mod:`pmpc.commands`: every module there that
+Sub-commands are discovered in :mod:`pmpc_app.commands`: every module there that
 defines ``NAME``, ``HELP``, ``add_arguments(parser)`` and ``run(args) -> int``
 becomes ``pmpc NAME``. Modules are imported only to build the parser, and they
 keep their heavy imports inside ``run`` so that ``pmpc --help`` stays fast and
@@ -22,13 +22,13 @@ from pmpc.errors import UserError
 
 
 def _command_modules() -> list[ModuleType]:
-    import pmpc.commands as pkg
+    import pmpc_app.commands as pkg
 
     mods = []
     for info in sorted(pkgutil.iter_modules(pkg.__path__), key=lambda i: i.name):
         if info.name.startswith("_"):
             continue
-        mod = importlib.import_module(f"pmpc.commands.{info.name}")
+        mod = importlib.import_module(f"pmpc_app.commands.{info.name}")
         if all(hasattr(mod, a) for a in ("NAME", "HELP", "add_arguments", "run")):
             mods.append(mod)
     return mods

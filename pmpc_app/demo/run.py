@@ -25,8 +25,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from pmpc.demo.metrics import compute_metrics, load_onboard_trace
-from pmpc.demo.processes import ProcessSet, pmpc_command
+from pmpc_app.demo.metrics import compute_metrics, load_onboard_trace
+from pmpc_app.demo.processes import ProcessSet, pmpc_command
 from pmpc.dualstep import DEFAULT_SOLVER
 from pmpc.errors import UserError
 

@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pmpc.demo.plan_limits import clipped_inputs
-from pmpc.demo.string_stability import steady_window, trace_string_stability
+from pmpc_app.demo.plan_limits import clipped_inputs
+from pmpc_app.demo.string_stability import steady_window, trace_string_stability
 
 __all__ = ["load_onboard_trace", "compute_metrics", "WINDOWS", "MOVING_MPS"]
 

@@ -262,8 +262,8 @@ def format_table(suite: dict[str, Any]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m pmpc.bench.fusion``: print the table; exit 1 if a target is missed."""
-    parser = argparse.ArgumentParser(prog="python -m pmpc.bench.fusion", description=__doc__.split("\n")[0])
+    """``python -m pmpc_app.bench.fusion``: print the table; exit 1 if a target is missed."""
+    parser = argparse.ArgumentParser(prog="python -m pmpc_app.bench.fusion", description=__doc__.split("\n")[0])
     parser.add_argument("--seconds", type=float, default=60.0, help="simulated seconds per run (default 60)")
     parser.add_argument("--fail-rate", type=float, default=0.2, help="failed-read rate of the degraded run")
     parser.add_argument("--seed", type=int, default=0)

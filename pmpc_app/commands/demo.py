@@ -37,7 +37,7 @@ Examples:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from pmpc.demo.run import SCENARIOS
+    from pmpc_app.demo.run import SCENARIOS
     from pmpc.dualstep import DEFAULT_SOLVER, SOLVER_NAMES
 
     parser.add_argument("--vehicles", "-V", type=int, default=4, help="robots in the platoon (default 4)")
@@ -74,7 +74,7 @@ SEED_LIMIT = 2**63 - 1
 
 def _check_values(args) -> None:
     """Every option's value on its own: nothing is created, started or bound."""
-    from pmpc.demo.run import SCENARIOS
+    from pmpc_app.demo.run import SCENARIOS
 
     if args.scenario not in SCENARIOS:
         raise UserError(f"unknown scenario {args.scenario!r} (choose from {', '.join(SCENARIOS)})")
@@ -120,7 +120,7 @@ def _make_out(out: Path) -> Path:
 
 def _check(args) -> Path:
     """All options, before anything is provisioned: the report folder is created last."""
-    from pmpc.demo.run import check_port
+    from pmpc_app.demo.run import check_port
 
     _check_values(args)
     if args.port is not None:
@@ -139,8 +139,8 @@ def run(args: argparse.Namespace) -> int:
     for sig in (signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, _terminate_cleanly)
     out = _check(args)
-    from pmpc.demo.report import draw_report, load_run, summary_text
-    from pmpc.demo.run import DemoOptions, clear_previous_run, run_demo
+    from pmpc_app.demo.report import draw_report, load_run, summary_text
+    from pmpc_app.demo.run import DemoOptions, clear_previous_run, run_demo
 
     # An earlier run's files at the top (a single run, or a compare's report) would be taken for this one's.
     clear_previous_run(out)

@@ -23,7 +23,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pmpc.demo.report import draw_report, load_run
+    from pmpc_app.demo.report import draw_report, load_run
 
     folder = Path(args.trace)
     if folder.is_file():  # a bare `pmpc sim --trace FILE`

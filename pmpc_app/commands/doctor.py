@@ -151,7 +151,7 @@ def _gmpy2_check(store) -> Check:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pmpc.commands._args import host_port, serial_port
+    from pmpc_app.commands._args import host_port, serial_port
     from pmpc.errors import UserError
 
     if args.coordinator is not None:

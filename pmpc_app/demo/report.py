@@ -15,7 +15,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from pmpc.demo.metrics import load_onboard_trace
+from pmpc_app.demo.metrics import load_onboard_trace
 
 __all__ = ["Run", "load_run", "build_figure", "draw_report", "run_title", "mode_labels", "summary_text",
            "worst_step_text"]
@@ -117,7 +117,7 @@ def _panel_speeds(ax, run: Run) -> None:
     for i, name in enumerate(tr.robots):
         ax.plot(tr.t, _smooth(tr.v[:, i], 10), lw=1, label=name)
     ax.set_ylabel("speed [m/s] (0.1 s mean)")
-    from pmpc.demo.string_stability import annotate
+    from pmpc_app.demo.string_stability import annotate
 
     annotate(ax, run.metrics.get("string_stability"))
     ax.legend(fontsize=7, ncol=min(5, len(tr.robots)), loc="lower right")
@@ -234,8 +234,8 @@ def draw_report(runs: list[Run], path: Path | str) -> None:
 
 
 def worst_step_text(w: dict) -> str:
-    """The slowest step as a sum whose parts partition it (:data:`pmpc.demo.run.STEP_PARTS`)."""
-    from pmpc.demo.run import STEP_PARTS
+    """The slowest step as a sum whose parts partition it (:data:`pmpc_app.demo.run.STEP_PARTS`)."""
+    from pmpc_app.demo.run import STEP_PARTS
 
     parts = " + ".join(f"{label} {w[key]:.1f}" for key, label in STEP_PARTS.items())
     return (f"worst step {w['wall_ms']:.1f} ms (step {w['step']} at t = {w['t_s']:.1f} s, {w['status']}, "
@@ -277,7 +277,7 @@ def summary_text(m: dict) -> str:
     tg = ", ".join(f"{x['robot']} {x['median']:.2f}s" for x in m.get("time_gap_s", []) if x["median"] is not None)
     w = m.get("worst_step")
     worst = "" if not w else "\n  " + worst_step_text(w)
-    from pmpc.demo.string_stability import summary_line
+    from pmpc_app.demo.string_stability import summary_line
 
     ss = summary_line(m.get("string_stability"))
     return "\n".join([

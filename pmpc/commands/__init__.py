@@ -1,1 +1,0 @@
-"""Sub-commands of ``pmpc``: one module each (see :mod:`pmpc.cli`)."""
