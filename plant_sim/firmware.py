@@ -190,17 +190,7 @@ class Firmware:
         self._vel_yaw += dth
         out: list[tuple[str, Any]] = []
         for key in self._due_keys(t_ms):
-            if key == "velocity":
-                out.append((key, self._velocity(t_ms)))
-            elif key == "joint_states":
-                if self.joint_states_enabled:
-                    out.append((key, self._joint_states(t_ms)))
-            elif key == "range":
-                out.extend(self._ranges(t_ms))
-            elif key == "battery":
-                out.append((key, self._battery(t_ms)))
-            else:
-                out.append((key, self._pose(t_ms)))
+            out.extend(self._messages(key, t_ms, self._velocity))
         return out
 
     def snapshot(self, t_ms: int) -> list[tuple[str, Any]]:
@@ -212,20 +202,24 @@ class Firmware:
         """
         out: list[tuple[str, Any]] = []
         for key in PUBLISH_ORDER:
-            if key == "velocity":
-                o = self.odom
-                out.append((key, rm.Twist.trusted(linear=rm.Vector3.trusted(x=o.lin_vel),
-                                                  angular=rm.Vector3.trusted(z=o.ang_vel))))
-            elif key == "joint_states":
-                if self.joint_states_enabled:
-                    out.append((key, self._joint_states(t_ms)))
-            elif key == "range":
-                out.extend(self._ranges(t_ms))
-            elif key == "battery":
-                out.append((key, self._battery(t_ms)))
-            else:
-                out.append((key, self._pose(t_ms)))
+            out.extend(self._messages(key, t_ms, self._last_velocity))
         return out
+
+    def _last_velocity(self, t_ms: int) -> Any:  # noqa: ARG002 (the velocity callbacks' signature)
+        o = self.odom
+        return rm.Twist.trusted(linear=rm.Vector3.trusted(x=o.lin_vel), angular=rm.Vector3.trusted(z=o.ang_vel))
+
+    def _messages(self, key: str, t_ms: int, velocity) -> list[tuple[str, Any]]:
+        """The message(s) of publishing group ``key`` at ``t_ms`` (``velocity`` makes that one)."""
+        if key == "velocity":
+            return [(key, velocity(t_ms))]
+        if key == "joint_states":
+            return [(key, self._joint_states(t_ms))] if self.joint_states_enabled else []
+        if key == "range":
+            return list(self._ranges(t_ms))
+        if key == "battery":
+            return [(key, self._battery(t_ms))]
+        return [(key, self._pose(t_ms))]
 
     def _due_keys(self, t_ms: int) -> tuple[str, ...]:
         """Topics due at ``t_ms`` in publication order (the pattern repeats every LCM of the periods)."""

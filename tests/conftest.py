@@ -9,7 +9,11 @@ those counts for quick local iterations; CI always runs at 1.
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
+import tty
 
+import pytest
 from hypothesis import HealthCheck, settings
 
 settings.register_profile(
@@ -41,3 +45,27 @@ def int_byte_forms(v: int) -> list[bytes]:
             except OverflowError:
                 pass
     return out
+
+
+@pytest.fixture(scope="module")
+def fleet2(tmp_path_factory):
+    """A provisioned 2-robot robot-scale fleet (1024-bit keys), made with the CLI as a user would."""
+    from hw_config import bundled
+
+    out = tmp_path_factory.mktemp("fleet2")
+    proc = subprocess.run([sys.executable, "-m", "pmpc", "provision", "--fleet",
+                           str(bundled("fleets/platoon2-robot.yaml")), "--out", str(out / "f"), "--key-bits", "1024"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    return out / "f"
+
+
+@pytest.fixture()
+def pty_pair():
+    """A raw pty: (master fd, slave path). Nothing answers on it unless the test does."""
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    path = os.ttyname(slave)
+    os.close(slave)
+    yield master, path
+    os.close(master)

@@ -10,7 +10,6 @@ import os
 import shutil
 import subprocess
 import threading
-import tty
 
 import pytest
 
@@ -47,16 +46,6 @@ def sim_board(tmp_path, request):
     sim.stop()
     th.join(10)
     sim.close()
-
-
-@pytest.fixture()
-def pty_pair():
-    master, slave = os.openpty()
-    tty.setraw(slave)
-    path = os.ttyname(slave)
-    os.close(slave)
-    yield master, path
-    os.close(master)
 
 
 def test_a_stock_board_is_named_and_its_battery_md5_flagged(sim_board, capsys):

@@ -7,12 +7,10 @@ machine is shared) and printed (``pytest -s``) for the record.
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
 import time
-import tty
 
 import pytest
 
@@ -22,25 +20,10 @@ from pmpc_app.cli import main
 ROBOT = str(bundled("robots/rosbot2.yaml"))
 
 
-@pytest.fixture(scope="module")
-def fleet2(tmp_path_factory):
-    out = tmp_path_factory.mktemp("fleet2")
-    proc = subprocess.run([sys.executable, "-m", "pmpc", "provision", "--fleet",
-                           str(bundled("fleets/platoon2-robot.yaml")), "--out", str(out / "f"), "--key-bits", "1024"],
-                          capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr
-    return out / "f"
-
-
 @pytest.fixture()
-def silent_pty():
+def silent_pty(pty_pair):
     """A pty whose other end never answers (a board that is powered off or not flashed)."""
-    master, slave = os.openpty()
-    tty.setraw(slave)
-    path = os.ttyname(slave)
-    os.close(slave)
-    yield path
-    os.close(master)
+    return pty_pair[1]
 
 
 def _one_line_error(capsys, command: str, *needles: str) -> None:

@@ -28,16 +28,6 @@ def _start(argv, log: Path) -> subprocess.Popen:
                             stderr=subprocess.STDOUT, start_new_session=True)
 
 
-@pytest.fixture(scope="module")
-def fleet2(tmp_path_factory):
-    out = tmp_path_factory.mktemp("fleet2")
-    proc = subprocess.run([sys.executable, "-m", "pmpc", "provision", "--fleet",
-                           str(bundled("fleets/platoon2-robot.yaml")), "--out", str(out / "f"), "--key-bits", "1024"],
-                          capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr
-    return out / "f"
-
-
 def firmware_files(tmp_path: Path, firmware: str) -> tuple[Path, Path]:
     """(robot file, fleet file) for a platoon2-robot fleet whose boards run ``firmware``."""
     if firmware == "0.13":
