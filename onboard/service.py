@@ -114,6 +114,10 @@ class TickRecord:
     cap_preview: list[float] | None = None  # the leader's previewed speed cap over the horizon (its cap rows)
 
 
+#: The PMPC stack's fallback closes a gap error at this rate: (gap - d_platoon) / this, in m/s.
+FALLBACK_CLOSE_S = 1.0
+
+
 def _lower(a: float | None, b: float | None) -> float | None:
     """The tighter of two optional speed limits."""
     if a is None:
@@ -320,8 +324,25 @@ class OnboardService:
             return self.shaper.stop()
         if mode is Mode.PMPC and accel is not None:
             return self.shaper.from_accel(accel, est.v, cap=_lower(cap, self._own_cap(t)))
-        target = self.setpoint(t) if self.leader else self.fallback.speed(est.gap)
+        target = self.setpoint(t) if self.leader else self._fallback_target(est)
         return self.shaper.toward(target, est.v, cap=cap)
+
+    def _fallback_target(self, est) -> float:
+        """The fallback's speed: the AUTOTRAC law, and under the PMPC stack never faster than
+        the robot ahead plus the gap's excess over the platoon distance per ``FALLBACK_CLOSE_S``.
+
+        AUTOTRAC looks at the gap alone: at 0.52 m it asks for 0.74 m/s whatever the
+        robot ahead does. Found by the soak: one degraded step (the leader missed a
+        period on a loaded machine) put every follower in fallback for half a second
+        while the leader crawled at 0.38 m/s and then stopped; the followers sped up
+        to 0.72 m/s and came within 0.31 m. The plain AUTOTRAC baseline
+        (``--controller baseline``) keeps the thesis's law unchanged.
+        """
+        target = self.fallback.speed(est.gap)
+        if not self.cfg.speed_cap or est.gap is None or est.v_ahead is None:
+            return target
+        follow = max(0.0, est.v_ahead) + (est.gap - self.fallback.d_platoon) / FALLBACK_CLOSE_S
+        return max(0.0, min(target, follow))
 
     def _own_cap(self, t: float) -> float | None:
         """The leader's speed cap at the next sample; None for a follower.

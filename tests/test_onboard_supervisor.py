@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -249,3 +251,23 @@ def test_a_mission_end_ramps_the_set_point_to_a_stop():
     assert braking(10.6) == 0.0
     cap = leader_speed_cap(prof, 0.65, 0.7)
     assert cap(5.0) == pytest.approx(0.7) and cap(11.0) == pytest.approx(0.7 * 0.15 / 0.65) and cap(12.0) == 0.0
+
+
+def test_the_pmpc_stacks_fallback_does_not_speed_into_a_slow_robot_ahead():
+    """The soak's case: gap 0.52 m behind a leader at 0.38 m/s. AUTOTRAC alone asks ~0.74 m/s."""
+    from types import SimpleNamespace
+
+    from onboard.fallback import AutotracController
+
+    sv = _service(leader=False)
+    sv.fallback = AutotracController(0.65, 0.786, d_platoon=0.5, d_stop=0.35)
+    close = SimpleNamespace(v=0.38, gap=0.52, v_ahead=0.38)
+    assert sv.fallback.speed(0.52) > 0.7
+    assert sv._fallback_target(close) == pytest.approx(0.40)
+    far = SimpleNamespace(v=0.6, gap=0.85, v_ahead=0.65)   # fell behind: catch up as AUTOTRAC does
+    assert sv._fallback_target(far) == pytest.approx(sv.fallback.speed(0.85))
+    assert sv._fallback_target(SimpleNamespace(v=0.3, gap=0.35, v_ahead=0.0)) == 0.0
+    baseline = _service(leader=False)
+    baseline.cfg = replace(baseline.cfg, speed_cap=False)   # --controller baseline: the thesis's law
+    baseline.fallback = sv.fallback
+    assert baseline._fallback_target(close) == pytest.approx(sv.fallback.speed(0.52))
