@@ -107,6 +107,8 @@ class EngineStats:
     coord_s: list[float] = field(default_factory=list)
     decrypt_s: list[float] = field(default_factory=list)
     fold_s: list[float] = field(default_factory=list)
+    #: Per round: (first round of its step?, every robot's CPU time for it, robot order).
+    robot_cpu_s: list[tuple[bool, list[float]]] = field(default_factory=list)
 
     def summary(self) -> dict:
         def mean(xs: list[float]) -> float:
@@ -168,6 +170,7 @@ class Engine:
                                            columns=own if track else None))
         self.stats.pool_fill_s = time.perf_counter() - t1
         self._iteration = 0
+        self._round = 0  # rounds of the current step so far
         self._robot_pool = (ThreadPoolExecutor(robot_workers, thread_name_prefix="pmpc-robot",
                                                initializer=release_gil_in_this_thread)
                             if robot_workers > 1 else None)
@@ -206,6 +209,7 @@ class Engine:
             ct = receive(data, self.public_key, lay, KIND_CONTRIB)
             by_block[ct.block].append(ct.value)
         self.coordinator.begin_step(by_block)
+        self._round = 0
         self.stats.fold_s.append(time.perf_counter() - t)
         self.stats.contrib_s.append(max(times))
         self.stats.contrib_total_s.append(sum(times))
@@ -219,21 +223,25 @@ class Engine:
                                  int(c)).to_bytes(lay.key_bits) for b, c in enumerate(results)]
         self.stats.coord_s.append(time.perf_counter() - t)
         self._iteration += 1
-        def robot_round(robot: RobotRounds) -> tuple[list[int], np.ndarray, float]:
-            t0 = time.perf_counter()
+        self._round += 1
+        first = self._round == 1
+
+        def robot_round(robot: RobotRounds) -> tuple[list[int], np.ndarray, float, float]:
+            t0, cpu0 = time.perf_counter(), time.thread_time()
             got = {b: receive(wire[b], self.public_key, lay, KIND_RESULT) for b in robot.own_blocks}
             values = robot.decrypt(got, y)
             rows = [r for b in robot.own_blocks for r in lay.blocks[b].rows]
-            return rows, values, time.perf_counter() - t0
+            return rows, values, time.perf_counter() - t0, time.thread_time() - cpu0
 
         if self._robot_pool is None:
             rounds = [robot_round(r) for r in self.robots]
         else:
             rounds = list(self._robot_pool.map(robot_round, self.robots))
         mu_tilde = np.empty(lay.n_mu)
-        for rows, values, _ in rounds:
+        for rows, values, _, _ in rounds:
             mu_tilde[rows] = values
         self.stats.decrypt_s.append(max(r[2] for r in rounds))
+        self.stats.robot_cpu_s.append((first, [r[3] for r in rounds]))
         return mu_tilde
 
     def solve_step(self, states: Sequence[np.ndarray], mu0: np.ndarray, solver,

@@ -68,7 +68,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        help="encrypted rounds over loopback TLS: per-step latency (first of --vehicles)")
     parser.add_argument("--seconds", type=float, default=None,
                         help="simulated seconds for --fusion (default 60) and --sim (default 10)")
-    parser.add_argument("--steps", type=int, default=300, help="control steps for --network (default 300)")
+    parser.add_argument("--steps", type=int, default=300,
+                        help="control steps for --network, and replayed by --decrypt (default 300)")
     which.add_argument("--decrypt", action="store_true",
                         help="only the robot-side decryption time: half vs CRT vs phe")
 
@@ -277,13 +278,78 @@ def _measure(V: int, qp, keys, states, c_mu, ys, engines: dict, args) -> dict:
     return row
 
 
-def bench_decrypt(args, keys) -> dict:
-    """Robot-side decryption of one iteration's result block: tracked vs half vs CRT vs phe.
+def _trajectory(V: int, robot_scale: bool, steps: int):
+    """The reference scenario's first ``steps`` control steps: QP and, per step, states and points.
 
-    ``tracked_s``: the mean cost of the results after the first of a step
-    (:mod:`pmpc.crypto.tracked`), measured over the hardest step's
-    iterations in order; ``half_s``: one half decryption (the first result
-    of every step, and every result without tracking).
+    The plaintext FISTA closed loop, recording every step's robot states and
+    the public points ``y`` of its iterations in order, so a replay through
+    the engine sees the real warm starts from one step to the next.
+    """
+    import numpy as np
+    from pmpc.control.closed_loop import run_closed_loop
+    from pmpc.control.dual import FISTA
+    from pmpc.control.qp import PlatoonParams, build_qp
+
+    scale = 1 / 20 if robot_scale else 1.0
+    params = PlatoonParams(V) if not robot_scale else PlatoonParams(V).scaled(scale)
+    qp = build_qp(params)
+    out: list = []
+    momentum = FISTA.new_momentum()
+
+    def step(qp_, states, mu0, max_iter):
+        c_mu = qp.c_mu(states)
+        ys: list = []
+
+        def affine(y):
+            ys.append(y.copy())
+            return y + qp.eta * (qp.H_mu @ y + c_mu)
+
+        sol = FISTA.solve(qp.H_mu, c_mu, qp.eta, params.delta, qp.groups, mu0, max_iter,
+                          affine=affine, momentum=momentum)
+        out.append(([np.array(s) for s in states], ys))
+        return sol
+
+    run_closed_loop(qp, step, steps=steps, length_scale=scale)
+    return qp, out
+
+
+def _quantiles(xs) -> dict:
+    import numpy as np
+
+    a = np.asarray(xs, dtype=float)
+    return {"median": float(np.median(a)), "p99": float(np.quantile(a, 0.99)), "count": int(a.size)}
+
+
+def _robot_rounds(eng, trajectory) -> dict:
+    """Every robot's CPU time per round (validate, decrypt, decode), replaying ``trajectory``.
+
+    Returns median and p99 over all robot-rounds, first rounds of a step and
+    later rounds apart (the robots run one after another in this thread, so
+    each figure is one robot's own work: ``time.thread_time``).
+    """
+    start = len(eng.stats.robot_cpu_s)
+    for states, ys in trajectory:
+        eng.begin_step(states)
+        for y in ys:
+            eng.affine(y)
+    first, later = [], []
+    for is_first, per_robot in eng.stats.robot_cpu_s[start:]:
+        (first if is_first else later).extend(per_robot)
+    return {"first": _quantiles(first), "later": _quantiles(later) if later else None}
+
+
+def bench_decrypt(args, keys) -> dict:
+    """Robot-side decryption: a robot's CPU time per round (first of a step, later), against
+    one half decryption, CRT and phe measured in the same run.
+
+    ``round_first_*`` / ``round_later_*``: median and p99 of every robot's
+    CPU time per round over the reference scenario's first ``--steps``
+    control steps replayed through the engine (all rounds, the real warm
+    starts), :mod:`pmpc.crypto.tracked` for every result a robot can track.
+    ``half_s``: one half decryption (what a round costs without tracking;
+    ``half_cpu_s`` its CPU time, which ``later_vs_half_median`` compares with).
+    ``tracked_s``: the mean tracked result over the hardest step's
+    iterations in order (kept for comparison with earlier runs).
     """
     import numpy as np
     from pmpc.engine import Engine
@@ -303,15 +369,16 @@ def bench_decrypt(args, keys) -> dict:
             "crt_parallel_s": lambda: key.decrypt_crt(c, parallel=True),
             "crt_serial_s": lambda: key.decrypt_crt(c, parallel=False),
             "phe_raw_decrypt_s": lambda: sk.raw_decrypt(int(c)),
-            "robot_decrypt_decode_s": lambda: robot.decrypt_block(b, c),
         }
-        row = {"layout_mode": eng.layout.mode}
+        row: dict = {"layout_mode": eng.layout.mode}
         for name, fn in cases.items():
             fn()
-            t0 = time.perf_counter()
+            t0, cpu0 = time.perf_counter(), time.thread_time()
             for _ in range(args.reps):
                 fn()
             row[name] = (time.perf_counter() - t0) / args.reps
+            if name == "half_s":  # the reference of the per-round CPU figures below
+                row["half_cpu_s"] = (time.thread_time() - cpu0) / args.reps
         tracker = robot.trackers.get(b)
         if tracker is not None:
             runs = []
@@ -324,6 +391,18 @@ def bench_decrypt(args, keys) -> dict:
                 runs.append((time.perf_counter() - t0) / max(1, len(results) - 1))
             row["tracked_s"] = float(np.median(runs))
             row["tracked_vs_half"] = row["half_s"] / row["tracked_s"]
+        _, trajectory = _trajectory(V, args.robot_scale, args.steps)
+        rounds = _robot_rounds(eng, trajectory)
+        row["round_steps"] = len(trajectory)
+        for which in ("first", "later"):
+            q = rounds[which]
+            if q is None:
+                continue
+            row[f"round_{which}_median_s"], row[f"round_{which}_p99_s"] = q["median"], q["p99"]
+            row[f"round_{which}_count"] = q["count"]
+        if rounds["later"] is not None:
+            row["first_vs_later_median"] = row["round_first_median_s"] / row["round_later_median_s"]
+            row["later_vs_half_median"] = row["round_later_median_s"] / row["half_cpu_s"]
         _print_row(V, row)
         return {str(V): row}
     finally:
