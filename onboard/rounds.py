@@ -9,9 +9,17 @@ validates and decrypts the result block(s) it owns: half decryption modulo
 half-size modulus), otherwise CRT with both halves in parallel. Given its
 blocks' column ciphertexts, the robot does that exponentiation only for the
 first result of each step and decrypts the others by tracking their
-randomness (:mod:`pmpc.crypto.tracked`: ~0.2 ms instead of ~1.3 ms here),
+randomness (:mod:`pmpc.crypto.tracked`: ~0.06 ms instead of ~1.3 ms here),
 which also rejects any result that is not the honest one at the public
-point it was sent with. Decoding
+point it was sent with. With pair keys (:mod:`pmpc.crypto.sealed`) the
+first result of a step is tracked and checked too: each contribution to a
+block another robot owns carries its randomness mod ``p^2`` sealed for that
+owner (:attr:`RobotRounds.sealed_out`: the inverse, so nobody inverts on the
+critical path), the coordinator relays the blobs in round 1, and
+:meth:`RobotRounds.receive_sealed` gives each own block's tracker the
+step's ``T_B^-1``; :meth:`RobotRounds.prepare` carries the trackers to the
+next step's starting point between steps. A missing, moved or altered blob is refused
+like a tampered ciphertext (:class:`pmpc.crypto.sealed.SealError`). Decoding
 checks every guard field, so an overflow or a tampered ciphertext raises
 :class:`pmpc.wire.packed.SlotOverflowError` instead of steering the robot.
 
@@ -23,11 +31,13 @@ from __future__ import annotations
 
 from typing import Mapping, Sequence
 
+import gmpy2
 import numpy as np
 
 from pmpc.crypto.paillier_raw import RawPrivateKey
 from pmpc.crypto.pool import ObfuscatorPool
-from pmpc.crypto.tracked import BlockTracker
+from pmpc.crypto.sealed import SealError, Sealer
+from pmpc.crypto.tracked import BlockTracker, TrackingError
 from pmpc.crypto.validate import receive
 from pmpc.errors import UserError
 from pmpc.wire.packed import KIND_COLUMN, KIND_CONTRIB, KIND_RESULT, PackedCiphertext, PackedError, PackedLayout
@@ -60,11 +70,18 @@ class RobotRounds:
     robot's own blocks (or more); with them, half-mode results are decrypted
     by tracking (see the module docstring), without them every result costs
     a half decryption.
+
+    ``sealer``: this robot's pair keys (:class:`pmpc.crypto.sealed.Sealer`).
+    With it (and the columns) the robot seals its contributions' randomness
+    for the other blocks' owners and tracks the first result of every step
+    from the blobs it receives (:attr:`sealing`); without it (a key store
+    made before pair keys) a follower's first result is half-decrypted.
     """
 
     def __init__(self, index: int, layout: PackedLayout, key: RawPrivateKey,
                  eta_G: np.ndarray, pool: ObfuscatorPool | None = None,
-                 columns: Mapping[tuple[int, int], int] | None = None) -> None:
+                 columns: Mapping[tuple[int, int], int] | None = None,
+                 sealer: Sealer | None = None) -> None:
         self.index = index
         self.layout = layout
         self.key = key
@@ -84,14 +101,32 @@ class RobotRounds:
                     raise ValueError(f"robot {index}: no column ciphertext for block {b}, columns {missing[:3]}")
                 self.trackers[b] = BlockTracker(key, {j: columns[(b, j)] for j in layout.blocks[b].cols},
                                                 layout.exponent_bits)
+        #: (block, sender) of every sealed blob a round-1 request must carry, in order:
+        #: the robot's blocks in order, each block's other contributors in layout order.
+        self.sealed_from = [(b, s) for b in self.own_blocks for s in layout.blocks[b].contributors
+                            if s != index]
+        self.sealer = sealer
+        if sealer is not None and self.trackers:
+            missing = [s for _, s in self.sealed_from if not sealer.can_open_from(s)]
+            missing += [blk.owner for b, blk in enumerate(layout.blocks)
+                        if b in self.contrib_blocks and blk.owner != index and not sealer.can_seal_to(blk.owner)]
+            if missing:
+                raise ValueError(f"robot {index}: no pair key with robot(s) {sorted(set(missing))}")
+        #: Every result, the first of a step included, is tracked and checked: the robot
+        #: knows all of each step's contribution randomness (own, and sealed from the others).
+        self.sealing = bool(self.trackers) and (sealer is not None or not self.sealed_from)
+        #: The sealed blobs of the last contribution, one per ciphertext (``b""`` for own blocks).
+        self.sealed_out: tuple[bytes, ...] = ()
+        self._own_t: dict[int, object] = {}  # own block -> inverse of own contributions' randomness
         self._step: object = None
 
-    def contributions(self, s: np.ndarray) -> list[PackedCiphertext]:
+    def contributions(self, s: np.ndarray, step: int = 0) -> list[PackedCiphertext]:
         """Fresh packed encryptions of ``eta G_i s_i`` for each block this robot touches."""
-        return self.encrypt_share(self.eta_G @ np.asarray(s, dtype=float))
+        return self.encrypt_share(self.eta_G @ np.asarray(s, dtype=float), step)
 
-    def encrypt_share(self, eta_share: np.ndarray) -> list[PackedCiphertext]:
-        """Fresh packed encryptions of an already computed share of ``eta c_mu`` (length n_mu).
+    def encrypt_share(self, eta_share: np.ndarray, step: int = 0) -> list[PackedCiphertext]:
+        """Fresh packed encryptions of an already computed share of ``eta c_mu`` (length n_mu)
+        for ``step``; their sealed randomness is left in :attr:`sealed_out`.
 
         The network client gets the robot's plaintext share of ``c_mu`` from
         the control loop (set-point overrides included) and scales it by eta.
@@ -99,18 +134,68 @@ class RobotRounds:
         share = np.asarray(eta_share, dtype=float)
         if share.shape != (self.layout.n_mu,):
             raise PackedError(f"share must have {self.layout.n_mu} entries, got shape {share.shape}")
-        self.new_step()
-        out = []
+        self.new_step(step)
+        out, sealed, p2 = [], [], self.key.p2
         for b in self.contrib_blocks:
-            rows = list(self.layout.blocks[b].rows)
-            m = self.layout.encode_contribution(b, share[rows])
-            c = self.key.encrypt_with(m, self.pool.take())
+            blk = self.layout.blocks[b]
+            m = self.layout.encode_contribution(b, share[list(blk.rows)])
+            obfuscator = self.pool.take()
+            c = self.key.encrypt_with(m, obfuscator)
             out.append(PackedCiphertext(KIND_CONTRIB, b, self.index, self.layout.fingerprint, int(c)))
+            # The inverse of this contribution's randomness mod p^2 (g^m has none) is what
+            # the block owner's tracker multiplies by; inverted now, before the step's rounds.
+            if blk.owner == self.index:
+                if self.sealing:
+                    t_inv = gmpy2.invert(obfuscator % p2, p2)
+                    self._own_t[b] = self._own_t[b] * t_inv % p2 if b in self._own_t else t_inv
+                sealed.append(b"")
+            elif self.sealer is not None and self.sealer.can_seal_to(blk.owner):
+                t_inv = gmpy2.invert(obfuscator % p2, p2)
+                sealed.append(self.sealer.seal(int(step), b, blk.owner, int(t_inv)))
+            else:
+                sealed.append(b"")
+        self.sealed_out = tuple(sealed)
         return out
+
+    def receive_sealed(self, step: int, sealed: Sequence[bytes]) -> None:
+        """Round 1 of ``step``: the blobs the coordinator relays (one per :attr:`sealed_from`).
+
+        With :attr:`sealing`, opens them and tells each own block's tracker
+        the step's ``T_B``; raises :class:`SealError` for a wrong count or a
+        blob that does not open, :class:`TrackingError` if this robot did not
+        contribute to ``step``. Without, only the count is checked.
+        """
+        if len(sealed) != len(self.sealed_from):
+            raise SealError(f"robot {self.index}: {len(sealed)} sealed blobs, expected {len(self.sealed_from)}")
+        if not self.sealing:
+            return
+        if step != self._step:
+            raise TrackingError(f"robot {self.index}: a round of step {step}, but it contributed to {self._step}")
+        p2, t_b_inv = self.key.p2, {}
+        for b in self.own_blocks:
+            t_b_inv[b] = self._own_t.get(b, 1)
+        for (b, sender), blob in zip(self.sealed_from, sealed):
+            t_b_inv[b] = t_b_inv[b] * self.sealer.open(int(step), b, sender, blob) % p2
+        for b in self.own_blocks:
+            self.trackers[b].expect(t_b_inv[b])
+
+    def prepare(self, y: Sequence[float]) -> None:
+        """Between steps (off the critical path): carry the trackers to the point the next
+        step is expected to start from, the ``mu`` of the last StepResult (the coordinator
+        warm-starts there), so the next first round costs a few multiplications."""
+        if not self.sealing:
+            return
+        try:
+            k = self.layout.quantize_y(y)
+        except PackedError:  # an out-of-range mu: the first round will say so
+            return
+        for tracker in self.trackers.values():
+            tracker.prepare(k)
 
     def new_step(self, step: object = None) -> None:
         """Results from now on belong to a new step (its contributions changed): resynchronise."""
         self._step = step
+        self._own_t = {}
         for t in self.trackers.values():
             t.reset()
 
@@ -126,6 +211,11 @@ class RobotRounds:
         if step is not None and step != self._step:
             self.new_step(step)
         tracker = self.trackers.get(b)
+        if tracker is not None and self.sealing and (y_ints is None or not tracker.synced):
+            # Never a blind decryption when every result can be checked: that is what a
+            # coordinator would want by leaving out round 1's sealed randomness.
+            raise TrackingError(f"robot {self.index}: block {b}'s result came without the public "
+                                f"point or before its step's sealed randomness")
         if tracker is not None and y_ints is not None:
             m = tracker.decrypt(c, y_ints)
         elif self.layout.mode == "half":

@@ -8,7 +8,9 @@ It plays every party on one machine and keeps their roles apart:
   the public key and the layout, and every robot its slice ``eta G_i``;
 - coordinator: :class:`coordinator.affine.EncryptedAffineMap`;
 - robots: :class:`onboard.rounds.RobotRounds` (fresh contributions with
-  pooled obfuscators; decrypt own block, half decryption where it fits).
+  pooled obfuscators, their randomness sealed for the blocks' owners with
+  pair keys the fleet owner made, :mod:`pmpc.crypto.sealed`; decrypt own
+  block by tracking from the first round on, as the robots do).
 
 Every ciphertext that crosses a party boundary goes through the wire format
 (bytes out, validated parse in), as it would over the network.
@@ -40,11 +42,16 @@ from coordinator.affine import EncryptedAffineMap
 from onboard.rounds import RobotRounds
 from pmpc.crypto.paillier_raw import RawPrivateKey, release_gil_in_this_thread
 from pmpc.crypto.pool import ObfuscatorPool
+from pmpc.crypto.sealed import Sealer, new_pair_keys
 from pmpc.crypto.validate import receive
+from pmpc.wire.messages import ciphertext_width
 from pmpc.wire.packed import (KIND_COLUMN, KIND_CONTRIB, KIND_RESULT, PackedCiphertext,
                               PackedLayout, plan_layout)
 
 __all__ = ["Engine", "EngineStats", "default_int_bits", "plan_qp_layout", "encrypt_columns"]
+
+#: The fleet id the in-process engine binds into its sealed blobs.
+ENGINE_FLEET_ID = "engine"
 
 
 def default_int_bits(qp) -> int:
@@ -109,6 +116,8 @@ class EngineStats:
     fold_s: list[float] = field(default_factory=list)
     #: Per round: (first round of its step?, every robot's CPU time for it, robot order).
     robot_cpu_s: list[tuple[bool, list[float]]] = field(default_factory=list)
+    #: Each robot's CPU time carrying its trackers to the next step's start, between steps.
+    robot_prepare_cpu_s: list[float] = field(default_factory=list)
 
     def summary(self) -> dict:
         def mean(xs: list[float]) -> float:
@@ -139,13 +148,17 @@ class Engine:
         track: robots decrypt by tracking the results' randomness (one half
             decryption per step, :mod:`pmpc.crypto.tracked`); ``False``
             gives every result its own half decryption.
+        seal: robots seal their contributions' randomness for the blocks'
+            owners (pair keys made here, as ``pmpc provision`` does), who
+            then track the first result of a step too; ``False`` is a
+            fleet provisioned before pair keys (first results half-decrypted).
     """
 
     def __init__(self, qp, public_key, private_key, *, h_frac_bits: int = 46, y_frac_bits: int = 34,
                  int_bits: int | None = None, guard_bits: int = 8, mode: str = "auto",
                  window: int | None = None, coord_workers: int | None = 1, pool_size: int = 8,
                  background: bool = False, robot_workers: int = 1,
-                 offline_workers: int = 2, track: bool = True) -> None:
+                 offline_workers: int = 2, track: bool = True, seal: bool = True) -> None:
         t0 = time.perf_counter()
         self.qp = qp
         self.public_key = public_key
@@ -160,17 +173,23 @@ class Engine:
         self.stats.offline_s = time.perf_counter() - t0
         t1 = time.perf_counter()
         self.robots = []
+        pair_keys = new_pair_keys(self.layout) if seal and track else None
+        width = ciphertext_width(int(public_key.n))
         for i, G in enumerate(qp.G):
             pool = ObfuscatorPool(self.key, pool_size)
             pool.fill()
             if background:
                 pool.start()
             own = {(b, j): columns[(b, j)] for b in self.layout.blocks_of(i) for j in self.layout.blocks[b].cols}
+            sealer = (Sealer(ENGINE_FLEET_ID, self.layout.fingerprint, i, pair_keys, width, self.key.p2)
+                      if pair_keys is not None else None)
             self.robots.append(RobotRounds(i, self.layout, self.key, qp.eta * np.asarray(G), pool,
-                                           columns=own if track else None))
+                                           columns=own if track else None, sealer=sealer))
         self.stats.pool_fill_s = time.perf_counter() - t1
         self._iteration = 0
         self._round = 0  # rounds of the current step so far
+        self._step = -1  # control steps begun
+        self._relay: dict[int, list[bytes]] = {}  # owner -> the sealed blobs of its round 1
         self._robot_pool = (ThreadPoolExecutor(robot_workers, thread_name_prefix="pmpc-robot",
                                                initializer=release_gil_in_this_thread)
                             if robot_workers > 1 else None)
@@ -195,20 +214,35 @@ class Engine:
         return out
 
     # --- one control step --------------------------------------------------------
-    def begin_step(self, states: Sequence[np.ndarray]) -> None:
-        """Robots contribute (fresh packed encryptions); the coordinator folds them."""
+    def begin_step(self, states: Sequence[np.ndarray], mu0: np.ndarray | None = None) -> None:
+        """Robots contribute (fresh packed encryptions); the coordinator folds them.
+
+        ``mu0``: the point the step starts from (the previous step's ``mu``,
+        which a robot learns from the StepResult): the robots carry their
+        trackers there first, between steps (:meth:`RobotRounds.prepare`,
+        its CPU time in ``stats.robot_prepare_cpu_s``, not in the rounds').
+        """
         lay, times = self.layout, []
+        if mu0 is not None:
+            for robot in self.robots:
+                cpu0 = time.thread_time()
+                robot.prepare(mu0)
+                self.stats.robot_prepare_cpu_s.append(time.thread_time() - cpu0)
         by_block: dict[int, list[int]] = {b: [] for b in range(len(lay.blocks))}
-        sent = []
+        sent, sealed = [], {}
+        self._step += 1
         for robot, s in zip(self.robots, states):
             t = time.perf_counter()
-            sent += [ct.to_bytes(lay.key_bits) for ct in robot.contributions(s)]
+            sent += [ct.to_bytes(lay.key_bits) for ct in robot.contributions(s, self._step)]
             times.append(time.perf_counter() - t)
+            sealed.update({(b, robot.index): blob for b, blob in zip(robot.contrib_blocks, robot.sealed_out)})
         t = time.perf_counter()
         for data in sent:
             ct = receive(data, self.public_key, lay, KIND_CONTRIB)
             by_block[ct.block].append(ct.value)
         self.coordinator.begin_step(by_block)
+        # The coordinator relays the opaque blobs to each block's owner with round 1.
+        self._relay = {r.index: [sealed[key] for key in r.sealed_from] for r in self.robots}
         self._round = 0
         self.stats.fold_s.append(time.perf_counter() - t)
         self.stats.contrib_s.append(max(times))
@@ -229,7 +263,9 @@ class Engine:
         def robot_round(robot: RobotRounds) -> tuple[list[int], np.ndarray, float, float]:
             t0, cpu0 = time.perf_counter(), time.thread_time()
             got = {b: receive(wire[b], self.public_key, lay, KIND_RESULT) for b in robot.own_blocks}
-            values = robot.decrypt(got, y)
+            if first:
+                robot.receive_sealed(self._step, self._relay[robot.index])
+            values = robot.decrypt(got, y, self._step)
             rows = [r for b in robot.own_blocks for r in lay.blocks[b].rows]
             return rows, values, time.perf_counter() - t0, time.thread_time() - cpu0
 
@@ -253,7 +289,7 @@ class Engine:
         ``H_mu`` and ``c_mu`` are deliberately not passed: the solver can
         only use the encrypted map.
         """
-        self.begin_step(states)
+        self.begin_step(states, mu0)
         qp = self.qp
         return solver.solve(None, None, qp.eta, qp.params.delta, qp.groups, mu0, max_iter,
                             affine=self.affine, momentum=momentum, mu_max=qp.params.mu_max)

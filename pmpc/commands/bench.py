@@ -279,11 +279,12 @@ def _measure(V: int, qp, keys, states, c_mu, ys, engines: dict, args) -> dict:
 
 
 def _trajectory(V: int, robot_scale: bool, steps: int):
-    """The reference scenario's first ``steps`` control steps: QP and, per step, states and points.
+    """The reference scenario's first ``steps`` control steps: QP and, per step, (states, mu0, points).
 
-    The plaintext FISTA closed loop, recording every step's robot states and
-    the public points ``y`` of its iterations in order, so a replay through
-    the engine sees the real warm starts from one step to the next.
+    The plaintext FISTA closed loop, recording every step's robot states,
+    warm start ``mu0`` and the public points ``y`` of its iterations in
+    order, so a replay through the engine sees the real warm starts from one
+    step to the next.
     """
     import numpy as np
     from pmpc.control.closed_loop import run_closed_loop
@@ -306,7 +307,7 @@ def _trajectory(V: int, robot_scale: bool, steps: int):
 
         sol = FISTA.solve(qp.H_mu, c_mu, qp.eta, params.delta, qp.groups, mu0, max_iter,
                           affine=affine, momentum=momentum)
-        out.append(([np.array(s) for s in states], ys))
+        out.append(([np.array(s) for s in states], np.array(mu0, dtype=float), ys))
         return sol
 
     run_closed_loop(qp, step, steps=steps, length_scale=scale)
@@ -327,15 +328,17 @@ def _robot_rounds(eng, trajectory) -> dict:
     later rounds apart (the robots run one after another in this thread, so
     each figure is one robot's own work: ``time.thread_time``).
     """
-    start = len(eng.stats.robot_cpu_s)
-    for states, ys in trajectory:
-        eng.begin_step(states)
+    start, prep = len(eng.stats.robot_cpu_s), len(eng.stats.robot_prepare_cpu_s)
+    for states, mu0, ys in trajectory:
+        eng.begin_step(states, mu0)  # the robots prepare for mu0, as after a StepResult
         for y in ys:
             eng.affine(y)
     first, later = [], []
     for is_first, per_robot in eng.stats.robot_cpu_s[start:]:
         (first if is_first else later).extend(per_robot)
-    return {"first": _quantiles(first), "later": _quantiles(later) if later else None}
+    prepare = eng.stats.robot_prepare_cpu_s[prep:]
+    return {"first": _quantiles(first), "later": _quantiles(later) if later else None,
+            "prepare": _quantiles(prepare) if prepare else None}
 
 
 def bench_decrypt(args, keys) -> dict:
@@ -346,6 +349,8 @@ def bench_decrypt(args, keys) -> dict:
     CPU time per round over the reference scenario's first ``--steps``
     control steps replayed through the engine (all rounds, the real warm
     starts), :mod:`pmpc.crypto.tracked` for every result a robot can track.
+    ``round_prepare_*``: a robot's CPU time between steps carrying its
+    trackers to the next step's start (off the critical path).
     ``half_s``: one half decryption (what a round costs without tracking;
     ``half_cpu_s`` its CPU time, which ``later_vs_half_median`` compares with).
     ``tracked_s``: the mean tracked result over the hardest step's
@@ -394,7 +399,7 @@ def bench_decrypt(args, keys) -> dict:
         _, trajectory = _trajectory(V, args.robot_scale, args.steps)
         rounds = _robot_rounds(eng, trajectory)
         row["round_steps"] = len(trajectory)
-        for which in ("first", "later"):
+        for which in ("first", "later", "prepare"):
             q = rounds[which]
             if q is None:
                 continue

@@ -14,14 +14,35 @@ of the order-``(p-1)`` subgroup), and the coordinator's result for block
 ``C_j`` the block's static column ciphertexts), so its randomness is
 ``R(k) = T_B prod_j T_j^(k_j)``. The robot knows the private key, so it can
 strip each ``T_j`` off the column ciphertexts once (``T_j = C_j / (1 + m_j
-n)`` after one half decryption each), and it learns ``T_B`` from the first
-result of each step (one half decryption). From then on
+n)`` after one half decryption each), and it knows ``T_B`` for each step
+(see below; without pair keys it learns it from the step's first result by
+one half decryption). From then on
 
     R(k)^-1 = R(k')^-1 prod_j T_j^-(k_j - k'_j)       (fixed-base tables mod p^2)
     x = c(k) R(k)^-1 mod p^2 = 1 + m n mod p^2,   m = (x - 1)/p * q^-1 mod p
 
 which costs a few dozen multiplications modulo ``p^2`` instead of an
 exponentiation, and gives exactly the same ``m``.
+
+**The first result of a step** (issue 14). Told ``T_B^-1`` before the
+first result (:meth:`BlockTracker.expect`: the owner inverted its own
+contribution's randomness when it encrypted, and opens the other
+contributor's inverse from a sealed blob, :mod:`pmpc.crypto.sealed`), the
+tracker needs no exponentiation there either. Write ``C(k) = prod_j
+T_j^-k_j``, so ``R(k)^-1 = T_B^-1 C(k)``. Between steps
+(:meth:`BlockTracker.prepare`, off the critical path) it carries ``C`` over
+from the previous step's last result at ``k'`` to the point ``k~`` the next
+step will start from (the ``mu`` the coordinator broadcast: it warm-starts
+there):
+
+    C(k~) = R_old(k')^-1 * T_B_old * prod_j T_j^-(k~_j - k'_j)
+
+(or from ``C(0) = 1`` through the tables, before any step), and the first
+result at ``k`` then costs ``R(k)^-1 = C(k~) T_B^-1 prod_j T_j^-(k_j - k~_j)``:
+one or two multiplications when ``k = k~``. Without :meth:`~BlockTracker.prepare`
+the same carry-over runs in the first decryption. Without
+:meth:`~BlockTracker.expect` (a key store made before pair keys existed)
+the first result is half-decrypted and ``R^-1`` taken from it, as before.
 
 It also checks the coordinator: ``x = 1 (mod p)`` holds only if the
 ciphertext carries exactly the randomness of the honest result at the
@@ -30,10 +51,10 @@ contributions). A ciphertext from anywhere else (another block's, another
 robot's contribution, a column, a result for another point or an earlier
 step, anything re-randomised or with an encrypted value added) fails it
 with probability ``1 - 1/p``, and :meth:`BlockTracker.decrypt` raises
-:class:`TrackingError` instead of decrypting it. So a coordinator can no
-longer use a robot to decrypt ciphertexts of its choice, except in the
-first round of a step, which is decrypted blindly (as every round was
-before). What the check cannot see is a shift of the plaintext by a public
+:class:`TrackingError` instead of decrypting it. So a coordinator cannot
+use a robot to decrypt ciphertexts of its choice, in any round when
+``T_B`` is known (only a first round decrypted blindly, without
+:meth:`~BlockTracker.expect`, is unchecked). What the check cannot see is a shift of the plaintext by a public
 amount ``d`` without randomness (multiplying by ``g^d = 1 + d n``): the
 sender knows ``d``, so that learns it nothing a dishonest result could not.
 
@@ -49,11 +70,16 @@ from typing import Mapping, Sequence
 import gmpy2
 from gmpy2 import mpz
 
-from pmpc.crypto.fixed_base import FixedBaseTable, digit_positions, power, signed_digits
+from pmpc.crypto.fixed_base import FixedBaseTable, digit_positions, signed_digits
 from pmpc.crypto.paillier_raw import RawPrivateKey
 from pmpc.wire.packed import CiphertextError
 
-__all__ = ["BlockTracker", "TrackingError", "column_randomness"]
+__all__ = ["BlockTracker", "TrackingError", "column_randomness", "DEFAULT_WINDOW"]
+
+#: Table window bits. 8: ~5 multiplications for a 34-bit exponent change
+#: (6 at 6 bits), tables of 7 x 257 entries of 256 bytes per column (2048-bit
+#: key): ~13 MB for a follower's 28 columns.
+DEFAULT_WINDOW = 8
 
 
 class TrackingError(CiphertextError):
@@ -74,13 +100,13 @@ class BlockTracker:
         key: the robot's key.
         columns: ``j -> C_j`` for every column ``j`` of the block (the same
             ciphertexts the coordinator holds).
-        window: table window bits (memory: ``2^w`` entries of 2 KiB per
-            digit position and column, ~3 MB for 23 columns at ``w = 6``).
+        window: table window bits (memory: ``2^w + 1`` entries of ``key_bits/8``
+            bytes per digit position and column; see :data:`DEFAULT_WINDOW`).
         exponent_bits: bound on ``|k_j|`` (the layout's ``exponent_bits``).
     """
 
     def __init__(self, key: RawPrivateKey, columns: Mapping[int, int], exponent_bits: int,
-                 window: int = 6) -> None:
+                 window: int = DEFAULT_WINDOW) -> None:
         self.key = key
         self.p, self.p2 = key.p, key.p2
         self.q_inv = gmpy2.invert(key.q % key.p, key.p)
@@ -91,51 +117,104 @@ class BlockTracker:
                                          window, positions).rows
                        for j, c in sorted(columns.items())}
         self.columns = sorted(self.tables)
-        self._inverse: mpz | None = None
-        self._k: dict[int, int] = {}
-        #: Results decrypted with an exponentiation (resynchronising) and by tracking.
+        self._rows = [self.tables[j] for j in self.columns]
+        self._zero = [0] * len(self.columns)
+        self._inverse: mpz | None = None   # R(k')^-1 of the last result decrypted
+        self._k: list[int] = self._zero    # its k' (the exponents of self.columns, in order)
+        self._tb_inv: mpz | None = None    # its step's T_B^-1, when known (for the carry-over)
+        self._fresh = True                 # the next result is the first of a step
+        self._expected: mpz | None = None  # that step's T_B^-1, if told
+        self._column: mpz | None = None    # C(k~) = prod_j T_j^-k~_j, prepared for the next step
+        self._column_k: list[int] = self._zero
+        #: Results decrypted with an exponentiation (resynchronising), and by tracking
+        #: (``first_tracked`` of them the first of their step).
         self.full = 0
         self.tracked = 0
+        self.first_tracked = 0
 
     @property
     def synced(self) -> bool:
         """Whether the next result can be checked and decrypted without an exponentiation."""
-        return self._inverse is not None
+        return not self._fresh or self._expected is not None
 
     def reset(self) -> None:
-        """A new step: the folded contributions changed, so the next result resynchronises."""
-        self._inverse = None
+        """A new step: the folded contributions changed. Its first result is half-decrypted
+        unless :meth:`expect` tells the new ``T_B^-1`` first."""
+        self._fresh, self._expected = True, None
+
+    def expect(self, t_b_inverse: int) -> None:
+        """A new step whose folded contributions' randomness mod ``p^2`` has inverse
+        ``t_b_inverse``: its first result is tracked (carried over) and checked."""
+        t = mpz(t_b_inverse) % self.p2
+        if t == 0 or t % self.p == 0:
+            raise TrackingError("the step's contribution randomness is not a unit mod p^2")
+        self._fresh, self._expected = True, t
+
+    def prepare(self, k: Sequence[int]) -> None:
+        """Between steps: carry ``C`` to the point ``k`` the next step is expected to start
+        from, so its first result costs a few multiplications (any other point still works)."""
+        kc = self._own(k)
+        self._column, self._column_k = self._column_at(kc), kc
+
+    def _own(self, k: Sequence[int]) -> list[int]:
+        """The exponents of this block's columns, in order."""
+        return [int(k[j]) for j in self.columns]
+
+    def _column_at(self, kc: list[int]) -> mpz:
+        """``C(k)`` from the best known start: a prepared ``C``, the last result, or ``C(0) = 1``."""
+        if self._column is not None:
+            start, since = self._column, self._column_k
+        elif self._inverse is not None and self._tb_inv is not None:
+            start, since = self._inverse * gmpy2.invert(self._tb_inv, self.p2) % self.p2, self._k
+        else:
+            start, since = mpz(1), self._zero
+        return self._move(start, since, kc)
+
+    def _move(self, value: mpz, since: list[int], kc: list[int]) -> mpz:
+        """``value * prod_j T_j^-(k_j - since_j)`` (the tables hold ``T_j^-1``)."""
+        p2, w = self.p2, self.window
+        for rows, a, b in zip(self._rows, kc, since):
+            if a != b:
+                for i, d in signed_digits(a - b, w):
+                    value = value * rows[i][d] % p2
+        return value
 
     def decrypt(self, c: int, k: Sequence[int]) -> mpz:
         """``m mod p`` of the result ``c`` at public exponents ``k`` (indexed by column ``j``).
 
         Raises :class:`TrackingError` if the tracker is synchronised and
-        ``c`` is not the honest result at ``k``.
+        ``c`` is not the honest result at ``k`` (the tracker is then unchanged).
         """
         cp = mpz(c) % self.p2
-        if self._inverse is None:
-            return self._resync(cp, k)
-        inverse = self._inverse
-        for j in self.columns:
-            dk = int(k[j]) - self._k[j]
-            if dk:
-                inverse = power(self.tables[j], signed_digits(dk, self.window), self.p2, inverse)
+        first = self._fresh
+        kc = self._own(k)
+        if first and self._expected is None:
+            return self._resync(cp, kc)
+        if first:
+            tb_inv = self._expected
+            inverse = self._column_at(kc) * tb_inv % self.p2
+        else:
+            tb_inv = self._tb_inv
+            inverse = self._move(self._inverse, self._k, kc)
         x = cp * inverse % self.p2
         if x % self.p != 1:
             raise TrackingError("result does not match the public point (tampered, or not this "
                                 "block's result for this step)")
-        self._commit(inverse, k)
+        self._commit(inverse, kc, tb_inv)
         self.tracked += 1
+        self.first_tracked += first
         return (x - 1) // self.p * self.q_inv % self.p
 
-    def _resync(self, cp: mpz, k: Sequence[int]) -> mpz:
+    def _resync(self, cp: mpz, kc: list[int]) -> mpz:
         m = self.key.decrypt_half(cp)
-        # R = c / (1 + m n); keep R^-1 = (1 + m n) / c.
-        self._commit((1 + m * self.key.n) % self.p2 * gmpy2.invert(cp, self.p2) % self.p2, k)
+        # R = c / (1 + m n); keep R^-1 = (1 + m n) / c. T_B stays unknown.
+        self._commit((1 + m * self.key.n) % self.p2 * gmpy2.invert(cp, self.p2) % self.p2, kc, None)
         self.full += 1
         return m
 
-    def _commit(self, inverse: mpz, k: Sequence[int]) -> None:
-        """Remember ``R(k)^-1`` and ``k``: the point the next result is tracked from."""
-        self._inverse = inverse
-        self._k = {j: int(k[j]) for j in self.columns}
+    def _commit(self, inverse: mpz, kc: list[int], tb_inv: mpz | None) -> None:
+        """Remember ``R(k)^-1``, ``k`` and the step's ``T_B^-1``: where the next result is tracked from."""
+        self._inverse, self._tb_inv = inverse, tb_inv
+        self._k = kc
+        self._fresh, self._expected = False, None
+        self._column = None  # stale: the next prepare() starts from this result

@@ -42,12 +42,14 @@ needs a CRT decryption.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 import struct
 from dataclasses import dataclass
 from typing import Any, Iterable, Mapping, Sequence
 
+import gmpy2
 import numpy as np
 
 __all__ = [
@@ -86,9 +88,15 @@ class FingerprintError(CiphertextError):
     """A ciphertext belongs to another key (fingerprint mismatch)."""
 
 
+@functools.lru_cache(maxsize=16)  # checked on every ciphertext received: a handful of keys per process
 def key_fingerprint(n: int) -> bytes:
     """SHA-256 of the modulus ``n`` as minimal big-endian bytes (32 bytes)."""
     return hashlib.sha256(int(n).to_bytes((int(n).bit_length() + 7) // 8, "big")).digest()
+
+
+@functools.lru_cache(maxsize=16)
+def _square(n: int) -> int:
+    return n * n
 
 
 def ciphertext_bytes(key_bits: int) -> int:
@@ -332,9 +340,9 @@ def plan_layout(
 # --- ciphertexts on the wire ---------------------------------------------------
 def check_ciphertext_int(c: int, n: int) -> None:
     """``0 < c < n**2`` and ``gcd(c, n) == 1``, else :class:`CiphertextError`."""
-    if not 0 < c < n * n:
+    if not 0 < c < _square(n):
         raise CiphertextError("ciphertext out of range (must be 0 < c < n^2)")
-    if math.gcd(c, n) != 1:
+    if gmpy2.gcd(c, n) != 1:  # GMP's: half the time of math.gcd at 4096 bits (~9 us)
         raise CiphertextError("ciphertext shares a factor with n (not a unit mod n^2)")
 
 
