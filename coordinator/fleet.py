@@ -8,7 +8,9 @@ closed one, and has ``step_budget_ms`` from then on:
 2. rounds, as :func:`pmpc.control.dual.run_iterations` runs them: the
    encrypted map at the public point ``y`` (worker thread, GIL released),
    a :class:`RoundRequest` to each robot with its group's result
-   ciphertexts and its slice of ``y``, the answers combined
+   ciphertexts and the whole of ``y`` (in round 1 also the sealed blobs of
+   the other contributors to its blocks, relayed unread from their
+   contributions: opaque bytes to the coordinator), the answers combined
    (:func:`pmpc.dualstep.combine`), then public momentum
    (:class:`pmpc.dualstep.Momentum`, carried across steps when the
    bundle's solver carries it);
@@ -143,6 +145,11 @@ class FleetRunner:
         self.late_messages = 0
         self._task: asyncio.Task | None = None
         self._contrib_blocks = [fleet.contribution_blocks(i) for i in range(fleet.vehicles)]
+        # Round 1 relays to robot i, for each of its blocks in order, the sealed blob of every
+        # other contributor (layout order): (sender, position in the sender's contribution).
+        lay = fleet.layout
+        self._relay = [[(s, self._contrib_blocks[s].index(b)) for b in lay.blocks_of(i)
+                        for s in lay.blocks[b].contributors if s != i] for i in range(fleet.vehicles)]
         self._bound = 2.0 ** (fleet.layout.int_bits - 2)
         self._names = {i: name for name, i in fleet.robots.items()}
 
@@ -333,9 +340,10 @@ class FleetRunner:
             conn = self.conns.get(i)
             if conn is None:
                 raise self._abort(f"robot {self._names[i]} disconnected", mu, r - 1)
+            sealed = tuple(step.contributions[s].sealed[pos] for s, pos in self._relay[i]) if r == 1 else ()
             req = RoundRequest(fleet_id=self.fleet.fleet_id, step=step.k, round=r, width=self.width,
                                ciphertexts=tuple(int(results[b]) for b in lay.blocks_of(i)),
-                               y=y_all, deadline_ms=min(left, 3_600_000))
+                               y=y_all, deadline_ms=min(left, 3_600_000), sealed=sealed)
             conn.send(req)
         try:
             await self._wait(step, lambda: len(step.answers) == len(self.fleet.groups), "answers")

@@ -16,7 +16,8 @@ block this robot touches, with pooled obfuscators (refilled by a thread
 while no step is in flight, so refills stay off the critical path). Round
 requests are answered on the loop thread as they come: every ciphertext is
 validated, the robot's own blocks decrypted (half decryption where the
-layout allows), projection, stop test and restart share computed by
+layout allows; by tracking, from the first round on when the store has pair
+keys, :mod:`onboard.rounds`), projection, stop test and restart share computed by
 :func:`pmpc.dualstep.robot_update`. The step ends with the coordinator's
 ``StepResult``: ``ok``/``cut`` give ``OK``, ``degraded`` gives ``DEGRADED``
 (with the coordinator's ``mu``), ``late`` or our own deadline give ``LATE``.
@@ -51,6 +52,7 @@ from onboard.service import StepOutcome
 from onboard.supervisor import LinkStatus
 from pmpc.crypto.paillier_raw import RawPrivateKey, release_gil_in_this_thread
 from pmpc.crypto.pool import ObfuscatorPool
+from pmpc.crypto.sealed import Sealer
 from pmpc.crypto.tls import client_context
 from pmpc.crypto.validate import validate_ciphertext
 from pmpc.dualstep import robot_update
@@ -115,10 +117,13 @@ class PmpcClient:
         self.pool = ObfuscatorPool(self.key, pool_size)
         self.pool.fill()
         m = self.model
-        self.rounds = RobotRounds(m.index, m.layout, self.key, m.eta * m.slice.G, self.pool,
-                                  columns=own_columns(m, store.public_key))
-        self.tol = m.eta * m.delta
         self.width = ciphertext_width(int(store.public_key.n))
+        # Pair keys (stores made before them have none: first results are then half-decrypted).
+        sealer = (Sealer(store.info.fleet_id, store.info.fingerprint, m.index, store.pair_keys, self.width,
+                         self.key.p2) if getattr(store, "pair_keys", None) else None)
+        self.rounds = RobotRounds(m.index, m.layout, self.key, m.eta * m.slice.G, self.pool,
+                                  columns=own_columns(m, store.public_key), sealer=sealer)
+        self.tol = m.eta * m.delta
         self.connects = 0
         self._conn: _Conn | None = None
         self._closing = False
@@ -301,6 +306,8 @@ class PmpcClient:
                 for old in [s for s in conn.results if s < ev.step - 8]:
                     del conn.results[old]
                 conn.notify()
+                # Idle until the next step: carry the trackers to the mu it will start from.
+                self.rounds.prepare(ev.mu)
 
     async def _stretch(self, seconds: float) -> None:
         if self.cpu_factor > 1.0:
@@ -310,16 +317,19 @@ class PmpcClient:
         t = time.perf_counter()
         cpu0 = time.thread_time()
         own, lay = self.rounds.own_blocks, self.model.layout
-        if len(req.ciphertexts) != len(own) or len(req.y) != lay.n_mu:
+        blobs = len(self.rounds.sealed_from) if req.round == 1 else 0
+        if len(req.ciphertexts) != len(own) or len(req.y) != lay.n_mu or len(req.sealed) != blobs:
             conn.writer.write(error_frame("invalid_field", "round request does not match this robot's blocks"))
             raise _Refuse("round request does not match this robot's blocks")
         try:
             for c in req.ciphertexts:
                 validate_ciphertext(c, self.store.public_key)
             k = lay.quantize_y(req.y)
-            # (connection, step) keys the trackers: a new session or step resynchronises.
-            step_key = (self.connects, req.step)
-            mu_tilde = np.concatenate([self.rounds.decrypt_block(b, c, k, step_key)
+            if req.round == 1:  # the other contributors' sealed randomness: every round is tracked
+                self.rounds.receive_sealed(req.step, req.sealed)
+            # The step keys the trackers: our contribution to it began them (a new session
+            # contributes before any round, so it resynchronises too).
+            mu_tilde = np.concatenate([self.rounds.decrypt_block(b, c, k, req.step)
                                        for b, c in zip(own, req.ciphertexts)])
         except PackedError as exc:  # bad ciphertext, a slot overflow or a result that is not
             # the honest one at the point sent: never act on it
@@ -375,13 +385,14 @@ class PmpcClient:
                 return StepOutcome(LinkStatus.LATE, latency_s=time.monotonic() - t0)
             self._set_busy(True)
             te, cpu0 = time.perf_counter(), time.thread_time()
-            cts = self.rounds.encrypt_share(self.model.eta * share)
+            cts = self.rounds.encrypt_share(self.model.eta * share, k)
             timings["encrypt_s"] = time.perf_counter() - te
             await self._stretch(time.thread_time() - cpu0)
             conn.mu_plus, conn.robot_s = None, 0.0
             try:
                 data = conn.side.send(Contribution(fleet_id=conn.welcome.fleet_id, step=k, width=self.width,
-                                                   ciphertexts=tuple(int(c.value) for c in cts), mode=mode))
+                                                   ciphertexts=tuple(int(c.value) for c in cts), mode=mode,
+                                                   sealed=self.rounds.sealed_out))
             except LocalProtocolError as exc:  # the connection closed or moved on under us
                 log.warning("event=contribution_not_sent step=%d reason=%r", k, str(exc))
                 return StepOutcome(LinkStatus.UNREACHABLE if conn.lost else LinkStatus.LATE,

@@ -11,11 +11,13 @@ client certificate per robot, and writes::
                        facts in the manifest (fleet id, robot name -> index,
                        solver, period), tls/{ca,server}.pem, tls/server.key
     OUT/robots/<name>/ robot key store: private key, model slice
-                       (model.json), tls/{cert,key,ca}.pem
+                       (model.json), pair keys (pairkeys.json: the AEAD keys it
+                       shares with its neighbours for sealed contribution
+                       randomness, :mod:`pmpc.crypto.sealed`), tls/{cert,key,ca}.pem
     OUT/ca/            ca.pem and ca.key (0600): never copied elsewhere
 
 The coordinator bundle holds nothing plaintext-private: no ``H_mu``, no
-``G``, no set-point, ``d_safe`` or ``v_platoon``, not even ``eta`` (it is
+``G``, no set-point, ``d_safe`` or ``v_platoon``, no pair key, not even ``eta`` (it is
 folded into the encrypted columns and the robots' contributions, so the
 coordinator does not need it). ``columns.bin`` is a sequence of
 fixed-size packed ciphertext records (header + value) and nothing else.
@@ -252,6 +254,7 @@ def provision(fleet_path: Path | str, out: Path | str, *, key_bits: int = 2048,
     from pmpc.control.qp import build_qp
     from pmpc.crypto.keystore import atomic_write, format_fingerprint, write_bundle, write_robot_store
     from pmpc.crypto.paillier_raw import RawPrivateKey
+    from pmpc.crypto.sealed import new_pair_keys
     from pmpc.engine import encrypt_columns, plan_qp_layout
 
     out, fleet_path = Path(out), Path(fleet_path)
@@ -282,11 +285,14 @@ def provision(fleet_path: Path | str, out: Path | str, *, key_bits: int = 2048,
              "tls/ca.pem": pem["ca"], "tls/server.pem": pem["server"], "tls/server.key": pem["server_key"]}
     bundle = write_bundle(out / "coordinator", pk, fleet_id=fleet.name, files=files, info=info)
     robot_dirs = {}
+    # One fresh random key per (sender, owner) pair; each robot's store gets the pairs it is in.
+    # Held here only in memory: never in the bundle, never in another robot's store.
+    pair_keys = new_pair_keys(layout)
     for i, name in enumerate(fleet.robots):
         robot_dirs[name] = out / "robots" / name
         write_robot_store(robot_dirs[name], sk, robot=name, fleet_id=fleet.name,
                           model=_model_doc(qp, i, fleet, solver, layout, columns), passphrase=passphrase,
-                          tls=robot_tls[name])
+                          tls=robot_tls[name], pair_keys={pair: k for pair, k in pair_keys.items() if i in pair})
     (out / "ca").mkdir(parents=True, exist_ok=True, mode=0o700)
     atomic_write(out / "ca" / "ca.pem", pem["ca"], mode=0o644)
     atomic_write(out / "ca" / "ca.key", pem["ca_key"], mode=0o600)

@@ -13,9 +13,18 @@ the ciphertext of the next ``RoundRequest`` to r2:
   then a random residue: the guard fields catch it);
 - ``slot_overflow``: a *well-formed* homomorphic change that pushes slot 0
   of the real ``mu~`` into its guard bits (``c * (1+n)**(2**value_bits)``);
-- ``replay_request``: the same ``RoundRequest`` delivered twice.
+- ``replay_request``: the same ``RoundRequest`` delivered twice;
+- ``rerandomise``: the real result times a fresh ``r^n`` (same plaintext,
+  other randomness): what any ciphertext of the coordinator's choice looks
+  like to the robot. Before sealed randomness a step's first round was
+  decrypted blindly, so this passed there (the first-round decryption
+  oracle); now every round is checked;
+- ``blob_flip`` / ``blob_strip`` / ``blob_replay`` / ``blob_drop``: the
+  sealed randomness r1 sent r2 for the round, bit-flipped, emptied (a
+  downgrade to blind decryption), the previous step's, or left out.
 
 Each time r2 must refuse (an ``Error`` frame with code ``bad_ciphertext``,
+``invalid_field`` for a missing blob,
 no ``RoundAnswer`` for that round, no ``mu`` returned to its control loop),
 the coordinator must close that step degraded for r1 and keep serving: r2
 reconnects and the next step is ``ok`` for both. The unarmed proxy is the
@@ -47,6 +56,10 @@ from tests.test_packed_crypto import fixed_key
 
 FLEET2 = bundled("fleets/platoon2-robot.yaml")
 SNI = fleet_server_name("platoon2-robot")
+#: 2048 bits: the deployed half-decryption layout, where robots track (and so check) every
+#: result; a 1024-bit key's blocks do not fit below p, and full-mode results are CRT-decrypted
+#: unchecked (only the guard bits catch a tampered one).
+KEY_BITS = 2048
 
 
 class Mitm:
@@ -61,6 +74,7 @@ class Mitm:
         self.client_ctx = client_context(t["ca"], t["cert"], t["key"])
         self.upstream = upstream.split(":")
         self.mode: str | None = None
+        self.last_blobs: tuple[bytes, ...] = ()  # the last round-1 blobs relayed untouched
         self.tampered: list[RoundRequest] = []
         self.from_robot: list = []
         self.loop = asyncio.new_event_loop()
@@ -110,23 +124,33 @@ class Mitm:
     def _down(self, body: bytes) -> list[bytes]:
         msg = decode_message(body)
         if not isinstance(msg, RoundRequest) or self.mode is None:
+            if isinstance(msg, RoundRequest) and msg.round == 1:
+                self.last_blobs = msg.sealed
             return [body]
         mode, self.mode = self.mode, None
         if mode == "replay_request":  # the same request again, right behind the original
             self.tampered.append(msg)
             return [body, body]
-        c = self.tamper(mode, msg.ciphertexts[0])
+        c, sealed = msg.ciphertexts[0], msg.sealed
+        if mode.startswith("blob_"):
+            blob = msg.sealed[0]
+            sealed = {"blob_flip": (blob[:40] + bytes([blob[40] ^ 4]) + blob[41:],), "blob_strip": (b"",),
+                      "blob_replay": self.last_blobs, "blob_drop": ()}[mode]
+        else:
+            c = self.tamper(mode, c)
         bad = RoundRequest(fleet_id=msg.fleet_id, step=msg.step, round=msg.round, width=msg.width,
-                           ciphertexts=(c,) + msg.ciphertexts[1:], y=msg.y, deadline_ms=msg.deadline_ms)
+                           ciphertexts=(c,) + msg.ciphertexts[1:], y=msg.y, deadline_ms=msg.deadline_ms,
+                           sealed=sealed)
         self.tampered.append(bad)
         return [encode_message(bad)]
 
     def tamper(self, mode: str, c: int) -> int:
         n, n2 = self.n, self.n * self.n
-        p = int(fixed_key(1024)[1].p)
+        p = int(fixed_key(KEY_BITS)[1].p)
         return {"zero": lambda: 0, "n_squared": lambda: n2, "non_unit": lambda: c * p % n2,
-                "bit_flip": lambda: c ^ (1 << 700),
+                "bit_flip": lambda: c ^ (1 << 1400),
                 "slot_overflow": lambda: c * pow(1 + n, 1 << self.value_bits, n2) % n2,
+                "rerandomise": lambda: c * pow(0x1234567 + len(self.tampered), n, n2) % n2,
                 "small_shift": lambda: c * pow(1 + n, 1 << 20, n2) % n2}[mode]()
 
     def stop(self) -> None:
@@ -135,7 +159,7 @@ class Mitm:
 
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory):
-    result = provision(FLEET2, tmp_path_factory.mktemp("mitm") / "fleet", keypair=fixed_key(1024))
+    result = provision(FLEET2, tmp_path_factory.mktemp("mitm") / "fleet", keypair=fixed_key(KEY_BITS))
     svc = ServiceThread([result.coordinator_dir], step_budget_ms=5000)
     stores = {n: load_robot_store(d) for n, d in result.robot_dirs.items()}
     mitm = Mitm(result.coordinator_dir, svc.address, stores["r2"])
@@ -200,7 +224,8 @@ def test_untampered_exchange_through_the_proxy_is_ok(rig):
     assert any(isinstance(m, RoundAnswer) for m in rig["mitm"].from_robot)
 
 
-@pytest.mark.parametrize("mode", ["zero", "n_squared", "non_unit", "bit_flip", "slot_overflow"])
+@pytest.mark.parametrize("mode", ["zero", "n_squared", "non_unit", "bit_flip", "slot_overflow", "rerandomise",
+                                  "blob_flip", "blob_strip", "blob_replay", "blob_drop"])
 def test_tampered_round_ciphertext_is_refused_and_never_acted_on(rig, mode):
     mitm = rig["mitm"]
     _ready(rig)
@@ -213,9 +238,17 @@ def test_tampered_round_ciphertext_is_refused_and_never_acted_on(rig, mode):
     assert r2.status is not LinkStatus.OK and r2.mu is None  # the control loop gets nothing to apply
     assert r1.status is LinkStatus.DEGRADED and "r2" in r1.timings["reason"]
     errors = _errors(mitm)
-    assert errors and errors[0].code == "bad_ciphertext", mitm.from_robot
+    expected = "invalid_field" if mode == "blob_drop" else "bad_ciphertext"
+    assert errors and errors[0].code == expected, mitm.from_robot
     assert not [m for m in mitm.from_robot if isinstance(m, RoundAnswer) and m.step == bad.step]
     _ready(rig)  # the coordinator kept serving: r2 rejoins, both ok again
+
+
+def test_every_round_of_r2_is_tracked_from_its_pair_key(rig):
+    """r2 holds the pair key (r1 -> r2): not one of its results costs a half decryption."""
+    _ready(rig)
+    tracker = rig["clients"][1].rounds.trackers[1]
+    assert rig["clients"][1].rounds.sealing and tracker.full == 0 and tracker.first_tracked > 3
 
 
 def test_replayed_round_request_is_refused_by_the_robot(rig):

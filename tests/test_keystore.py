@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import base64
 import hashlib
 import json
 import os
@@ -203,3 +204,48 @@ def test_read_store_info_rejects_non_store(tmp_path) -> None:
     (tmp_path / "meta.json").write_text(json.dumps({"format": "other"}))
     with pytest.raises(KeyStoreError, match="not a pmpc robot key store"):
         read_store_info(tmp_path)
+
+
+PAIRS = {(0, 1): bytes(range(32)), (1, 2): bytes(range(100, 132))}
+
+
+@pytest.mark.parametrize("passphrase", [None, "correct horse"])
+def test_pair_keys_round_trip_with_the_key_s_protection(tmp_path, passphrase) -> None:
+    d = store(tmp_path, passphrase=passphrase, pair_keys=PAIRS)
+    name = "pairkeys.json" + (".sealed" if passphrase else "")
+    assert stat.S_IMODE(os.stat(d / name).st_mode) == 0o600 and d / name in read_store_info(d).secret_files()
+    assert load_robot_store(d, passphrase).pair_keys == PAIRS
+    if passphrase:  # sealed like the private key: no key in any form on disk
+        raw = (d / name).read_bytes()
+        assert not (d / "pairkeys.json").exists()
+        for k in PAIRS.values():
+            assert k not in raw and k.hex().encode() not in raw and base64.b64encode(k) not in raw
+    os.chmod(d / name, 0o644)
+    with pytest.raises(KeyStoreError, match="chmod 600"):
+        load_robot_store(d, passphrase)
+
+
+def test_a_store_made_before_pair_keys_loads_without_them(tmp_path) -> None:
+    assert load_robot_store(store(tmp_path)).pair_keys == {}
+
+
+@pytest.mark.parametrize("pairs", [{"0-1": "AAAA"}, {"0-0": base64.b64encode(bytes(32)).decode()},
+                                   {"a-1": base64.b64encode(bytes(32)).decode()}, {"0-1": "not base64!"},
+                                   ["0-1"]])
+def test_malformed_pair_keys_are_one_clear_error(tmp_path, pairs) -> None:
+    d = store(tmp_path, pair_keys=PAIRS)
+    doc = json.loads((d / "pairkeys.json").read_text())
+    doc["pairs"] = pairs
+    (d / "pairkeys.json").write_text(json.dumps(doc))
+    meta = json.loads((d / "meta.json").read_text())
+    meta["files"]["pairkeys.json"] = hashlib.sha256((d / "pairkeys.json").read_bytes()).hexdigest()
+    (d / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(KeyStoreError) as info:
+        load_robot_store(d)
+    assert "pairkeys.json" in str(info.value) and "\n" not in str(info.value)
+
+
+def test_bad_pair_keys_are_not_written(tmp_path) -> None:
+    for bad in ({(0, 1): b"short"}, {(1, 1): bytes(32)}):
+        with pytest.raises(KeyStoreError, match="pair key"):
+            store(tmp_path, pair_keys=bad)

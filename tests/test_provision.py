@@ -188,3 +188,36 @@ def test_tampered_column_is_refused(tmp_path):
     path.write_bytes(bytes(data))
     with pytest.raises(KeyStoreError, match="SHA-256"):
         load_fleet_bundle(tmp_path / "coordinator")
+
+
+def _key_forms(k: bytes) -> list[bytes]:
+    """A 32-byte key as it could sit in a file: raw, hex (both cases), base64 and base64url
+    with and without padding, and as a big- or little-endian integer in decimal."""
+    import base64
+
+    forms = [k, k.hex().encode(), k.hex().upper().encode()]
+    for enc in (base64.b64encode, base64.urlsafe_b64encode):
+        forms += [enc(k), enc(k).rstrip(b"=")]
+    forms += [str(int.from_bytes(k, order)).encode() for order in ("big", "little")]
+    return forms
+
+
+def test_pair_keys_are_in_their_two_robots_stores_and_nowhere_else(fleet4):
+    out, _ = fleet4
+    stores = {i: load_robot_store(out / "robots" / f"r{i + 1}") for i in range(4)}
+    pairs = {pair: k for s in stores.values() for pair, k in s.pair_keys.items()}
+    assert sorted(pairs) == [(0, 1), (1, 2), (2, 3)]  # each robot seals for the robot behind it
+    assert len(set(pairs.values())) == 3
+    for i, s in stores.items():
+        assert set(s.pair_keys) == {pair for pair in pairs if i in pair}
+        assert all(s.pair_keys[pair] == pairs[pair] for pair in s.pair_keys)  # both ends agree
+    others = {i: b"".join(p.read_bytes() for p in (out / "robots" / f"r{i + 1}").rglob("*") if p.is_file())
+              for i in range(4)}
+    bundle = [p for p in (out / "coordinator").rglob("*") if p.is_file()] + [out / "ca" / "ca.pem"]
+    for pair, k in pairs.items():
+        for form in _key_forms(k):
+            for path in bundle:
+                assert form not in path.read_bytes(), (path, pair)
+            for i, data in others.items():  # a robot outside the pair does not hold it either
+                if i not in pair:
+                    assert form not in data, (i, pair)

@@ -16,7 +16,7 @@ from pmpc.wire.messages import (
     CONNECTION_CLOSED, NEED_DATA, PROTOCOL_VERSION, TRANSITIONS, Bye, Contribution,
     CoordinatorSide, Error, Join, Late, LocalProtocolError, Message, ProtocolError,
     RemoteProtocolError, RobotSide, RoundAnswer, RoundRequest, State, StepResult, Welcome,
-    ciphertext_width, decode_message, encode_message, error_frame,
+    SEALED_OVERHEAD, ciphertext_width, decode_message, encode_message, error_frame, sealed_blob_size,
 )
 from tests.conftest import fuzz_examples
 
@@ -103,9 +103,14 @@ def welcomes(draw: st.DrawFn) -> Welcome:
 @st.composite
 def with_cts(draw: st.DrawFn, cls: type) -> Message:
     width, values = draw(cts())
-    extra = {}
+    blob = st.sampled_from([b"", bytes(sealed_blob_size(width))]) | st.binary(
+        min_size=sealed_blob_size(width), max_size=sealed_blob_size(width))
     if cls is RoundRequest:
-        extra = dict(round=draw(rounds), y=draw(floats_list), deadline_ms=draw(st.integers(0, 3_600_000)))
+        rnd = draw(rounds)
+        extra = dict(round=rnd, y=draw(floats_list), deadline_ms=draw(st.integers(0, 3_600_000)),
+                     sealed=tuple(draw(st.lists(blob, max_size=4))) if rnd == 1 else ())
+    else:
+        extra = dict(sealed=tuple(draw(blob) for _ in values))
     return cls(fleet_id=draw(idents), step=draw(steps), width=width, ciphertexts=values, **extra)
 
 
@@ -138,14 +143,60 @@ def test_every_message_round_trips(msg: Message) -> None:
 
 def test_body_layout_matches_spec() -> None:
     """docs/protocol.md: body = msgpack [version, type, fields in order]; ciphertexts fixed width."""
-    msg = Contribution(fleet_id="f", step=5, width=4, ciphertexts=(1, 0x01020304), mode="brake")
+    blob = bytes(range(30))  # width 4: 28 + 2 bytes
+    msg = Contribution(fleet_id="f", step=5, width=4, ciphertexts=(1, 0x01020304), mode="brake",
+                       sealed=(b"", blob))
     frame = encode_frame(encode_message(msg))
-    body = msgpack.packb([3, 3, "f", 5, 4, [b"\x00\x00\x00\x01", b"\x01\x02\x03\x04"], "brake"],
+    body = msgpack.packb([4, 3, "f", 5, 4, [b"\x00\x00\x00\x01", b"\x01\x02\x03\x04"], "brake", [b"", blob]],
                          use_bin_type=True)
     assert frame == struct.pack(">I", len(body)) + body
+    # No sealed blobs given: one empty entry per ciphertext on the wire.
+    assert encode_message(Contribution(fleet_id="f", step=5, width=4, ciphertexts=(1,))) == msgpack.packb(
+        [4, 3, "f", 5, 4, [b"\x00\x00\x00\x01"], "pmpc", [b""]], use_bin_type=True)
+    req = RoundRequest(fleet_id="f", step=5, round=1, width=4, ciphertexts=(1,), y=(0.5,), deadline_ms=9,
+                       sealed=(blob,))
+    assert encode_message(req) == msgpack.packb([4, 4, "f", 5, 1, 4, [b"\x00\x00\x00\x01"], [0.5], 9, [blob]],
+                                                use_bin_type=True)
     res = StepResult(fleet_id="f", step=5, mu=(0.5,), rounds=1, status="ok", reason="", modes=("pmpc", "absent"))
-    body = msgpack.packb([3, 6, "f", 5, [0.5], 1, "ok", "", ["pmpc", "absent"]], use_bin_type=True)
+    body = msgpack.packb([4, 6, "f", 5, [0.5], 1, "ok", "", ["pmpc", "absent"]], use_bin_type=True)
     assert encode_message(res) == body
+
+
+def test_sealed_blob_size_is_the_spec_and_the_crypto_layer_s() -> None:
+    from pmpc.crypto.sealed import NONCE_BYTES, TAG_BYTES, payload_size, sealed_size
+
+    assert SEALED_OVERHEAD == NONCE_BYTES + TAG_BYTES == 28
+    assert sealed_blob_size(512) == 284 == sealed_size(512) == 28 + payload_size(512)
+    assert sealed_blob_size(256) == 156 and sealed_blob_size(3) == 30
+    for bits in (512, 1023, 1024, 2047, 2048, 3072, 4096):  # the payload holds any value below n
+        n = (1 << bits) - 1
+        assert 8 * payload_size(ciphertext_width(n)) >= bits
+
+
+@pytest.mark.parametrize("sealed, why", [
+    ((b"",), "one entry per ciphertext"),                        # 1 blob for 2 ciphertexts
+    ((b"", b"", b""), "one entry per ciphertext"),
+    ((b"", bytes(29)), "exactly 30 bytes"),                      # one byte short
+    ((b"", bytes(31)), "exactly 30 bytes"),
+    ((b"", "x" * 30), "exactly 30 bytes"),                       # str, not bytes
+    ((b"", bytearray(30)), "exactly 30 bytes"),
+    (b"", "list"),
+    ((b"",) * 257, "at most 256"),
+])
+def test_contribution_blobs_are_validated(sealed, why) -> None:
+    with pytest.raises(LocalProtocolError, match="sealed") as info:
+        Contribution(fleet_id="f", step=0, width=4, ciphertexts=(1, 2), sealed=sealed)
+    assert why in str(info.value) and info.value.error_code == "invalid_field"
+
+
+def test_round_request_blobs_are_validated_and_only_in_round_one() -> None:
+    ok = dict(fleet_id="f", step=0, width=4, ciphertexts=(1,), y=(0.0,), deadline_ms=1)
+    assert RoundRequest(round=1, sealed=[bytes(30), b""], **ok).sealed == (bytes(30), b"")
+    assert RoundRequest(round=2, **ok).sealed == ()
+    for rnd, bad in ((1, (bytes(31),)), (1, (None,)), (1, (bytes(30),) * 257), (2, (bytes(30),))):
+        with pytest.raises(LocalProtocolError, match="sealed"):
+            RoundRequest(round=rnd, sealed=bad, **ok)
+
 
 
 @pytest.mark.parametrize("bad", ["plan", "absent", "", "PMPC", 1, None, b"pmpc"])
@@ -207,11 +258,21 @@ def test_ciphertexts_must_fit_width_and_be_nonempty() -> None:
     ([V, 99, ""], "unknown_type"),
     ([V, 8], "malformed"),                                                  # missing field
     ([V, 8, "", "extra"], "malformed"),
-    ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02"], "pmpc"], "invalid_field"),      # short ciphertext
-    ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02\x03\x04"], "pmpc"], "invalid_field"),  # long ciphertext
-    ([V, 3, FLEET, 0, 4, ["abcd"], "pmpc"], "invalid_field"),               # str, not bytes
+    ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02"], "pmpc", [b""]], "invalid_field"),      # short ciphertext
+    ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02\x03\x04"], "pmpc", [b""]], "invalid_field"),  # long ciphertext
+    ([V, 3, FLEET, 0, 4, ["abcd"], "pmpc", [b""]], "invalid_field"),               # str, not bytes
     ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02\x03"]], "malformed"),              # version 2 contribution
-    ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02\x03"], "cruise"], "invalid_field"),  # unknown mode
+    ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02\x03"], "pmpc"], "malformed"),      # version 3 contribution
+    ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02\x03"], "cruise", [b""]], "invalid_field"),  # unknown mode
+    ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02\x03"], "pmpc", None], "invalid_field"),  # nil is not "no blobs"
+    ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02\x03"], "pmpc", []], "invalid_field"),    # one per ciphertext
+    ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02\x03"], "pmpc", [bytes(29)]], "invalid_field"),  # blob size
+    ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02\x03"], "pmpc", [bytes(30), b""]], "invalid_field"),
+    ([V, 4, FLEET, 0, 1, 4, [b"\x00\x01\x02\x03"], [0.0], 5], "malformed"),  # version 3 request
+    ([V, 4, FLEET, 0, 2, 4, [b"\x00\x01\x02\x03"], [0.0], 5, [bytes(30)]], "invalid_field"),  # round 2
+    ([V, 4, FLEET, 0, 1, 4, [b"\x00\x01\x02\x03"], [0.0], 5, ["x" * 30]], "invalid_field"),
+    ([V, 4, FLEET, 0, 1, 4, [b"\x00\x01\x02\x03"], [0.0], 5, [bytes(30)] * 257], "invalid_field"),
+    ([3, 8, ""], "version"),                                                # version 3 peers
     ([V, 6, FLEET, 0, [], 0, "fine", "", ["pmpc"]], "invalid_field"),       # unknown status
     ([V, 6, FLEET, 0, [], 0, "ok", "", ["gone"]], "invalid_field"),         # unknown relayed mode
     ([V, 7, "x", "caf\u00e9"], "invalid_field"),                            # non-ASCII text
@@ -573,4 +634,4 @@ def test_valid_streams_used_by_the_fuzzer_are_accepted() -> None:
     assert len(coordinator_reading([VALID_R2C, b""])) == 6
     _robot_reading(VALID_C2R, 5)
     assert decode_message(VALID_C2R[4:4 + struct.unpack(">I", VALID_C2R[:4])[0]]) == welcome()
-    assert PROTOCOL_VERSION == 3
+    assert PROTOCOL_VERSION == 4

@@ -11,6 +11,11 @@ A **robot key store** is a directory (0700) of 0600 files::
                      or ``paillier.jwk.sealed`` when a passphrase is used
     model.json       the robot's private model slice (opaque JSON from the
                      provisioning code), or ``model.json.sealed``
+    pairkeys.json    the AEAD keys this robot shares with each robot it seals
+                     contribution randomness for or from (one per (sender,
+                     owner) pair, :mod:`pmpc.crypto.sealed`), or
+                     ``pairkeys.json.sealed``; absent in stores made before
+                     them (the robot then half-decrypts its first results)
     tls/...          optional client certificate, key and fleet CA (PEM)
 
 Sealed files use scrypt (parameters in ``meta.json``) and AES-256-GCM with
@@ -53,7 +58,7 @@ __all__ = [
     "fingerprint_bytes", "format_fingerprint", "parse_fingerprint",
     "int_to_b64", "b64_to_int", "public_jwk", "private_jwk", "public_key_from_jwk",
     "private_key_from_jwk", "atomic_write", "check_private_permissions",
-    "StoreInfo", "RobotKeyStore", "write_robot_store", "read_store_info", "load_robot_store",
+    "StoreInfo", "RobotKeyStore", "write_robot_store", "read_store_info", "load_robot_store", "PAIR_KEYS_FILE",
     "CoordinatorBundle", "write_bundle", "add_bundle_files", "load_bundle",
 ]
 
@@ -64,6 +69,10 @@ KDF_DEFAULTS = {"name": "scrypt", "n": 2**15, "r": 8, "p": 1, "length": 32}
 _B64 = re.compile(r"[A-Za-z0-9_-]+")
 _FILE_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9._-]{0,99}(/[A-Za-z0-9_][A-Za-z0-9._-]{0,99}){0,3}")
 _MAX_FILE = 256 * 1024 * 1024
+PAIR_KEYS_FILE = "pairkeys.json"
+_PAIR_NAME = re.compile(r"[0-9]{1,4}-[0-9]{1,4}")
+_PAIR_KEY_BYTES = 32
+_MAX_PAIRS = 1024
 
 
 class KeyStoreError(UserError):
@@ -306,8 +315,8 @@ class StoreInfo:
         return format_fingerprint(self.fingerprint)
 
     def secret_files(self) -> list[Path]:
-        """Files that must be 0600: key, model, TLS key."""
-        names = [n for n in self.files if n.startswith(("paillier.jwk", "model.json"))]
+        """Files that must be 0600: key, model, pair keys, TLS key."""
+        names = [n for n in self.files if n.startswith(("paillier.jwk", "model.json", PAIR_KEYS_FILE))]
         if "key" in self.tls:
             names.append(self.tls["key"])
         return [self.directory / n for n in names]
@@ -333,6 +342,8 @@ class RobotKeyStore:
     private_key: PaillierPrivateKey
     model: dict[str, Any]
     tls_paths: dict[str, Path] = field(default_factory=dict)
+    #: ``(sender, owner) -> 32-byte key`` (robot indices); empty in stores made before pair keys.
+    pair_keys: dict[tuple[int, int], bytes] = field(default_factory=dict)
 
     @property
     def public_key(self) -> PaillierPublicKey:
@@ -350,8 +361,10 @@ def _now() -> str:
 def write_robot_store(directory: Path | str, private_key: PaillierPrivateKey, *, robot: str, fleet_id: str,
                       model: Mapping[str, Any], passphrase: str | bytes | None = None,
                       tls: Mapping[str, bytes] | None = None, kdf_n: int = KDF_DEFAULTS["n"],
-                      created: str | None = None) -> StoreInfo:
-    """Write a robot's key store; ``tls`` maps ``cert``/``key``/``ca`` to PEM bytes.
+                      created: str | None = None,
+                      pair_keys: Mapping[tuple[int, int], bytes] | None = None) -> StoreInfo:
+    """Write a robot's key store; ``tls`` maps ``cert``/``key``/``ca`` to PEM bytes,
+    ``pair_keys`` ``(sender, owner)`` robot indices to 32-byte keys (sealed like the key).
 
     ``meta.json`` is written last, so a store interrupted half-way has no
     manifest and refuses to load rather than loading half a key.
@@ -364,14 +377,17 @@ def write_robot_store(directory: Path | str, private_key: PaillierPrivateKey, *,
     files: dict[str, bytes] = {}
     key_doc = _dump({"format": STORE_FORMAT, "fingerprint": fps, "jwk": private_jwk(private_key, kid)})
     model_doc = _dump({"format": STORE_FORMAT, "fingerprint": fps, "robot": robot, "model": dict(model)})
+    docs = {"paillier.jwk": key_doc, "model.json": model_doc}
+    if pair_keys:
+        docs[PAIR_KEYS_FILE] = _pair_keys_doc(pair_keys, fps, robot)
     kdf = None
     if passphrase is not None:
         kdf = dict(KDF_DEFAULTS, n=kdf_n, salt=base64.b64encode(secrets.token_bytes(16)).decode())
         key = _derive(passphrase, kdf)
-        files["paillier.jwk.sealed"] = _seal(key, "paillier.jwk", fp, key_doc)
-        files["model.json.sealed"] = _seal(key, "model.json", fp, model_doc)
+        for name, doc in docs.items():
+            files[f"{name}.sealed"] = _seal(key, name, fp, doc)
     else:
-        files["paillier.jwk"], files["model.json"] = key_doc, model_doc
+        files.update(docs)
     tls_names = {}
     if tls:
         _make_dir(directory / "tls")
@@ -417,22 +433,29 @@ def load_robot_store(directory: Path | str, passphrase: str | bytes | None = Non
     if problems:
         raise KeyStoreError(problems[0], lines=problems)
     paths = _verify_manifest(info.directory, info.files, "meta.json")
+    pairs_name = PAIR_KEYS_FILE + (".sealed" if info.encrypted else "")
+    pairs_doc = None
     if info.encrypted:
         if passphrase is None:
             raise KeyStoreError(f"{info.directory}: key store is encrypted; a passphrase is needed")
         key = _derive(passphrase, info.kdf or {})
         key_doc = _unseal(key, info.directory / "paillier.jwk.sealed", info.fingerprint)
         model_doc = _unseal(key, info.directory / "model.json.sealed", info.fingerprint)
+        if pairs_name in info.files:
+            pairs_doc = _unseal(key, info.directory / pairs_name, info.fingerprint)
     else:
         key_doc = _read(info.directory / "paillier.jwk", "private key")
         model_doc = _read(info.directory / "model.json", "model slice")
+        if pairs_name in info.files:
+            pairs_doc = _read(info.directory / pairs_name, "pair keys")
     private_key = _parse_key(key_doc, info)
     model = _parse_model(model_doc, info)
+    pair_keys = _parse_pair_keys(pairs_doc, info) if pairs_doc is not None else {}
     tls_paths = {role: info.directory / _check_name(name) for role, name in info.tls.items()}
     missing = [str(p) for p in tls_paths.values() if p not in paths.values()]
     if missing:
         raise KeyStoreError(f"{missing[0]}: TLS file is not in the manifest")
-    return RobotKeyStore(info, private_key, model, tls_paths)
+    return RobotKeyStore(info, private_key, model, tls_paths, pair_keys)
 
 
 def _parse_key(data: bytes, info: StoreInfo) -> PaillierPrivateKey:
@@ -448,6 +471,37 @@ def _parse_key(data: bytes, info: StoreInfo) -> PaillierPrivateKey:
     if key.public_key.n.bit_length() != info.key_bits:
         raise KeyStoreError(f"{path}: key has {key.public_key.n.bit_length()} bits, meta.json says {info.key_bits}")
     return key
+
+
+def _pair_keys_doc(pair_keys: Mapping[tuple[int, int], bytes], fps: str, robot: str) -> bytes:
+    pairs = {}
+    for (sender, owner), k in sorted(pair_keys.items()):
+        if type(k) is not bytes or len(k) != _PAIR_KEY_BYTES or sender == owner:
+            raise KeyStoreError(f"pair key ({sender}, {owner}) must be {_PAIR_KEY_BYTES} bytes between two robots")
+        pairs[f"{int(sender)}-{int(owner)}"] = base64.b64encode(k).decode()
+    return _dump({"format": STORE_FORMAT, "fingerprint": fps, "robot": robot, "pairs": pairs})
+
+
+def _parse_pair_keys(data: bytes, info: StoreInfo) -> dict[tuple[int, int], bytes]:
+    path = info.directory / PAIR_KEYS_FILE
+    doc = _json(data, path, "pair keys")
+    _check_fp(doc, info.fingerprint, path)
+    pairs = doc.get("pairs")
+    if doc.get("robot") != info.robot or not isinstance(pairs, dict) or len(pairs) > _MAX_PAIRS:
+        raise KeyStoreError(f"{path}: pair keys are not robot {info.robot!r}'s")
+    out = {}
+    for name, text in pairs.items():
+        try:
+            if not isinstance(name, str) or not _PAIR_NAME.fullmatch(name) or not isinstance(text, str):
+                raise ValueError
+            k = base64.b64decode(text, validate=True)
+        except (ValueError, binascii.Error):
+            raise KeyStoreError(f"{path}: malformed pair key entry {str(name)[:20]!r}") from None
+        sender, owner = (int(v) for v in name.split("-"))
+        if len(k) != _PAIR_KEY_BYTES or sender == owner:
+            raise KeyStoreError(f"{path}: pair key {name!r} is not {_PAIR_KEY_BYTES} bytes between two robots")
+        out[(sender, owner)] = k
+    return out
 
 
 def _parse_model(data: bytes, info: StoreInfo) -> dict[str, Any]:

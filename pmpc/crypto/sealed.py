@@ -41,6 +41,7 @@ from typing import Mapping
 
 from gmpy2 import mpz
 
+from pmpc.wire.messages import SEALED_OVERHEAD, sealed_blob_size
 from pmpc.wire.packed import CiphertextError
 
 __all__ = ["SealError", "Sealer", "SEALED_OVERHEAD", "PAIR_KEY_BYTES", "sealed_size", "payload_size",
@@ -48,7 +49,7 @@ __all__ = ["SealError", "Sealer", "SEALED_OVERHEAD", "PAIR_KEY_BYTES", "sealed_s
 
 NONCE_BYTES = 12
 TAG_BYTES = 16
-SEALED_OVERHEAD = NONCE_BYTES + TAG_BYTES
+# SEALED_OVERHEAD (the wire's size rule, pmpc.wire.messages) is NONCE_BYTES + TAG_BYTES (tested).
 PAIR_KEY_BYTES = 32
 _LABEL = b"pmpc-sealed-randomness/1"
 _HKDF_INFO = b"pmpc pair key -> AES-256-GCM for sealed contribution randomness, v1"
@@ -65,7 +66,7 @@ def payload_size(width: int) -> int:
 
 def sealed_size(width: int) -> int:
     """Bytes of one sealed blob for ciphertext width ``width`` (284 for a 2048-bit key)."""
-    return SEALED_OVERHEAD + payload_size(width)
+    return sealed_blob_size(width)
 
 
 def sealing_pairs(layout) -> list[tuple[int, int]]:

@@ -38,6 +38,7 @@ from pmpc.wire.framing import MAX_FRAME, FrameDecoder, FrameError, encode_frame
 
 __all__ = [
     "PROTOCOL_VERSION", "MAX_ROBOTS", "MAX_DUALS", "MAX_CIPHERTEXTS", "MAX_CT_WIDTH",
+    "SEALED_OVERHEAD", "sealed_blob_size",
     "MAX_STEP", "MAX_ROUND", "MAX_TEXT", "STATUSES", "DRIVE_MODES", "RELAYED_MODES",
     "ProtocolError", "LocalProtocolError", "RemoteProtocolError",
     "Message", "Join", "Welcome", "Contribution", "RoundRequest", "RoundAnswer",
@@ -48,7 +49,7 @@ __all__ = [
     "RobotSide", "CoordinatorSide",
 ]
 
-PROTOCOL_VERSION = 3
+PROTOCOL_VERSION = 4
 MAX_ROBOTS = 256
 MAX_DUALS = 4096          # floats in one vector (a whole fleet's mu)
 MAX_CIPHERTEXTS = 256     # ciphertexts in one message
@@ -57,6 +58,8 @@ MAX_STEP = 2**63 - 1
 MAX_ROUND = 65535
 MAX_MS = 3_600_000
 MAX_TEXT = 256
+#: A sealed blob: 12-byte nonce and 16-byte tag around ``ceil(width / 2)`` bytes (version 4).
+SEALED_OVERHEAD = 28
 STATUSES = ("ok", "cut", "late", "degraded")
 #: What a robot says it drives this period (its supervisor's mode): the joint
 #: plan, its AUTOTRAC fallback, or a stop (version 3).
@@ -191,6 +194,32 @@ def _ciphertexts(value: Any, name: str, msg: Any) -> tuple[int, ...]:
     return tuple(value)
 
 
+def sealed_blob_size(width: int) -> int:
+    """Bytes of one sealed blob for ciphertext width ``width`` (284 for a 2048-bit key)."""
+    return SEALED_OVERHEAD + (width + 1) // 2
+
+
+def _blobs(value: Any, name: str, msg: Any) -> tuple[bytes, ...]:
+    """Opaque sealed blobs: each empty or exactly :func:`sealed_blob_size` of the message's width."""
+    if not isinstance(value, (list, tuple)) or len(value) > MAX_CIPHERTEXTS:
+        raise _fail(name, f"must be a list of at most {MAX_CIPHERTEXTS} byte strings")
+    size = sealed_blob_size(msg.width)
+    for blob in value:
+        if type(blob) is not bytes or len(blob) not in (0, size):
+            raise _fail(name, f"every sealed blob must be empty or exactly {size} bytes")
+    return tuple(value)
+
+
+def _contribution_blobs(value: Any, name: str, msg: Any) -> tuple[bytes, ...]:
+    """One blob per ciphertext (``None``, the constructor's default: all empty)."""
+    if value is None:
+        return (b"",) * len(msg.ciphertexts)
+    blobs = _blobs(value, name, msg)
+    if len(blobs) != len(msg.ciphertexts):
+        raise _fail(name, "must have one entry per ciphertext")
+    return blobs
+
+
 _STEP = _uint(0, MAX_STEP)
 _ROUND = _uint(1, MAX_ROUND)
 _MS = _uint(0, MAX_MS)
@@ -264,21 +293,27 @@ class Welcome(Message):
 
 
 @_message(3, (("fleet_id", _ident), ("step", _STEP), ("width", _WIDTH),
-              ("ciphertexts", _ciphertexts), ("mode", _drive_mode)))
+              ("ciphertexts", _ciphertexts), ("mode", _drive_mode), ("sealed", _contribution_blobs)))
 class Contribution(Message):
     """Robot -> coordinator: fresh encryption(s) of the robot's share of ``eta c_mu``,
     and what the robot drives this period (``mode``, public: the others must
-    know whether its motion follows the joint plan)."""
+    know whether its motion follows the joint plan).
+
+    ``sealed`` (version 4): one opaque blob per ciphertext, the
+    contribution's randomness sealed for the owner of its block (empty for
+    the sender's own blocks); the coordinator relays them in round 1.
+    """
 
     fleet_id: str
     step: int
     width: int
     ciphertexts: tuple[int, ...]
     mode: str = "pmpc"
+    sealed: tuple[bytes, ...] | None = None
 
 
 @_message(4, (("fleet_id", _ident), ("step", _STEP), ("round", _ROUND), ("width", _WIDTH),
-              ("ciphertexts", _ciphertexts), ("y", _floats), ("deadline_ms", _MS)))
+              ("ciphertexts", _ciphertexts), ("y", _floats), ("deadline_ms", _MS), ("sealed", _blobs)))
 class RoundRequest(Message):
     """Coordinator -> robot: ``[[mu~_i]]`` of one round.
 
@@ -287,7 +322,9 @@ class RoundRequest(Message):
     restart partial, and the entries of its blocks' columns to check and
     decrypt the result by tracking its randomness (version 2; version 1 sent
     the robot's slice only). ``deadline_ms`` is the time left in the step
-    when the request was sent.
+    when the request was sent. ``sealed`` (version 4, round 1 only): the
+    blobs the other contributors to the robot's blocks sealed for it, as
+    relayed from their contributions.
     """
 
     fleet_id: str
@@ -297,6 +334,11 @@ class RoundRequest(Message):
     ciphertexts: tuple[int, ...]
     y: tuple[float, ...]
     deadline_ms: int
+    sealed: tuple[bytes, ...] = ()
+
+    def _cross_check(self) -> None:
+        if self.round != 1 and self.sealed:
+            raise _fail("sealed", "only round 1 carries sealed blobs")
 
 
 @_message(5, (("fleet_id", _ident), ("step", _STEP), ("round", _ROUND), ("mu_plus", _floats),
@@ -429,6 +471,8 @@ def decode_message(body: bytes) -> Message:
     if len(fields) != len(cls._SPEC):
         raise RemoteProtocolError(
             f"{cls.__name__} needs {len(cls._SPEC)} fields, got {len(fields)}", "malformed")
+    if any(f is None for f in fields):  # nil is no field's kind (and would mean a default)
+        raise RemoteProtocolError(f"{cls.__name__}: a field is nil", "invalid_field")
     kwargs = dict(zip((name for name, _ in cls._SPEC), fields))
     if "ciphertexts" in kwargs:
         kwargs["ciphertexts"] = _cts_from_wire(kwargs["ciphertexts"], kwargs["width"])

@@ -17,7 +17,7 @@ from pathlib import Path
 from pmpc.wire import ros_msgs as rm
 from pmpc.wire import rosserial as rs
 from pmpc.wire.messages import (Bye, Contribution, CoordinatorSide, Error, Join, RobotSide, RoundAnswer,
-                                RoundRequest, StepResult, Welcome, encode_message)
+                                RoundRequest, StepResult, Welcome, encode_message, sealed_blob_size)
 from pmpc.wire.framing import encode_frame
 
 HERE = Path(__file__).parent
@@ -78,16 +78,21 @@ def _conversation(width: int, slots: tuple[int, ...]) -> tuple[list[bytes], list
     def ct() -> int:
         return rng.getrandbits(8 * width - 2) | 1
 
+    def blob() -> bytes:  # a sealed blob's bytes are uniform to everyone but its two robots
+        return bytes(rng.getrandbits(8) for _ in range(sealed_blob_size(width)))
+
     r2c(Join(fleet_id=fleet, robot="r2", key_fingerprint=bytes(rng.getrandbits(8) for _ in range(32))))
     c2r(Welcome(fleet_id=fleet, robot_index=1, slot_counts=slots, ciphertext_width=width,
                 ciphertexts_per_contribution=2, step_period_ms=100, step_budget_ms=80, max_iter_per_step=8,
                 next_step=0))
     for k in range(2):
+        # robot 1 owns block 1 and contributes to it and to robot 2's block (sealed for robot 2)
         r2c(Contribution(fleet_id=fleet, step=k, width=width, ciphertexts=(ct(), ct()),
-                         mode=("pmpc", "fallback")[k % 2]))
+                         mode=("pmpc", "fallback")[k % 2], sealed=(b"", blob())))
         for r in (1, 2):
             c2r(RoundRequest(fleet_id=fleet, step=k, round=r, width=width, ciphertexts=(ct(),),
-                             y=tuple(rng.uniform(-0.1, 3.0) for _ in range(sum(slots))), deadline_ms=70))
+                             y=tuple(rng.uniform(-0.1, 3.0) for _ in range(sum(slots))), deadline_ms=70,
+                             sealed=(blob(),) if r == 1 else ()))
             r2c(RoundAnswer(fleet_id=fleet, step=k, round=r, mu_plus=tuple(rng.uniform(0, 3) for _ in range(slots[1])),
                             s=rng.uniform(-1, 1), converged=r == 2))
         c2r(StepResult(fleet_id=fleet, step=k, mu=tuple(rng.uniform(0, 3) for _ in range(sum(slots))), rounds=2,
