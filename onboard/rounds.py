@@ -115,6 +115,8 @@ class RobotRounds:
         #: Every result, the first of a step included, is tracked and checked: the robot
         #: knows all of each step's contribution randomness (own, and sealed from the others).
         self.sealing = bool(self.trackers) and (sealer is not None or not self.sealed_from)
+        # Only half-mode owners track (full-mode results are CRT-decrypted): seal for them only.
+        self._seal_out = sealer is not None and layout.mode == "half"
         #: The sealed blobs of the last contribution, one per ciphertext (``b""`` for own blocks).
         self.sealed_out: tuple[bytes, ...] = ()
         self._own_t: dict[int, object] = {}  # own block -> inverse of own contributions' randomness
@@ -149,7 +151,7 @@ class RobotRounds:
                     t_inv = gmpy2.invert(obfuscator % p2, p2)
                     self._own_t[b] = self._own_t[b] * t_inv % p2 if b in self._own_t else t_inv
                 sealed.append(b"")
-            elif self.sealer is not None and self.sealer.can_seal_to(blk.owner):
+            elif self._seal_out and self.sealer.can_seal_to(blk.owner):
                 t_inv = gmpy2.invert(obfuscator % p2, p2)
                 sealed.append(self.sealer.seal(int(step), b, blk.owner, int(t_inv)))
             else:

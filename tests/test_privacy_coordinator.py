@@ -19,7 +19,15 @@ it, the model (``G_i``, ``H_inv``, ``E_cols``, ``F_vel``, ``H_mu``,
 float32 values and bytes (both byte orders), as ``repr`` text, and as its
 fixed-point integer ``round(x * 2**frac)`` for every scale of the packed
 layout (``h_frac``, ``y_frac``, ``h_frac + y_frac``), with the result offset
-too, as Python ints and as 8/16-byte integers.
+too, as Python ints and as 8/16-byte integers. Since issue 14 also the
+key material behind the sealed contribution randomness (protocol version
+4): every contribution's obfuscator ``r^n mod n^2``, its randomness modulo
+``p^2`` and that value's inverse (the sealed payload), as big- and
+little-endian bytes; the fleet's pair keys and the AEAD keys derived from
+them, raw, hex and base64. The key is 2048-bit, so the layout is the
+deployed half-decryption one and the robots really seal and relay.
+The sealed blobs themselves are checked fresh (no two equal) and
+byte-uniform.
 
 The search is shown able to fail (positive controls): a planted secret is
 found in every haystack and in every encoding, the robot's own key store
@@ -57,6 +65,7 @@ from tests.test_packed_crypto import fixed_key
 
 FLEET4 = bundled("fleets/platoon4-robot.yaml")
 STEPS, FROZEN = 30, 4
+KEY_BITS = 2048  # half mode: the robots track every round from sealed randomness
 #: Values any program holds for its own reasons (0, +-1, 2, ...): searching
 #: them would only find noise. No secret of this fleet is among them except
 #: ``r = 1`` (the input weight, identical for every robot and fleet).
@@ -91,7 +100,7 @@ def _wait_for(pattern: str, folder: Path, timeout: float = 120.0) -> Path:
 @pytest.fixture(scope="module")
 def capture(tmp_path_factory) -> Capture:
     tmp = tmp_path_factory.mktemp("privacy")
-    result = provision(FLEET4, tmp / "fleet", keypair=fixed_key(1024))
+    result = provision(FLEET4, tmp / "fleet", keypair=fixed_key(KEY_BITS))
     audit = tmp / "audit"
     qp = build_qp(_params(load_fleet(FLEET4)))
     models = [robot_model(load_robot_store(d).model) for d in result.robot_dirs.values()]
@@ -399,7 +408,7 @@ def test_capture_holds_what_the_coordinator_holds(world, capture):
 def test_contributions_are_fresh_encryptions(world, capture):
     """Same state, new ciphertext (fresh randomness); no ciphertext ever repeats, within or across robots."""
     _, fb, _, _, per_robot = world
-    key = RawPrivateKey(*fixed_key(1024))
+    key = RawPrivateKey(*fixed_key(KEY_BITS))
     seen: dict[int, tuple[str, int]] = {}
     for robot, msgs in per_robot.items():
         contribs = [m for m in msgs if isinstance(m, Contribution)]
@@ -417,3 +426,122 @@ def test_contributions_are_fresh_encryptions(world, capture):
         # repeated plaintext among them was still a new ciphertext: ``seen`` above)
     assert not set(seen) & {int(c) for c in fb.columns.values()}
     key.close()
+
+
+# --------------------------------------------------------------------------- sealed randomness (issue 14)
+
+def _contributions(per_robot) -> list[tuple[str, Contribution]]:
+    return [(r, m) for r, msgs in per_robot.items() for m in msgs if isinstance(m, Contribution)]
+
+
+def _randomness_secrets(fb, per_robot) -> dict[str, list[int]]:
+    """Per contribution: ``r^n mod n^2``, its randomness ``T`` mod ``p^2`` and ``T^-1`` (what is sealed)."""
+    import gmpy2
+
+    key = RawPrivateKey(*fixed_key(KEY_BITS))
+    out: dict[str, list[int]] = {"obfuscator r^n mod n^2": [], "randomness mod p^2": [],
+                                 "inverse randomness mod p^2 (sealed payload)": []}
+    for _, m in _contributions(per_robot):
+        for c in m.ciphertexts:
+            g_m = key.plain(key.decrypt_crt(c))
+            obf = int(c) * int(gmpy2.invert(g_m, key.n2)) % int(key.n2)
+            t = obf % int(key.p2)
+            out["obfuscator r^n mod n^2"].append(obf)
+            out["randomness mod p^2"].append(t)
+            out["inverse randomness mod p^2 (sealed payload)"].append(int(gmpy2.invert(t, key.p2)))
+    key.close()
+    return out
+
+
+def _key_forms(k: bytes) -> list[bytes]:
+    import base64
+
+    forms = [k, k.hex().encode(), k.hex().upper().encode()]
+    for enc in (base64.b64encode, base64.urlsafe_b64encode):
+        forms += [enc(k), enc(k).rstrip(b"=")]
+    return forms
+
+
+def _pair_key_secrets(robot_dirs) -> dict[str, bytes]:
+    from pmpc.crypto.sealed import _aead_key
+
+    out = {}
+    for d in robot_dirs.values():
+        for pair, k in load_robot_store(d).pair_keys.items():
+            out[f"pair key {pair}"] = k
+            out[f"AEAD key of pair {pair}"] = _aead_key(k)
+    return out
+
+
+def _big_int_forms(v: int, width: int) -> list[bytes]:
+    """Minimal and fixed-width big-endian (``width`` bytes for values below ``n``, twice that
+    below ``n^2``), minimal little-endian."""
+    minimal = (v.bit_length() + 7) // 8
+    fixed = width if minimal <= width else 2 * width
+    return [v.to_bytes(minimal, "big"), v.to_bytes(fixed, "big"), v.to_bytes(minimal, "little")]
+
+
+def test_no_obfuscator_randomness_or_pair_key_reaches_the_coordinator(world, capture):
+    """The sealed field's contents and keys are nowhere in the coordinator's heap, logs, bundle or frames."""
+    _, fb, _, stacks, per_robot = world
+    width = (int(fb.bundle.public_key.n).bit_length() + 7) // 8
+    needles: dict[bytes, str] = {}
+    for what, values in _randomness_secrets(fb, per_robot).items():
+        assert len(values) == sum(len(m.ciphertexts) for _, m in _contributions(per_robot)) > 200
+        for v in values:
+            for form in _big_int_forms(v, width):
+                needles[form] = what
+    keys = _pair_key_secrets(capture.robot_dirs)
+    assert len(keys) == 6  # three pairs (each robot seals for the one behind it), key and AEAD key each
+    for what, k in keys.items():
+        for form in _key_forms(k):
+            needles[form] = what
+    leaks = []
+    for hay in stacks:
+        data = hay.binary + b"\0" + hay.text
+        leaks += [f"{what} in {hay.name}" for form, what in needles.items() if form in data]
+    assert not leaks, leaks[:20]
+    # Positive controls: the same forms find what is there. A contribution ciphertext (as
+    # big a number, public) is in the frames received, and r2's store holds its pair keys.
+    c = _contributions(per_robot)[-1][1].ciphertexts[-1]
+    assert all(form in stacks[-1].binary for form in _big_int_forms(int(c), 2 * width)[:2])
+    store = _bundle(capture.robot_dirs["r2"])
+    held = sorted(what for what, k in keys.items() if any(form in store.binary for form in _key_forms(k)))
+    assert held == ["pair key (0, 1)", "pair key (1, 2)"]  # its two pairs, and no derived key on disk
+
+
+def test_sealed_blobs_are_fresh_per_step_and_look_uniform(world):
+    """Every follower receives one blob per step from the robot ahead: all distinct, of the
+    fixed size, empty exactly where the sender owns the block, and the bytes near-uniform.
+
+    The byte-frequency chi-square is a weak but honest complement to the AEAD
+    argument: it would catch a constant or counter nonce, an unencrypted value or
+    padding, or a blob reused across steps; it cannot show that AES-GCM output is
+    pseudo-random (the cipher's assumption), and it says nothing about a
+    coordinator that also holds a pair key (it never does: the tests above).
+    """
+    from pmpc.wire.messages import ciphertext_width, sealed_blob_size
+
+    _, fb, _, _, per_robot = world
+    lay = fb.layout
+    assert lay.mode == "half"
+    size = sealed_blob_size(ciphertext_width(int(fb.bundle.public_key.n)))
+    index = {name: i for name, i in fb.robots.items()}
+    blobs = []
+    for robot, m in _contributions(per_robot):
+        i = index[robot]
+        for b, blob in zip(fb.contribution_blocks(i), m.sealed):
+            owner = lay.blocks[b].owner
+            assert len(blob) == (0 if owner == i else size), (robot, m.step, b)
+            if blob:
+                blobs.append(blob)
+    assert len(blobs) == 3 * (STEPS + FROZEN)  # r1 -> r2, r2 -> r3, r3 -> r4 every step
+    assert len(set(blobs)) == len(blobs)  # fresh per step: the frozen steps' too
+    assert len({b[:12] for b in blobs}) == len(blobs)  # no nonce repeats
+    data = np.frombuffer(b"".join(blobs), dtype=np.uint8)
+    counts = np.bincount(data, minlength=256)
+    expected = data.size / 256
+    chi2 = float(((counts - expected) ** 2 / expected).sum())
+    assert chi2 < 400, chi2  # 255 degrees of freedom: mean 255, sd 22.6
+    columns = data.reshape(len(blobs), -1)
+    assert min(len(set(columns[:, j])) for j in range(columns.shape[1])) > 40  # no stuck byte position
