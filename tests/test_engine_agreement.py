@@ -36,6 +36,11 @@ def test_engine_matches_plaintext_closed_loop(V, solver, mode):
         s = eng.stats.summary()
         assert s["iterations"] == ref.iterations.sum() and s["steps"] == 40
         assert s["coord_s_per_iter"] > 0 and s["decrypt_s_per_iter"] > 0 and s["offline_s"] > 0
+        if mode == "half":  # every result tracked, the first of each step from sealed randomness
+            trackers = [t for r in eng.robots for t in r.trackers.values()]
+            assert len(trackers) == 2 * V and all(t.full == 0 and t.first_tracked == 40 for t in trackers)
+            assert len(eng.stats.robot_cpu_s) == ref.iterations.sum()
+            assert sum(first for first, _ in eng.stats.robot_cpu_s) == 40
     finally:
         eng.close()
 
@@ -52,6 +57,22 @@ def test_engine_robot_scale_and_2048_bit_half_decryption():
         ref, enc = _compare(qp, eng, FISTA, steps=8, scale=1 / 20)
         np.testing.assert_array_equal(enc.iterations, ref.iterations)
         assert np.max(np.abs(enc.accels - ref.accels)) <= 1e-9
+        assert [(t.full, t.first_tracked) for r in eng.robots for t in r.trackers.values()] == [(0, 8)] * 2
+    finally:
+        eng.close()
+
+
+def test_engine_without_pair_keys_half_decrypts_the_followers_first_rounds():
+    """``seal=False`` is a fleet provisioned before pair keys: same results, the follower's
+    first result of each step half-decrypted (the leader's block has only its own share)."""
+    qp = build_qp(PlatoonParams(2).scaled(1 / 20))
+    pk, sk = fixed_key(2048)
+    eng = Engine(qp, pk, sk, coord_workers=1, pool_size=4, seal=False)
+    try:
+        ref, enc = _compare(qp, eng, FISTA, steps=6, scale=1 / 20)
+        np.testing.assert_array_equal(enc.iterations, ref.iterations)
+        assert np.max(np.abs(enc.accels - ref.accels)) <= 1e-9
+        assert [t.full for r in eng.robots for t in r.trackers.values()] == [0, 6]
     finally:
         eng.close()
 

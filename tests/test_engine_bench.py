@@ -34,6 +34,10 @@ def test_bench_decrypt_stdout_json(capsys):
     assert doc["bench"] == "decrypt"
     assert {"half_s", "crt_parallel_s", "crt_serial_s", "phe_raw_decrypt_s"} <= row.keys()
     assert ("tracked_s" in row) == (row["layout_mode"] == "half")  # 512-bit keys: full mode, no tracking
+    assert row["round_steps"] == 300 and row["round_first_count"] == 2 * 300  # every robot, every step
+    for which in ("first", "later"):
+        assert 0 < row[f"round_{which}_median_s"] <= row[f"round_{which}_p99_s"]
+    assert row["half_cpu_s"] > 0 and row["later_vs_half_median"] > 0
 
 
 def test_bench_user_errors(capsys):

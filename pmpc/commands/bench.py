@@ -468,8 +468,8 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--key-bits must be an even number >= 256, got {args.key_bits}")
     if args.workers is not None and not 1 <= args.workers <= 64:
         raise UserError(f"--workers must be 1..64, got {args.workers}")
-    if args.iters < 1 or args.reps < 1:
-        raise UserError("--iters and --reps must be >= 1")
+    if args.iters < 1 or args.reps < 1 or args.steps < 1:
+        raise UserError("--iters, --reps and --steps must be >= 1")
     _parse_vehicles(args.vehicles)
     env = _environment()
     for k in ("cpu", "cores", "gmpy2", "load_avg_1m"):
