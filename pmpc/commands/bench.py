@@ -5,9 +5,10 @@ QP (thesis start, full scale unless ``--robot-scale``), the same key, and the
 same public points ``y``: the iterations of the plaintext FISTA run's
 hardest step (the join transient), in solver order, so the sparsity and the
 step-to-step moves of ``y`` are the real ones. An engine iteration is the
-coordinator's map plus the slowest robot's validate-decrypt-decode (the
-first of a step with a half decryption, the others by tracking, see
-:mod:`pmpc.crypto.tracked`); the robots' projection is plaintext vector
+coordinator's map plus the slowest robot's validate-decrypt-decode (by
+tracking, :mod:`pmpc.crypto.tracked`; the first of a step from the sealed
+randomness, carried over in the round itself here since the passes replay
+one step's points); the robots' projection is plaintext vector
 work and is included in neither side. The baseline runs at points spread
 over the step, interleaved with the engine's same points so both see the
 same machine state; ``speedup`` compares them there.
