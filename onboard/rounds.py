@@ -7,18 +7,19 @@ step only pays one multiplication per ciphertext. Per iteration it
 validates and decrypts the result block(s) it owns: half decryption modulo
 ``p^2`` when the layout keeps blocks below ``p`` (one exponentiation with a
 half-size modulus), otherwise CRT with both halves in parallel. Given its
-blocks' column ciphertexts, the robot does that exponentiation only for the
-first result of each step and decrypts the others by tracking their
-randomness (:mod:`pmpc.crypto.tracked`: ~0.06 ms instead of ~1.3 ms here),
-which also rejects any result that is not the honest one at the public
-point it was sent with. With pair keys (:mod:`pmpc.crypto.sealed`) the
-first result of a step is tracked and checked too: each contribution to a
-block another robot owns carries its randomness mod ``p^2`` sealed for that
-owner (:attr:`RobotRounds.sealed_out`: the inverse, so nobody inverts on the
-critical path), the coordinator relays the blobs in round 1, and
-:meth:`RobotRounds.receive_sealed` gives each own block's tracker the
-step's ``T_B^-1``; :meth:`RobotRounds.prepare` carries the trackers to the
-next step's starting point between steps. A missing, moved or altered blob is refused
+blocks' column ciphertexts, a half-mode robot decrypts by tracking the
+results' randomness instead (:mod:`pmpc.crypto.tracked`: ~0.1 ms instead of
+~1.3 ms here), which also rejects any result that is not the honest one at
+the public point it was sent with. With pair keys (:mod:`pmpc.crypto.sealed`)
+that holds for the first result of a step too: each contribution to a block
+another robot owns carries the inverse of its randomness mod ``p^2`` sealed
+for that owner (:attr:`RobotRounds.sealed_out`; inverted when encrypting,
+~10 us, not in a round), the coordinator relays the blobs in round 1, and
+:meth:`RobotRounds.receive_sealed` gives each own block's tracker the step's
+``T_B^-1``; :meth:`RobotRounds.prepare` carries the trackers to the next
+step's starting point between steps. Without pair keys (a key store made
+before them) the first result of a step is half-decrypted, unchecked. A
+missing, moved or altered blob is refused
 like a tampered ciphertext (:class:`pmpc.crypto.sealed.SealError`). Decoding
 checks every guard field, so an overflow or a tampered ciphertext raises
 :class:`pmpc.wire.packed.SlotOverflowError` instead of steering the robot.
