@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import socket
+import threading
 import time
 
 import numpy as np
@@ -99,3 +100,49 @@ def test_cpu_factor_stretches_crypto_by_sleeping(fleet, monkeypatch):
             PmpcClient(load_robot_store(fleet.robot_dirs["r1"]), "127.0.0.1:1", robot_cpu_factor=0.5)
     finally:
         client.close()
+
+
+def _strip_pair_keys(store_dir) -> None:
+    """Make ``store_dir`` a key store from before pair keys (no pairkeys.json in its manifest)."""
+    import json
+
+    meta = json.loads((store_dir / "meta.json").read_text())
+    del meta["files"]["pairkeys.json"]
+    (store_dir / "pairkeys.json").unlink()
+    (store_dir / "meta.json").write_text(json.dumps(meta))
+
+
+@pytest.mark.parametrize("stripped", [(), ("r2",), ("r1", "r2")])
+def test_stores_with_and_without_pair_keys_work_together(tmp_path, stripped):
+    """2048 bits (half mode). With pair keys every round of r2 is tracked; a store made before
+    them still works, half-decrypting its first result of each step (r1, the leader, owns a
+    block only it contributes to, and tracks every round either way)."""
+    result = provision(bundled("fleets/platoon2-robot.yaml"), tmp_path / "f", keypair=fixed_key(2048))
+    for name in stripped:
+        _strip_pair_keys(result.robot_dirs[name])
+    svc = ServiceThread([result.coordinator_dir], step_budget_ms=5000)
+    stores = [load_robot_store(result.robot_dirs[n]) for n in ("r1", "r2")]
+    assert [bool(s.pair_keys) for s in stores] == [n not in stripped for n in ("r1", "r2")]
+    clients = [PmpcClient(s, svc.address) for s in stores]
+    try:
+        assert all(c.wait_connected(10) for c in clients)
+        steps = 3
+        for k in range(steps):
+            outs: list = [None, None]
+
+            def go(i: int) -> None:
+                m = clients[i].model
+                s = m.local_state(None if i == 0 else 0.65, m.slice.v_set)
+                outs[i] = clients[i].step(k, m.slice.contribution(s), time.monotonic() + 10)
+
+            ts = [threading.Thread(target=go, args=(i,)) for i in range(2)]
+            [t.start() for t in ts]
+            [t.join(30) for t in ts]
+            assert [o.status for o in outs] == [LinkStatus.OK] * 2, outs
+        r1, r2 = (c.rounds.trackers[i] for i, c in enumerate(clients))
+        assert r1.full == 0 and r1.first_tracked == steps
+        assert (r2.full, r2.first_tracked) == ((steps, 0) if "r2" in stripped else (0, steps))
+    finally:
+        for c in clients:
+            c.close()
+        svc.stop()
