@@ -9,6 +9,7 @@ from pmpc.control.closed_loop import plaintext_step, run_closed_loop
 from pmpc.control.dual import FISTA, PGS
 from pmpc.control.qp import PlatoonParams, build_qp
 from pmpc.engine import Engine, default_int_bits
+from pmpc.crypto.tracked import TrackingError
 from pmpc.wire.packed import SlotOverflowError
 from tests.test_packed_crypto import fixed_key
 
@@ -85,7 +86,8 @@ def test_tampered_result_raises_instead_of_steering():
     eng.coordinator.apply = lambda y: [c ^ (1 << 700) for c in real_apply(y)]
     states = qp.local_states(np.array([13.0]), qp.params.setpoints)
     try:
-        with pytest.raises(SlotOverflowError):
+        # tracked (half-mode) robots see the wrong randomness, others the guard bits: refused either way
+        with pytest.raises((SlotOverflowError, TrackingError)):
             eng.solve_step(states, np.zeros(qp.n_mu), FISTA)
     finally:
         eng.close()
