@@ -66,3 +66,11 @@ def test_every_third_party_import_of_the_tests_is_in_the_test_extra() -> None:
     }
     missing = sorted(n for n in third_party if dist_of.get(n, n).lower() not in declared)
     assert not missing, f"imported by tests, not declared in [test] or core: {missing}"
+
+
+def test_no_merge_conflict_markers_in_the_docs() -> None:
+    """A conflict left in a Markdown file breaks no code, so nothing else would notice
+    (one swallowed half of the README's threat model once)."""
+    for path in [ROOT / "README.md", *(ROOT / "docs").glob("*.md")]:
+        for n, line in enumerate(path.read_text().splitlines(), 1):
+            assert not line.startswith(("<<<<<<< ", ">>>>>>> ")) and line != "=======", f"{path.name}:{n}"
