@@ -128,9 +128,12 @@ def _own_column_records(layout, index: int, records: Sequence[bytes]) -> list[st
     """Base64 of the column records of robot ``index``'s own blocks (``records`` in layout order).
 
     The robot decrypts its results by tracking their randomness
-    (:mod:`pmpc.crypto.tracked`), which needs the ciphertexts the
-    coordinator raises to public powers; they hold nothing the robot could
-    not compute with its key.
+    (:mod:`pmpc.crypto.tracked`), which needs the randomness of the
+    ciphertexts the coordinator raises to public powers. The ciphertexts
+    themselves are more than that: decrypted with the robot's key they give
+    ``eta H_mu`` on its rows, which couple to its predecessor's private model
+    (a review rebuilt the leader's ``H^-1`` rows and weights from r2's store).
+    Writing only ``T_j^-1 mod p^2`` instead is issue 16's first step.
     """
     import base64
 

@@ -55,12 +55,20 @@ with probability ``1 - 1/p``, and :meth:`BlockTracker.decrypt` raises
 use a robot to decrypt ciphertexts of its choice, in any round when
 ``T_B`` is known (only a first round decrypted blindly, without
 :meth:`~BlockTracker.expect`, is unchecked). What the check cannot see is a shift of the plaintext by a public
-amount ``d`` without randomness (multiplying by ``g^d = 1 + d n``): the
-sender knows ``d``, so that learns it nothing a dishonest result could not.
+amount ``d`` without randomness (multiplying by ``g^d = 1 + d n``). That is
+not harmless: a known ``d`` per slot moves the robot's answer from
+``max(0, mu~)`` to ``max(0, mu~ + d)`` and so un-clips the projection (the
+README's threat model).
 
-Security: the robot learns nothing it could not compute itself (it holds
-the key); nothing is sent anywhere. Only half-mode layouts (every block's
-plaintext below ``p``) are tracked; full-mode layouts keep CRT decryption.
+What the robot learns: its own blocks' plaintexts, as before, and the
+randomness of their column ciphertexts, which it needs for nothing else.
+Decrypting those columns would also give it ``eta H_mu`` on its own rows,
+which couple to its neighbours' private model (their ``H^-1``); holding the
+key makes that *possible*, it does not make it *known*, and a key store
+should carry the ``T_j`` alone (issue 16, not done: today it carries the
+column ciphertexts). Nothing is sent anywhere. Only half-mode layouts (every
+block's plaintext below ``p``) are tracked; full-mode layouts keep CRT
+decryption.
 """
 
 from __future__ import annotations
