@@ -292,7 +292,8 @@ class FleetRunner:
         rounds = 0
         while rounds < limit:
             first = rounds == 0
-            if not self.clock.fits(first, step.deadline - time.monotonic()):
+            now = time.monotonic()
+            if not self.clock.fits(first, step.deadline - now, now):
                 step.note = f"round {rounds + 1} would end past the step's deadline"
                 return mu, rounds, "cut"
             t_round = time.monotonic()
@@ -305,9 +306,9 @@ class FleetRunner:
                 updates = await self._round(step, rounds, results, y, timing, mu)
             except _StepAbort as exc:
                 if exc.status == "late":  # a lower bound of what the round needed: still worth knowing
-                    self.clock.record(first, time.monotonic() - t_round)
+                    self.clock.record(first, time.monotonic() - t_round, time.monotonic())
                 raise
-            self.clock.record(first, time.monotonic() - t_round)
+            self.clock.record(first, time.monotonic() - t_round, time.monotonic())
             mu_plus, converged, restart_sum = combine(updates)
             if converged:
                 return mu_plus, rounds, "ok"

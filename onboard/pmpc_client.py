@@ -69,6 +69,15 @@ log = logging.getLogger("pmpc.onboard.client")
 _STATUS = {"ok": LinkStatus.OK, "cut": LinkStatus.OK, "late": LinkStatus.LATE, "degraded": LinkStatus.DEGRADED}
 
 
+def _link_status(res: StepResult) -> LinkStatus:
+    """The step's status for the supervisor. A step that completed no round (cut before
+    its first, or late in it) carries the previous step's ``mu``: usable, but stale,
+    so it counts as late (two in a row hand over to the fallback)."""
+    if res.rounds == 0 and res.status in ("cut", "late"):
+        return LinkStatus.LATE
+    return _STATUS[res.status]
+
+
 def parse_address(text: str) -> tuple[str, int]:
     """``host:port`` -> (host, port); ValueError on anything else."""
     host, sep, port = text.rpartition(":")
@@ -403,7 +412,7 @@ class PmpcClient:
                                latency_s=time.monotonic() - t0)
         res = conn.results[k]
         timings.update(robot_s=conn.robot_s, status=res.status, reason=res.reason, pool_misses=self.pool.misses)
-        return StepOutcome(_STATUS[res.status], np.asarray(res.mu), res.rounds, res.status == "cut",
+        return StepOutcome(_link_status(res), np.asarray(res.mu), res.rounds, res.status == "cut",
                            time.monotonic() - t0, timings, modes=res.modes)
 
 

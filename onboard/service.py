@@ -314,8 +314,9 @@ class OnboardService:
 
     @staticmethod
     def _supervised_link(outcome: StepOutcome) -> LinkStatus:
-        """What the supervisor should make of a step: a late mu is still a fresh plan."""
-        if outcome.status is LinkStatus.LATE and outcome.mu is not None:
+        """What the supervisor should make of a step: a late mu is still a fresh plan, if at
+        least one round of this step made it (else it is the previous step's mu)."""
+        if outcome.status is LinkStatus.LATE and outcome.mu is not None and outcome.rounds > 0:
             return LinkStatus.OK
         return outcome.status
 

@@ -25,31 +25,42 @@ from tests.test_coordinator_service import ServiceThread, _store, fleets  # noqa
 
 def test_admits_everything_until_it_has_seen_enough_rounds():
     clock = RoundClock(min_samples=5, margin_s=0.002)
-    for _ in range(4):
-        clock.record(False, 0.050)
-        assert clock.fits(False, 0.001)
-    clock.record(False, 0.050)
-    assert not clock.fits(False, 0.051) and clock.fits(False, 0.053)
+    for i in range(4):
+        clock.record(False, 0.050, now=0.1 * i)
+        assert clock.fits(False, 0.001, now=0.1 * i)
+    clock.record(False, 0.050, now=0.4)
+    assert not clock.fits(False, 0.051, now=0.4) and clock.fits(False, 0.053, now=0.4)
     assert clock.refused == 1
+
+
+def test_old_rounds_age_out_so_a_slow_stretch_does_not_refuse_rounds_for_good():
+    """The network fault test's case: rounds of 0.4 s (a +200 ms delay) and then none run,
+    because every one was refused; the leader's stop never reached the plans."""
+    clock = RoundClock(min_samples=3, max_age_s=1.0)
+    for i in range(10):
+        clock.record(True, 0.4, now=10.0 + 0.1 * i)
+    assert not clock.fits(True, 0.06, now=11.0)
+    assert clock.fits(True, 0.06, now=12.0)          # a second without a round: admitted again
+    assert clock.expected(True, now=12.0) is None
 
 
 def test_first_rounds_and_later_rounds_are_kept_apart():
     clock = RoundClock(min_samples=3)
     for _ in range(3):
-        clock.record(True, 0.040)   # a step's first round: the robots' costliest decryption
-        clock.record(False, 0.005)
-    assert clock.expected(True) == pytest.approx(0.040) and clock.expected(False) == pytest.approx(0.005)
-    assert clock.fits(False, 0.010) and not clock.fits(True, 0.010)
+        clock.record(True, 0.040, now=0.0)   # a step's first round: the robots' costliest decryption
+        clock.record(False, 0.005, now=0.0)
+    assert clock.expected(True, 0.0) == pytest.approx(0.040) and clock.expected(False, 0.0) == pytest.approx(0.005)
+    assert clock.fits(False, 0.010, 0.0) and not clock.fits(True, 0.010, 0.0)
 
 
 def test_the_quantile_follows_recent_rounds_only():
     clock = RoundClock(keep=10, quantile=0.9, min_samples=1, margin_s=0.0)
     for d in [0.001] * 9 + [0.030]:
-        clock.record(False, d)
-    assert clock.expected(False) == pytest.approx(0.030)   # the slowest of ten is the p90 here
+        clock.record(False, d, now=0.0)
+    assert clock.expected(False, 0.0) == pytest.approx(0.030)   # the slowest of ten is the p90 here
     for _ in range(10):
-        clock.record(False, 0.002)                         # the slow one has aged out
-    assert clock.expected(False) == pytest.approx(0.002)
+        clock.record(False, 0.002, now=0.0)                      # the slow one has left the window
+    assert clock.expected(False, 0.0) == pytest.approx(0.002)
     with pytest.raises(ValueError):
         RoundClock(quantile=0.0)
 
