@@ -326,7 +326,7 @@ def _leaks(hay: Haystack, secrets: dict[str, np.ndarray], sc: Scales,
         for x in map(float, values):
             for how in found.get(x, []):
                 if baseline is not None and how in baseline.get(x, []):
-                    masked.add(x)
+                    masked.add((x, how))
                 else:
                     leaks.append(f"{what} {x!r} in {hay.name}: {how}")
     return leaks, masked
@@ -346,7 +346,17 @@ def test_no_secret_appears_anywhere_the_coordinator_can_look(world, capture):
         leaks += found
         masked |= hidden
     assert not leaks, "\n".join(leaks[:40]) + f"\n... {len(leaks)} in all"
-    assert len(masked) <= 8 and all(len(repr(x)) <= 4 for x in masked), sorted(masked)
+    # A start-up finding may be masked only if what matched is short: a short decimal
+    # (0.5 as a float), or a short number in program text ('0.05' in a help string
+    # matching 0.05000000000000001, the headway's dt-product): never a long
+    # encoding, which would be a leak through the bundle.
+    def short(x: float, how: str) -> bool:
+        if how.startswith("text "):
+            return len(how) - len("text b''") <= 4
+        return len(repr(x)) <= 4
+
+    values = {x for x, _ in masked}
+    assert len(values) <= 8 and all(short(x, how) for x, how in masked), sorted(masked)
     print(f"searched {sum(len(v) for v in secrets.values())} secret values in {len(stacks)} haystacks; "
           f"masked as start-up constants: {sorted(masked)}")
 

@@ -133,40 +133,16 @@ def _environment() -> dict:
 def _problem(V: int, robot_scale: bool, iters: int):
     """The reference scenario's hardest step: its QP, states, ``c_mu`` and public points ``y``.
 
-    Runs the plaintext closed loop (FISTA) and keeps the step with the most
-    iterations (the join transient), so ``y`` has the real sparsity and
-    signs; its points are cycled if it has fewer than ``iters``.
+    The step of the plaintext closed loop (FISTA, :func:`_trajectory`) with
+    the most iterations (the join transient), so ``y`` has the real sparsity
+    and signs; its points are cycled if it has fewer than ``iters``.
     """
-    import numpy as np
-    from pmpc.control.closed_loop import run_closed_loop
-    from pmpc.control.dual import FISTA
-    from pmpc.control.qp import PlatoonParams, build_qp
-
-    scale = 1 / 20 if robot_scale else 1.0
-    params = PlatoonParams(V) if not robot_scale else PlatoonParams(V).scaled(scale)
-    qp = build_qp(params)
-    best: dict = {"ys": []}
-    momentum = FISTA.new_momentum()
-
-    def step(qp_, states, mu0, max_iter):
-        c_mu = qp.c_mu(states)
-        ys: list = []
-
-        def affine(y):
-            ys.append(y.copy())
-            return y + qp.eta * (qp.H_mu @ y + c_mu)
-
-        sol = FISTA.solve(qp.H_mu, c_mu, qp.eta, params.delta, qp.groups, mu0, max_iter,
-                          affine=affine, momentum=momentum)
-        if len(ys) > len(best["ys"]):
-            best.update(ys=ys, states=[np.array(s) for s in states], c_mu=c_mu)
-        return sol
-
-    run_closed_loop(qp, step, steps=300, length_scale=scale)
-    ys, seq = list(best["ys"]), list(best["ys"])
+    qp, steps = _trajectory(V, robot_scale, 300)
+    states, _, seq = max(steps, key=lambda st: len(st[2]))
+    ys = list(seq)
     while len(ys) < iters:
         ys.append(seq[len(ys) % len(seq)])
-    return qp, best["states"], best["c_mu"], ys[:iters]
+    return qp, states, qp.c_mu(states), ys[:iters]
 
 
 def _dense_points(ys, count: int):
