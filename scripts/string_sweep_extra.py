@@ -11,11 +11,27 @@ scripts/string_sweep.py (its plant, the thesis's robot-scale controller):
 
     python3 scripts/string_sweep_extra.py
 """
-import sys, dataclasses, math
+import dataclasses
+import importlib.util
+import math
+import sys
 from pathlib import Path
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent)); sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import numpy as np
-from string_sweep import ROOT, RAMP, SUB, TAU_S
+
+
+def _sibling(name: str):
+    """The sibling script ``name``.py as a module (scripts/ is not a package)."""
+    spec = importlib.util.spec_from_file_location(name, Path(__file__).with_name(f"{name}.py"))
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+sweep = _sibling("string_sweep")
+ROOT, RAMP, SUB, TAU_S, simulate = sweep.ROOT, sweep.RAMP, sweep.SUB, sweep.TAU_S, sweep.simulate
 from hw_config import load_fleet, load_scenario
 from onboard.command import CommandShaper
 from onboard.runtime import leader_speed_cap
@@ -59,7 +75,6 @@ def run(rd, params, sc, gaps0, v0):
 fleet = load_fleet(ROOT/"hw_config/fleets/platoon4-robot.yaml"); sc = load_scenario(ROOT/"hw_config/scenarios/sinusoid.yaml")
 base = dataclasses.replace(_params(fleet), headway=0.0)
 import pmpc.control.qp as qpm
-from string_sweep import simulate
 orig = qpm.dare_velocity_weight
 for scale in (0.0, 0.3, 1.0, 3.0, 10.0):
     qpm.dare_velocity_weight = lambda q, r, dt, s=scale: orig(q, r, dt) * (s if q == base.q_follow else 1.0)
