@@ -3,7 +3,7 @@
 ``provision(fleet_yaml, out)`` builds the fleet's platoon QP, generates the
 Paillier key pair, plans the packed layout and encrypts ``eta H_mu`` by
 column blocks (the same code paths as the in-process engine:
-:func:`pmpc.engine.plan_qp_layout`, :func:`pmpc.engine.encrypt_columns`),
+:func:`pmpc.packing.plan_qp_layout`, :func:`pmpc.packing.encrypt_columns`),
 creates the fleet CA with the coordinator's server certificate and one
 client certificate per robot, and writes::
 
@@ -260,7 +260,7 @@ def provision(fleet_path: Path | str, out: Path | str, *, key_bits: int = 2048,
     from pmpc.crypto.keystore import atomic_write, format_fingerprint, write_bundle, write_robot_store
     from pmpc.crypto.paillier_raw import RawPrivateKey
     from pmpc.crypto.sealed import new_pair_keys
-    from pmpc.engine import encrypt_columns, plan_qp_layout
+    from pmpc.packing import encrypt_columns, plan_qp_layout
 
     out, fleet_path = Path(out), Path(fleet_path)
     if solver not in SOLVER_FLAGS:

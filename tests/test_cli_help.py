@@ -53,7 +53,7 @@ def test_bench_help_as_a_user_sees_it():
 
 def test_plain_text_drops_roles_and_literals():
     assert plain_text("see :mod:`pmpc.crypto.tracked` and ``--x``") == "see pmpc.crypto.tracked and --x"
-    assert plain_text(":func:`~pmpc.engine.plan_qp_layout`") == "plan_qp_layout"
+    assert plain_text(":func:`~pmpc.packing.plan_qp_layout`") == "plan_qp_layout"
     assert plain_text(None) is None
 
 

@@ -121,7 +121,7 @@ def _ctx(store):
 def test_coordinator_modules_import_no_plaintext_model():
     code = ("import sys, coordinator.service, coordinator.fleet, coordinator.bundle, pmpc_app.commands.coordinator; "
             "bad = [m for m in sys.modules if m.startswith(('pmpc.control', 'hw_config', 'onboard', "
-            "'pmpc.engine', 'pmpc.provision'))]; print(bad); sys.exit(1 if bad else 0)")
+            "'pmpc_app.engine', 'pmpc.provision'))]; print(bad); sys.exit(1 if bad else 0)")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stdout + proc.stderr
 

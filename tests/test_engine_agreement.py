@@ -8,7 +8,8 @@ import pytest
 from pmpc.control.closed_loop import plaintext_step, run_closed_loop
 from pmpc.control.dual import FISTA, PGS
 from pmpc.control.qp import PlatoonParams, build_qp
-from pmpc.engine import Engine, default_int_bits
+from pmpc.packing import default_int_bits
+from pmpc_app.engine import Engine
 from pmpc.crypto.tracked import TrackingError
 from pmpc.wire.packed import SlotOverflowError
 from tests.test_packed_crypto import fixed_key

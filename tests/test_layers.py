@@ -18,7 +18,7 @@ _WALK = """
 import importlib, pkgutil, sys
 pkg = importlib.import_module({pkg!r})
 for info in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + "."):
-    if info.name.endswith("__main__") or info.name in {skip!r}:
+    if info.name.endswith("__main__"):
         continue
     importlib.import_module(info.name)
 bad = sorted(m for m in sys.modules if m.split(".")[0] in {forbidden!r})
@@ -35,9 +35,6 @@ sys.exit(1 if bad else 0)
     ("hw_config", {"pmpc_app", "onboard", "coordinator", "plant_sim"}),
 ])
 def test_a_layer_imports_nothing_above_or_beside_it(pkg, forbidden):
-    # pmpc.engine plays every party in one process (replicate, bench): it is the one
-    # shared module that may hold the coordinator's and a robot's code at once.
-    skip = ["pmpc.engine"]
-    proc = subprocess.run([sys.executable, "-c", _WALK.format(pkg=pkg, forbidden=sorted(forbidden), skip=skip)],
+    proc = subprocess.run([sys.executable, "-c", _WALK.format(pkg=pkg, forbidden=sorted(forbidden))],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stdout + proc.stderr

@@ -111,6 +111,6 @@ def test_affine_protocol_errors():
 def test_coordinator_imports_no_plaintext_model():
     code = ("import sys, coordinator.affine; "
             "bad = [m for m in sys.modules if m.startswith(('pmpc.control', 'hw_config', 'onboard', "
-            "'pmpc.engine', 'pmpc.dualstep'))]; print(bad); sys.exit(1 if bad else 0)")
+            "'pmpc_app', 'pmpc.dualstep'))]; print(bad); sys.exit(1 if bad else 0)")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stdout + proc.stderr

@@ -159,7 +159,7 @@ def run_world(fleet: ProcessFleet, positions: np.ndarray, speeds: np.ndarray, dt
 def _engine_iteration_ms(qp, store, solver, steps: int) -> float:
     """Median in-process engine iteration (coordinator map + slowest robot decrypt) on the same QP."""
     from pmpc.control.closed_loop import run_closed_loop
-    from pmpc.engine import Engine
+    from pmpc_app.engine import Engine
 
     eng = Engine(qp, store.public_key, store.private_key, coord_workers=1, pool_size=4)
     try:

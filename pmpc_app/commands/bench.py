@@ -176,7 +176,7 @@ def _engine_pass(eng, ys) -> list[tuple[float, float]]:
 
 
 def _engine(qp, keys, states, args, workers: int):
-    from pmpc.engine import Engine
+    from pmpc_app.engine import Engine
 
     pk, sk = keys
     eng = Engine(qp, pk, sk, window=args.window, coord_workers=workers, pool_size=8)
@@ -361,7 +361,7 @@ def bench_decrypt(args, keys) -> dict:
     iterations in order (kept for comparison with earlier runs).
     """
     import numpy as np
-    from pmpc.engine import Engine
+    from pmpc_app.engine import Engine
 
     V = _parse_vehicles(args.vehicles)[0]
     qp, states, _, ys = _problem(V, args.robot_scale, 40)

@@ -112,7 +112,7 @@ def _encrypted(args, qp, solver, scale, plain) -> dict:
     """Run the same loop through the packed engine and compare with ``plain``.
 
     Every party runs on this machine, but the roles stay apart (see
-    :mod:`pmpc.engine`): the solver only ever sees the encrypted map.
+    :mod:`pmpc_app.engine`): the solver only ever sees the encrypted map.
     """
     import time
 
@@ -120,7 +120,7 @@ def _encrypted(args, qp, solver, scale, plain) -> dict:
     from phe import paillier
 
     from pmpc.control.closed_loop import run_closed_loop
-    from pmpc.engine import Engine
+    from pmpc_app.engine import Engine
 
     print(f"generating a {args.key_bits}-bit Paillier key pair ...", file=sys.stderr)
     t0 = time.perf_counter()

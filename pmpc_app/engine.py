@@ -22,15 +22,13 @@ The iteration itself is the lead's solver loop (:mod:`pmpc.control.dual`):
 counts are those of the plaintext run; only the affine map's arithmetic
 moves under encryption.
 
-Default scales (see ``docs/packed-format.md``): ``eta H_mu`` at
-``2**-46``, ``y`` at ``2**-34``, results at ``2**-80``; ``int_bits`` from a
-bound ``64 V d_safe`` on ``|mu~|`` (>= 3.5x the reference scenario's peak),
-which keeps a 102-bit slot and 10 slots below ``p`` for 2048-bit keys.
+The packing itself (layout, encrypted columns) is the fleet owner's, shared
+with ``pmpc provision``: :mod:`pmpc.packing`. This module plays every party
+at once, so it belongs to the app layer: no tower imports it.
 """
 
 from __future__ import annotations
 
-import math
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -44,63 +42,14 @@ from pmpc.crypto.paillier_raw import RawPrivateKey, release_gil_in_this_thread
 from pmpc.crypto.pool import ObfuscatorPool
 from pmpc.crypto.sealed import Sealer, new_pair_keys
 from pmpc.crypto.validate import receive
+from pmpc.packing import encrypt_columns, plan_qp_layout
 from pmpc.wire.messages import ciphertext_width
-from pmpc.wire.packed import (KIND_COLUMN, KIND_CONTRIB, KIND_RESULT, PackedCiphertext,
-                              PackedLayout, plan_layout)
+from pmpc.wire.packed import KIND_COLUMN, KIND_CONTRIB, KIND_RESULT, PackedCiphertext, PackedLayout
 
-__all__ = ["Engine", "EngineStats", "default_int_bits", "plan_qp_layout", "encrypt_columns"]
+__all__ = ["Engine", "EngineStats"]
 
 #: The fleet id the in-process engine binds into its sealed blobs.
 ENGINE_FLEET_ID = "engine"
-
-
-def default_int_bits(qp) -> int:
-    """Bits for ``|mu~|``.
-
-    With soft constraints (``mu_max``) the bound is exact: ``mu <= mu_max``,
-    the extrapolated ``|y| <= 2 mu_max`` and ``|mu~| <= |y| + eta |grad|``,
-    so ``log2(mu_max) + 3`` bits hold every value. Hard constraints have no
-    such bound; ``log2(64 V d_safe)`` is a heuristic (>= 3.5x the thesis's
-    transients) and an out-of-range value raises instead of wrapping.
-    """
-    if qp.params.mu_max is not None:
-        return max(4, math.ceil(math.log2(qp.params.mu_max)) + 3)
-    bound = 64.0 * qp.params.vehicles * qp.params.d_safe
-    return max(4, math.ceil(math.log2(bound)))
-
-
-def plan_qp_layout(qp, n: int, key_bits: int, *, h_frac_bits: int = 46, y_frac_bits: int = 34,
-                   int_bits: int | None = None, guard_bits: int = 8, mode: str = "auto") -> PackedLayout:
-    """The packed layout for ``qp``'s shape under the key with modulus ``n``.
-
-    One definition shared by the in-process engine and ``pmpc provision``:
-    the structural zeros of ``eta H_mu`` and of every ``G_i`` decide which
-    columns are sent and who contributes to which block.
-    """
-    eta_H = qp.eta * np.asarray(qp.H_mu)
-    return plan_layout(
-        key_bits, int(n), [list(g) for g in qp.groups], eta_H != 0,
-        [np.any(np.asarray(G) != 0, axis=1) for G in qp.G], h_frac_bits, y_frac_bits,
-        default_int_bits(qp) if int_bits is None else int_bits, guard_bits, mode)
-
-
-def encrypt_columns(qp, key: RawPrivateKey, layout: PackedLayout, workers: int = 2) -> list[bytes]:
-    """Fleet owner: every (block, column) of ``eta H_mu`` as packed wire bytes.
-
-    CRT encryption (the owner holds the key); columns structurally zero for
-    a block are not encrypted. The bytes are what the coordinator receives.
-    """
-    eta_H = qp.eta * np.asarray(qp.H_mu)
-    jobs = [(b, j) for b, blk in enumerate(layout.blocks) for j in blk.cols]
-
-    def one(job: tuple[int, int]) -> bytes:
-        b, j = job
-        m = layout.encode_column(b, eta_H[list(layout.blocks[b].rows), j])
-        c = key.encrypt(m)
-        return PackedCiphertext(KIND_COLUMN, b, j, layout.fingerprint, int(c)).to_bytes(layout.key_bits)
-
-    with ThreadPoolExecutor(max(1, workers), initializer=release_gil_in_this_thread) as ex:
-        return list(ex.map(one, jobs))
 
 
 @dataclass
