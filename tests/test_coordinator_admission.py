@@ -10,17 +10,14 @@ use) instead of ``late``.
 
 from __future__ import annotations
 
-import threading
-import time
 
-import numpy as np
 import pytest
 
 from coordinator.round_clock import RoundClock
 from onboard.pmpc_client import PmpcClient
 from onboard.supervisor import LinkStatus
 from tests.faults.proxy import FaultProxy
-from tests.test_coordinator_service import ServiceThread, _store, fleets  # noqa: F401 (fixture)
+from tests.test_coordinator_service import ServiceThread, _store, drive_fleet, fleets  # noqa: F401 (fixture)
 
 
 def test_admits_everything_until_it_has_seen_enough_rounds():
@@ -70,24 +67,11 @@ def _run_transient(svc, address: str, a, steps: int = 20) -> list:
     clients = [PmpcClient(_store(a, n), address) for n in a.robot_dirs]
     try:
         assert all(c.wait_connected(10) for c in clients)
-        pos, vel = np.array([0.0, -0.65]), np.array([0.65, 0.78625])
-        outcomes = []
-        for k in range(steps):
-            outs = [None, None]
 
-            def go(i, k=k, gap=pos[0] - pos[1]):
-                m = clients[i].model
-                s = m.local_state(None if i == 0 else gap, vel[i])
-                outs[i] = clients[i].step(k, m.slice.contribution(s), time.monotonic() + 2.0)
-
-            ts = [threading.Thread(target=go, args=(i,)) for i in range(2)]
-            [t.start() for t in ts]
-            [t.join() for t in ts]
+        def have_mu(outs):
             assert all(o.mu is not None for o in outs), [o.status for o in outs]
-            a_ = np.array([clients[i].model.slice.inputs(outs[i].mu, vel[i])[0] for i in range(2)])
-            pos, vel = pos + 0.1 * vel, vel + 0.1 * a_
-            outcomes.append(outs[0])
-        return outcomes
+
+        return [outs[0] for outs, _ in drive_fleet(clients, steps, 2.0, have_mu)]
     finally:
         for c in clients:
             c.close()

@@ -221,32 +221,44 @@ def test_bad_ciphertext_drops_peer_and_others_get_degraded(fleets):
         svc.stop()
 
 
+def drive_fleet(clients, steps: int, deadline_s: float, check) -> list[list]:
+    """The 2-robot thesis start driven through real clients for ``steps`` steps, both robots
+    stepping concurrently; ``check(outs)`` vets each step's outcomes before the world
+    integrates their first inputs. Returns every step's outcomes."""
+    m0 = clients[0].model
+    pos = np.array([0.0, -0.65])
+    vel = np.array([m0.controller["v_lead"], m0.controller["v_follow"]])
+    history = []
+    for k in range(steps):
+        gap = pos[0] - pos[1]
+        outs = [None, None]
+
+        def go(i):
+            m = clients[i].model
+            s = m.local_state(None if i == 0 else gap, vel[i])
+            outs[i] = clients[i].step(k, m.slice.contribution(s), time.monotonic() + deadline_s)
+
+        ts = [threading.Thread(target=go, args=(i,)) for i in range(2)]
+        [t.start() for t in ts]
+        [t.join() for t in ts]
+        check(outs)
+        a = np.array([clients[i].model.slice.inputs(outs[i].mu, vel[i])[0] for i in range(2)])
+        history.append((outs, a))
+        pos, vel = pos + 0.1 * vel, vel + 0.1 * a
+    return history
+
+
 def _run_fleet(result, address, steps, out):
     clients = [PmpcClient(_store(result, n), address) for n in result.robot_dirs]
     try:
         assert all(c.wait_connected(10) for c in clients)
-        qp_params = clients[0].model
-        pos = np.array([0.0, -0.65])
-        vel = np.array([qp_params.controller["v_lead"], qp_params.controller["v_follow"]])
-        accels, rounds = [], []
-        for k in range(steps):
-            gap = pos[0] - pos[1]
-            outs = [None, None]
 
-            def go(i):
-                m = clients[i].model
-                s = m.local_state(None if i == 0 else gap, vel[i])
-                outs[i] = clients[i].step(k, m.slice.contribution(s), time.monotonic() + 20)
-
-            ts = [threading.Thread(target=go, args=(i,)) for i in range(2)]
-            [t.start() for t in ts]
-            [t.join() for t in ts]
+        def all_ok(outs):
             assert all(o.status is LinkStatus.OK for o in outs), [o.status for o in outs]
-            a = np.array([clients[i].model.slice.inputs(outs[i].mu, vel[i])[0] for i in range(2)])
-            accels.append(a)
-            rounds.append(outs[0].rounds)
-            pos, vel = pos + 0.1 * vel, vel + 0.1 * a
-        out["accels"], out["rounds"] = np.array(accels), np.array(rounds)
+
+        history = drive_fleet(clients, steps, 20.0, all_ok)
+        out["accels"] = np.array([a for _, a in history])
+        out["rounds"] = np.array([outs[0].rounds for outs, _ in history])
     finally:
         for c in clients:
             c.close()
