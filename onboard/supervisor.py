@@ -147,9 +147,8 @@ class Supervisor:
         :attr:`Mode.BRAKE` when the sensing alone demands it, else the current mode.
         Stated in the contribution; changes nothing here."""
         if not self.leader:
-            if not sensing_ok or gap is None or (gap_std is not None and gap_std > self.cfg.max_gap_std_m):
-                return Mode.BRAKE
-            if self.worst_case_gap(gap, closing_mps, speed_mps) < self.cfg.hard_min_gap_m:
+            wc = None if gap is None else self.worst_case_gap(gap, closing_mps, speed_mps)
+            if self._brake_reason(wc, gap_std, sensing_ok, self.cfg.hard_min_gap_m) is not None:
                 return Mode.BRAKE
         return self.mode
 
@@ -185,21 +184,29 @@ class Supervisor:
             self.consecutive_ok = 0
             self.consecutive_late += 1
 
+    def _brake_reason(self, gap: float | None, gap_std: float | None, sensing_ok: bool,
+                      floor: float) -> str | None:
+        """Why a follower must brake (``gap``: the worst-case gap), or None: the one rule
+        behind both the mode and the intent stated in the contribution."""
+        if not sensing_ok or gap is None:
+            return "sensing lost: no usable gap reading"
+        if gap_std is not None and gap_std > self.cfg.max_gap_std_m:
+            return f"gap too uncertain (std {gap_std:.3f} m)"
+        if gap < floor:
+            return f"gap {gap:.3f} m below hard minimum {self.cfg.hard_min_gap_m:.3f} m"
+        return None
+
     def _decide(self, gap, gap_std, sensing_ok, link, ahead: str, standing: bool) -> tuple[Mode, str]:
         c = self.cfg
         if not self.leader:
-            if not sensing_ok or gap is None:
-                return Mode.BRAKE, "sensing lost: no usable gap reading"
-            if gap_std is not None and gap_std > c.max_gap_std_m:
-                return Mode.BRAKE, f"gap too uncertain (std {gap_std:.3f} m)"
             # Leaving a brake needs a margin while moving (no flapping at the
             # floor); a robot standing above the hard minimum is safe where it
             # is, and keeping it braked left it stuck behind a standing robot
             # ahead (0.31-0.34 m) for the rest of the run.
             margin = c.release_margin_m if self.mode is Mode.BRAKE and not standing else 0.0
-            floor = c.hard_min_gap_m + margin
-            if gap < floor:
-                return Mode.BRAKE, f"gap {gap:.3f} m below hard minimum {c.hard_min_gap_m:.3f} m"
+            reason = self._brake_reason(gap, gap_std, sensing_ok, c.hard_min_gap_m + margin)
+            if reason is not None:
+                return Mode.BRAKE, reason
         if link is LinkStatus.UNREACHABLE:
             return Mode.FALLBACK, "coordinator unreachable"
         if link is LinkStatus.DEGRADED:

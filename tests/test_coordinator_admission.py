@@ -10,7 +10,6 @@ use) instead of ``late``.
 
 from __future__ import annotations
 
-
 import pytest
 
 from coordinator.round_clock import RoundClock
