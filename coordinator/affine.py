@@ -22,8 +22,11 @@ holding the tables of its share and answering with partial products; a
 worker that dies is replaced by tables built here, so the map keeps giving
 exact results.
 
+Block ``b`` is under its owner's key (one Paillier key per robot, issue
+16): every product for it is taken modulo that key's ``n_b^2``.
+
 This module imports nothing that holds a plaintext model: it sees only the
-public layout, the public key's ``n`` and ciphertexts.
+public layout, the robots' public moduli and ciphertexts.
 """
 
 from __future__ import annotations
@@ -87,7 +90,7 @@ class EncryptedAffineMap:
             included); ``None`` picks with :func:`auto_workers`.
     """
 
-    def __init__(self, layout: PackedLayout, n: int, columns: Mapping[tuple[int, int], int],
+    def __init__(self, layout: PackedLayout, n: int | Sequence[int], columns: Mapping[tuple[int, int], int],
                  window: int | None = None, workers: int | None = 1,
                  table_budget: int = DEFAULT_TABLE_BUDGET) -> None:
         keys = [(b, j) for b, blk in enumerate(layout.blocks) for j in blk.cols]
@@ -105,16 +108,18 @@ class EncryptedAffineMap:
         if layout.exponent_bits > 62:  # the pipe carries exponents as int64
             workers = 1
         self.layout = layout
-        self.n = mpz(n)
-        self.n2 = self.n * self.n
+        # ``n`` of every robot's key (or one for all); block b is under its owner's.
+        per_robot = [int(v) for v in n] if isinstance(n, (list, tuple)) else None
+        self.n = [mpz(per_robot[blk.owner] if per_robot else n) for blk in layout.blocks]
+        self.n2 = [v * v for v in self.n]
         self.window = window
         # One bit more than |k| needs: differences of two exponents must fit too.
         self.positions = digit_positions(layout.exponent_bits + 1, window)
-        nb = len(layout.blocks)
         shares = [{(b, j): columns[(b, j)] for b, cols in share.items() for j in cols}
                   for share in split_columns(keys, workers)]
-        self._remote = [RemotePart(window, self.positions, int(n), nb, share) for share in shares[1:]]
-        self._local = [ColumnPart(self.n2, nb, shares[0], window, self.positions)]
+        self._remote = [RemotePart(window, self.positions, [int(v) for v in self.n], share)
+                        for share in shares[1:]]
+        self._local = [ColumnPart(self.n2, shares[0], window, self.positions)]
         for part in list(self._remote):
             try:
                 part.wait_ready()
@@ -138,8 +143,7 @@ class EncryptedAffineMap:
                     part.proc.pid, exc)
         self._remote.remove(part)
         part.close(timeout=0.5)
-        self._local.append(ColumnPart(self.n2, len(self.layout.blocks), part.columns, self.window,
-                                      self.positions))
+        self._local.append(ColumnPart(self.n2, part.columns, self.window, self.positions))
 
     def begin_step(self, contributions: Mapping[int, Sequence[int]]) -> None:
         """Fold this step's contributions (block -> ciphertexts)."""
@@ -151,7 +155,7 @@ class EncryptedAffineMap:
                                  f"got {len(got)}")
             acc = mpz(1)
             for c in got:
-                acc = acc * mpz(c) % self.n2
+                acc = acc * mpz(c) % self.n2[b]
             base.append(acc)
         self._base = base
 
@@ -183,10 +187,10 @@ class EncryptedAffineMap:
 
     def _plain_and_base(self, k: Sequence[int]) -> list[mpz]:
         n, n2 = self.n, self.n2
-        return [self._base[b] * (1 + self.layout.encode_public(b, k) % n * n) % n2
+        return [self._base[b] * (1 + self.layout.encode_public(b, k) % n[b] * n[b]) % n2[b]
                 for b in range(len(self.layout.blocks))]
 
     def _fold(self, acc: list[mpz], partials: Sequence[int]) -> None:
         for b, v in enumerate(partials):
             if v != 1:
-                acc[b] = acc[b] * v % self.n2
+                acc[b] = acc[b] * v % self.n2[b]

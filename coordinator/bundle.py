@@ -3,7 +3,8 @@
 The bundle (written by ``pmpc provision``) is verified file by file against
 its manifest by :func:`pmpc.crypto.keystore.load_bundle`; here every
 encrypted column is parsed through :func:`pmpc.crypto.validate.receive`
-(record size, header, key fingerprint, ``0 < c < n^2``, ``gcd(c, n) = 1``)
+(record size, header, the block owner's key fingerprint, ``0 < c < n^2``,
+``gcd(c, n) = 1``)
 and the fleet facts (robots, solver flags, period) are checked. Nothing
 here needs or sees a plaintext model.
 """
@@ -68,7 +69,7 @@ def _columns(bundle: CoordinatorBundle, layout: PackedLayout, info: dict[str, An
         raise _fail(bundle, f"{info['file']} is not {info['count']} records of {size} bytes")
     out = {}
     for off in range(0, len(data), size):
-        ct = receive(data[off:off + size], bundle.public_key, layout, KIND_COLUMN)
+        ct = receive(data[off:off + size], bundle.public_keys, layout, KIND_COLUMN)  # owner's key per block
         out[(ct.block, ct.index)] = ct.value
     want = {(b, j) for b, blk in enumerate(layout.blocks) for j in blk.cols}
     if set(out) != want:
@@ -97,6 +98,8 @@ def load_fleet_bundle(directory: Path | str) -> FleetBundle:
         groups = _groups(layout, len(robots))
         if {blk.owner for blk in layout.blocks} != set(range(len(robots))):
             raise ValueError("layout block owners do not match the robots")
+        if len(bundle.keys) != len(robots) or any(bundle.keys[i].robot != name for name, i in robots.items()):
+            raise ValueError("key statements do not name the bundle's robots in order")
         solver = dict(info["solver"])
         tls = {role: bundle.files[str(name)] for role, name in dict(info["tls"]).items()}
         columns = _columns(bundle, layout, dict(info["columns"]))

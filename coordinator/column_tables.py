@@ -66,16 +66,17 @@ class ColumnPart:
     exponents are exact integers), so the state only changes the cost.
     """
 
-    def __init__(self, n2: int, n_blocks: int, columns: Mapping[tuple[int, int], int],
+    def __init__(self, n2: Sequence[int], columns: Mapping[tuple[int, int], int],
                  window: int, positions: int) -> None:
-        self.n2 = mpz(n2)
+        #: ``n^2`` of each block's key (a block is under its owner's key, issue 16).
+        self.n2 = [mpz(v) for v in n2]
         self.window = window
-        self.n_blocks = n_blocks
+        self.n_blocks = n_blocks = len(self.n2)
         self.by_block: list[list[tuple[int, list[list[mpz]]]]] = [[] for _ in range(n_blocks)]
         for (b, j), c in sorted(columns.items()):
             if not 0 <= b < n_blocks:
                 raise ValueError(f"column ({b}, {j}) names a block outside 0..{n_blocks - 1}")
-            self.by_block[b].append((j, FixedBaseTable(c, self.n2, window, positions).rows))
+            self.by_block[b].append((j, FixedBaseTable(c, self.n2[b], window, positions).rows))
         self.columns = sorted({j for blk in self.by_block for j, _ in blk})
         self._prev = {j: 0 for j in self.columns}
         self._products = [mpz(1)] * n_blocks
@@ -92,18 +93,18 @@ class ColumnPart:
             cost_fresh = sum(len(fresh.get(j, ())) for j, _ in blk)
             cost_delta = sum(len(delta.get(j, ())) for j, _ in blk)
             if cost_delta < cost_fresh:
-                acc, count = self._product(blk, delta, self._products[b]), count + cost_delta
+                acc, count = self._product(blk, delta, self._products[b], self.n2[b]), count + cost_delta
             else:
-                acc, count = self._product(blk, fresh, None), count + cost_fresh
+                acc, count = self._product(blk, fresh, None, self.n2[b]), count + cost_fresh
             self._products[b] = acc
             out.append(acc)
         self._prev = {j: int(k[j]) for j in self.columns}
         self.last_multiplications = count
         return out
 
-    def _product(self, blk, digits: Mapping[int, list[tuple[int, int]]], acc: mpz | None) -> mpz:
+    def _product(self, blk, digits: Mapping[int, list[tuple[int, int]]], acc: mpz | None, n2: mpz) -> mpz:
         for j, rows in blk:
             dj = digits.get(j)
             if dj:
-                acc = power(rows, dj, self.n2, acc)
+                acc = power(rows, dj, n2, acc)
         return mpz(1) if acc is None else acc

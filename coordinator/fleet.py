@@ -29,6 +29,15 @@ restart share need their own previous iterate: in round 1 it is ``y``
 itself (``y = mu0``), afterwards their own previous ``mu_plus``, so the
 protocol never has to send it.
 
+Keys (issue 16): block ``b`` is under its owner's Paillier key; the runner
+holds the fleet owner's signed statement of every robot's key
+(:class:`pmpc.crypto.key_statement.KeySet`). A re-keyed robot's new
+statement and columns arrive as a new bundle (:meth:`FleetRunner.rekey`);
+the runner builds the new tables beside the running ones, swaps them in
+between two steps and tells every connected robot (:class:`KeyUpdate`), so
+the other robots stay connected. A contribution made under a key set that a
+re-key has since superseded is dropped as stale, not refused.
+
 This module is I/O-free apart from ``conn.send`` (a non-blocking write) and
 holds no plaintext model.
 """
@@ -49,7 +58,7 @@ from coordinator.bundle import FleetBundle
 from coordinator.round_clock import RoundClock
 from pmpc.crypto.paillier_raw import release_gil_in_this_thread
 from pmpc.dualstep import Momentum, RobotUpdate, combine
-from pmpc.wire.messages import (Contribution, RoundAnswer, RoundRequest, StepResult, Welcome,
+from pmpc.wire.messages import (Contribution, KeyUpdate, RoundAnswer, RoundRequest, StepResult, Welcome,
                                 ciphertext_width)
 from pmpc.wire.packed import PackedError
 
@@ -128,9 +137,12 @@ class FleetRunner:
         self.step_budget_ms = step_budget_ms
         self.max_iter = max_iter_per_step
         self.on_metrics = on_metrics
-        n = int(fleet.bundle.public_key.n)
-        self.width = ciphertext_width(n)
-        self.amap = EncryptedAffineMap(fleet.layout, n, fleet.columns, window=window, workers=workers)
+        self.keys = fleet.bundle.keys
+        moduli = self.keys.moduli(fleet.vehicles)
+        self.width = max(ciphertext_width(n) for n in moduli)
+        self._window, self._workers = window, workers
+        self.amap = EncryptedAffineMap(fleet.layout, list(moduli), fleet.columns, window=window, workers=workers)
+        self._pending: tuple[FleetBundle, EncryptedAffineMap] | None = None
         self.executor = ThreadPoolExecutor(1, thread_name_prefix=f"pmpc-{fleet.fleet_id}",
                                            initializer=release_gil_in_this_thread)
         self.conns: dict[int, Conn] = {}
@@ -156,6 +168,70 @@ class FleetRunner:
     def close(self) -> None:
         self.executor.shutdown(wait=True)
         self.amap.close()
+        if self._pending is not None:
+            self._pending[1].close()
+            self._pending = None
+
+    # --- keys ---------------------------------------------------------------------
+    def peers(self, index: int) -> list[int]:
+        """Robots whose keys robot ``index`` needs: itself, the owners of the blocks it
+        contributes to and the other contributors to its own blocks (sealing pairs)."""
+        lay = self.fleet.layout
+        out = {index} | {lay.blocks[b].owner for b in self._contrib_blocks[index]}
+        out |= {c for b in lay.blocks_of(index) for c in lay.blocks[b].contributors}
+        return sorted(out)
+
+    def _statements(self, index: int) -> tuple[bytes, ...]:
+        return tuple(self.keys[i].blob for i in self.peers(index))
+
+    def contribution_keys(self, index: int, msg: Contribution) -> list | None:
+        """The public key of each ciphertext's block owner, or None if ``msg`` is stale.
+
+        Stale: made under a key set in which one of its blocks' owners had a
+        key that a re-key has since replaced (it crossed the KeyUpdate on the
+        wire). Raises ValueError for an epoch this runner never announced.
+        """
+        if msg.key_epoch > self.keys.epoch:
+            raise ValueError(f"key epoch {msg.key_epoch} is ahead of the fleet's {self.keys.epoch}")
+        owners = [self.fleet.layout.blocks[b].owner for b in self._contrib_blocks[index]]
+        if any(self.keys[o].serial > msg.key_epoch for o in owners):
+            return None
+        return [self.keys[o].public_key() for o in owners]
+
+    def rekey(self, new: FleetBundle) -> list[int]:
+        """Build the tables of a re-keyed bundle (slow: call from a worker thread) and queue
+        the swap for the next step boundary. Returns the robots whose key changed."""
+        old = self.keys
+        if new.layout != self.fleet.layout or new.robots != self.fleet.robots:
+            raise ValueError("a re-key may change keys and columns only, not the layout or the robots")
+        changed = [i for i in range(self.fleet.vehicles) if new.bundle.keys[i].blob != old[i].blob]
+        for i in changed:  # KeySet.update refuses a lower serial (a replayed, retired key)
+            if new.bundle.keys[i].serial <= old[i].serial:
+                raise ValueError(f"robot {old[i].robot}: new key serial {new.bundle.keys[i].serial} "
+                                 f"is not above {old[i].serial}")
+        if not changed:
+            return []
+        amap = EncryptedAffineMap(new.layout, list(new.bundle.keys.moduli(new.vehicles)), new.columns,
+                                  window=self._window, workers=self._workers)
+        self._pending = (new, amap)
+        return changed
+
+    def swap_keys(self) -> bool:
+        """Between steps: put a built re-key in force and tell every connected robot."""
+        if self._pending is None or self.current is not None:
+            return False
+        new, amap = self._pending
+        self._pending = None
+        old_keys, old_map = self.keys, self.amap
+        self.fleet, self.keys, self.amap = new, new.bundle.keys, amap
+        old_map.close()
+        for i, conn in list(self.conns.items()):
+            if getattr(conn, "key_fingerprint", None) not in (None, self.keys[i].fingerprint):
+                conn.drop("rekeyed", "this robot's key was replaced; connect with the new key store")
+                continue
+            conn.send(KeyUpdate(fleet_id=self.fleet.fleet_id, keys=self._statements(i), key_epoch=self.keys.epoch))
+        log.info("event=rekeyed fleet=%s epoch=%d->%d", self.fleet.fleet_id, old_keys.epoch, self.keys.epoch)
+        return True
 
     # --- membership -------------------------------------------------------------
     def welcome(self, index: int) -> Welcome:
@@ -166,7 +242,8 @@ class FleetRunner:
                        slot_counts=tuple(len(g) for g in self.fleet.groups), ciphertext_width=self.width,
                        ciphertexts_per_contribution=len(self._contrib_blocks[index]),
                        step_period_ms=self.fleet.step_period_ms, step_budget_ms=self.step_budget_ms,
-                       max_iter_per_step=self.max_iter, next_step=next_step)
+                       max_iter_per_step=self.max_iter, next_step=next_step, keys=self._statements(index),
+                       key_epoch=self.keys.epoch)
 
     def attach(self, conn: Conn) -> None:
         old = self.conns.get(conn.index)
@@ -379,6 +456,7 @@ class FleetRunner:
             log.warning("event=step_miss fleet=%s step=%d status=%s reason=%r", m.fleet, m.step, status, reason)
         if self.on_metrics is not None:
             self.on_metrics(m)
+        self.swap_keys()
         nxt = min(self.queued) if self.queued else None
         if nxt is not None:
             self._open(nxt)

@@ -14,9 +14,9 @@ every frame is a 4-byte big-endian length and a payload whose first byte is
 its type.
 
 - ``I`` init: ``>BBHHH`` window, table positions, modulus bytes ``L``,
-  blocks, entries; ``n``
-  (``L`` bytes); then per entry ``>HH`` block, column and the ciphertext
-  (``2L`` bytes). Answered by ``R`` (ready).
+  blocks, entries; then each block's modulus ``n_b`` (``L`` bytes each: a
+  block is under its owner's key, issue 16); then per entry ``>HH`` block,
+  column and the ciphertext (``2L`` bytes). Answered by ``R`` (ready).
 - ``K`` iteration: ``>H`` count and ``count`` signed 64-bit exponents.
   Answered by ``P``: ``>H`` count and ``count`` partial products (``2L``
   bytes each) or ``E`` and a UTF-8 reason.
@@ -57,8 +57,7 @@ class PartWorkerError(RuntimeError):
 class InitFrame:
     window: int
     positions: int
-    n: int
-    n_blocks: int
+    moduli: tuple[int, ...]
     columns: dict[tuple[int, int], int]
 
 
@@ -74,10 +73,12 @@ def _width(n: int) -> int:
     return (int(n).bit_length() + 7) // 8
 
 
-def encode_init(window: int, positions: int, n: int, n_blocks: int,
+def encode_init(window: int, positions: int, moduli: Sequence[int],
                 columns: Mapping[tuple[int, int], int]) -> bytes:
-    L = _width(n)
-    parts = [b"I", _INIT.pack(window, positions, L, n_blocks, len(columns)), int(n).to_bytes(L, "big")]
+    """``moduli``: ``n`` of every block's key, in block order (all of one width)."""
+    L = _width(max(moduli))
+    parts = [b"I", _INIT.pack(window, positions, L, len(moduli), len(columns))]
+    parts += [int(n).to_bytes(L, "big") for n in moduli]
     for (b, j), c in sorted(columns.items()):
         parts += [_ENTRY.pack(b, j), int(c).to_bytes(2 * L, "big")]
     return b"".join(parts)
@@ -87,20 +88,22 @@ def decode_init(payload: bytes) -> InitFrame:
     if payload[:1] != b"I" or len(payload) < 1 + _INIT.size:
         raise PartWorkerError("not an init frame")
     window, positions, L, n_blocks, count = _INIT.unpack_from(payload, 1)
-    if not 2 <= window <= 12 or positions < 1 or L < 1:
-        raise PartWorkerError("init frame has an impossible window, table size or modulus")
+    if not 2 <= window <= 12 or positions < 1 or L < 1 or n_blocks < 1:
+        raise PartWorkerError("init frame has an impossible window, table size, modulus or block count")
     off = 1 + _INIT.size
-    if len(payload) != off + L + count * (_ENTRY.size + 2 * L):
+    if len(payload) != off + n_blocks * L + count * (_ENTRY.size + 2 * L):
         raise PartWorkerError("init frame length does not match its header")
-    n = int.from_bytes(payload[off:off + L], "big")
-    off += L
+    moduli = tuple(int.from_bytes(payload[off + i * L:off + (i + 1) * L], "big") for i in range(n_blocks))
+    if any(n < 3 for n in moduli):
+        raise PartWorkerError("init frame has an impossible modulus")
+    off += n_blocks * L
     columns = {}
     for _ in range(count):
         b, j = _ENTRY.unpack_from(payload, off)
         off += _ENTRY.size
         columns[(b, j)] = int.from_bytes(payload[off:off + 2 * L], "big")
         off += 2 * L
-    return InitFrame(window, positions, n, n_blocks, columns)
+    return InitFrame(window, positions, moduli, columns)
 
 
 def encode_exponents(k: Sequence[int]) -> bytes:
@@ -156,9 +159,8 @@ def serve(inp: BinaryIO, out: BinaryIO) -> int:
     except PartWorkerError as exc:
         print(f"pmpc part worker: {exc}", file=sys.stderr)
         return 2
-    n = gmpy2.mpz(init.n)
-    width = 2 * _width(init.n)
-    part = ColumnPart(n * n, init.n_blocks, init.columns, init.window, init.positions)
+    width = 2 * _width(max(init.moduli))
+    part = ColumnPart([gmpy2.mpz(n) ** 2 for n in init.moduli], init.columns, init.window, init.positions)
     out.write(encode_frame(b"R"))
     out.flush()
     while True:
@@ -184,15 +186,15 @@ class RemotePart:
     its own tables meanwhile; :meth:`wait_ready` joins it.
     """
 
-    def __init__(self, window: int, positions: int, n: int, n_blocks: int,
+    def __init__(self, window: int, positions: int, moduli: Sequence[int],
                  columns: Mapping[tuple[int, int], int]) -> None:
-        self.n_blocks = n_blocks
-        self.width = 2 * _width(n)
+        self.n_blocks = len(moduli)
+        self.width = 2 * _width(max(moduli))
         self.columns = dict(columns)
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
         self.proc = subprocess.Popen([sys.executable, "-m", "coordinator.part_worker"],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
-        frame = encode_frame(encode_init(window, positions, n, n_blocks, columns))
+        frame = encode_frame(encode_init(window, positions, moduli, columns))
         self._init_error: BaseException | None = None
         self._writer = threading.Thread(target=self._write_init, args=(frame,), daemon=True)
         self._writer.start()

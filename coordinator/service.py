@@ -72,6 +72,7 @@ class Connection:
         self.side = CoordinatorSide()
         self.name = "?"
         self.index = -1
+        self.key_fingerprint: bytes | None = None  # the robot's own Paillier key, from its Join
         self.closed = False
 
     def send(self, msg) -> bool:
@@ -175,6 +176,26 @@ class CoordinatorService:
             runner.close()
         log.info("event=stopped steps=%s", ",".join(f"{k}:{r.steps}" for k, r in self.runners.items()))
 
+    async def rekey(self, fleet: FleetBundle) -> list[str]:
+        """Load a re-keyed bundle of a served fleet without dropping its other robots.
+
+        The new tables are built on a thread beside the running ones and put
+        in force between two steps (:meth:`FleetRunner.rekey`); robots get
+        a KeyUpdate, the re-keyed robot's old connection is dropped. Returns
+        the names of the robots whose key changed. ValueError if the bundle
+        is not a re-key of a served fleet.
+        """
+        runner = self.runners.get(fleet.fleet_id)
+        if runner is None:
+            raise ValueError(f"fleet {fleet.fleet_id!r} is not served here")
+        if fleet.bundle.fingerprint != runner.fleet.bundle.fingerprint:
+            raise ValueError(f"fleet {fleet.fleet_id!r}: the new bundle has another fleet CA")
+        changed = await asyncio.to_thread(runner.rekey, fleet)
+        runner.swap_keys()  # at once if between steps, else when the current step closes
+        names = [runner._names[i] for i in changed]
+        log.info("event=rekey_loaded fleet=%s robots=%s", fleet.fleet_id, ",".join(names) or "-")
+        return names
+
     def _sni(self, ssl_obj: ssl.SSLObject, server_name: str | None, _ctx: ssl.SSLContext) -> None:
         fleet = self._by_sni.get((server_name or "").lower())
         if fleet is not None:
@@ -250,8 +271,10 @@ class CoordinatorService:
             raise _Refused("bad_fleet", f"Join is for fleet {msg.fleet_id!r}, certificate for {fleet.fleet_id!r}")
         if msg.robot != conn.name:
             raise _Refused("identity", f"Join claims robot {msg.robot!r}, certificate says {conn.name!r}")
-        if msg.key_fingerprint != fleet.bundle.fingerprint:
-            raise _Refused("fingerprint", "key fingerprint does not match this fleet's bundle")
+        if msg.key_fingerprint != runner.keys[conn.index].fingerprint:
+            raise _Refused("fingerprint", "key fingerprint is not this robot's current key in the fleet's "
+                                          "bundle (re-keyed, or another fleet's store?)")
+        conn.key_fingerprint = msg.key_fingerprint
         runner.attach(conn)
         conn.send(runner.welcome(conn.index))
         log.info("event=joined peer=%s fleet=%s robot=%s index=%d", conn.peer, fleet.fleet_id, conn.name, conn.index)
@@ -292,8 +315,17 @@ class CoordinatorService:
             runner.on_late()
         elif isinstance(ev, Contribution):
             try:
-                for c in ev.ciphertexts:
-                    validate_ciphertext(c, runner.fleet.bundle.public_key)
+                keys = runner.contribution_keys(conn.index, ev)
+            except ValueError as exc:
+                raise _Refused("invalid_field", f"contribution: {exc}") from None
+            if keys is None:  # made under a key a re-key replaced: it crossed the KeyUpdate
+                log.info("event=stale_contribution fleet=%s robot=%s step=%d key_epoch=%d",
+                         runner.fleet.fleet_id, conn.name, ev.step, ev.key_epoch)
+                runner.on_late()
+                return
+            try:
+                for c, key in zip(ev.ciphertexts, keys):
+                    validate_ciphertext(c, key)  # each under its block owner's key
             except CiphertextError as exc:
                 raise _Refused("bad_ciphertext", f"contribution: {exc}") from None
             runner.on_contribution(conn, ev)

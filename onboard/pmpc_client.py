@@ -47,19 +47,20 @@ from typing import Any
 
 import numpy as np
 
+from onboard.peer_keys import PeerKeys
 from onboard.rounds import RobotRounds, own_columns
 from onboard.service import StepOutcome
 from onboard.supervisor import LinkStatus
 from pmpc.crypto.paillier_raw import RawPrivateKey, release_gil_in_this_thread
 from pmpc.crypto.pool import ObfuscatorPool
-from pmpc.crypto.sealed import Sealer
+from pmpc.crypto.key_statement import StatementError
 from pmpc.crypto.tls import client_context
 from pmpc.crypto.validate import validate_ciphertext
 from pmpc.dualstep import robot_update
 from pmpc.provision import fleet_server_name, robot_model
-from pmpc.wire.messages import (CONNECTION_CLOSED, NEED_DATA, Bye, Contribution, Error, Join, LocalProtocolError,
-                                ProtocolError, RobotSide, RoundAnswer, RoundRequest, State, StepResult,
-                                Welcome, ciphertext_width, error_frame)
+from pmpc.wire.messages import (CONNECTION_CLOSED, NEED_DATA, Bye, Contribution, Error, Join, KeyUpdate,
+                                LocalProtocolError, ProtocolError, RobotSide, RoundAnswer, RoundRequest, State,
+                                StepResult, Welcome, error_frame)
 from pmpc.wire.packed import PackedError
 
 __all__ = ["PmpcClient", "parse_address", "main"]
@@ -124,14 +125,15 @@ class PmpcClient:
         self._ctx = client_context(tls["ca"], tls["cert"], tls["key"])
         self.key = RawPrivateKey(store.public_key, store.private_key)
         self.pool = ObfuscatorPool(self.key, pool_size)
-        self.pool.fill()
         m = self.model
-        self.width = ciphertext_width(int(store.public_key.n))
-        # Pair keys (stores made before them have none: first results are then half-decrypted).
-        sealer = (Sealer(store.info.fleet_id, store.info.fingerprint, m.index, store.pair_keys, self.width,
-                         self.key.p2) if getattr(store, "pair_keys", None) else None)
+        # Our neighbours' keys (signed by the fleet owner) and a pool for each: issue 16.
+        self.peer_keys = PeerKeys(store, m, self.key, self.pool, pool_size)
+        for pool in self.peer_keys.pools():
+            pool.fill()
+        self.width = self.peer_keys.width
         self.rounds = RobotRounds(m.index, m.layout, self.key, m.eta * m.slice.G, self.pool,
-                                  columns=own_columns(m, store.public_key), sealer=sealer)
+                                  columns=own_columns(m, store.public_key), sealer=self.peer_keys.sealer(),
+                                  peers=self.peer_keys.peers)
         self.tol = m.eta * m.delta
         self.connects = 0
         self._conn: _Conn | None = None
@@ -200,22 +202,26 @@ class PmpcClient:
                 self._busy.clear()
                 self._refill_cv.notify_all()
 
-    def _refill_wanted(self) -> bool:
-        """Refill between steps up to the target; during a step only below the low-water mark
-        (two contributions' worth), so a contribution never computes ``r^n`` on the critical path."""
-        level = len(self.pool)
+    def _refill_wanted(self) -> ObfuscatorPool | None:
+        """The pool to refill next: between steps any below its target; during a step only one
+        below the low-water mark (two contributions' worth), so a contribution never computes
+        ``r^n`` on the critical path. One pool per key encrypted to (own, each neighbour's)."""
         low = 2 * len(self.rounds.contrib_blocks) + 1
-        return level < low or (not self._busy.is_set() and level < self.pool.target)
+        pools = self.peer_keys.pools()
+        lowest = min(pools, key=len)
+        if len(lowest) < low or (not self._busy.is_set() and len(lowest) < lowest.target):
+            return lowest
+        return None
 
     def _refill_main(self) -> None:
         release_gil_in_this_thread()
         while True:
             with self._refill_cv:
-                while not self._closing and not self._refill_wanted():
+                while not self._closing and (pool := self._refill_wanted()) is None:
                     self._refill_cv.wait(0.05)
                 if self._closing:
                     return
-            self.pool.fill(1)
+            pool.fill(1)
 
     # --- the loop thread ------------------------------------------------------------------
     def _loop_main(self) -> None:
@@ -259,6 +265,7 @@ class PmpcClient:
             writer.write(side.send(Join(fleet_id=info.fleet_id, robot=info.robot, key_fingerprint=info.fingerprint)))
             welcome = await asyncio.wait_for(self._expect_welcome(reader, side), self.connect_timeout_s)
             self._check_welcome(welcome)
+            self._take_keys(welcome.keys, welcome.key_epoch)
             conn = _Conn(writer, side, welcome)
             self._conn = conn
             self.connects += 1
@@ -286,6 +293,18 @@ class PmpcClient:
                 or w.ciphertexts_per_contribution != len(self.rounds.contrib_blocks):
             raise _Refuse("Welcome does not match this robot's model slice")
 
+    def _take_keys(self, blobs, epoch: int) -> None:
+        """Key statements from the coordinator (Welcome, KeyUpdate): verified against the fleet CA;
+        a changed neighbour key is used from the next contribution on."""
+        try:
+            changed = self.peer_keys.accept(blobs, epoch)
+        except StatementError as exc:
+            raise _Refuse(f"key statement refused: {exc}") from None
+        if changed:
+            self.rounds.set_peers(self.peer_keys.peers)
+            self.rounds.set_sealer(self.peer_keys.sealer())
+            log.info("event=keys_updated robot=%s epoch=%d", self.store.info.robot, self.peer_keys.epoch)
+
     async def _next_event(self, reader: asyncio.StreamReader, side: RobotSide):
         while True:
             ev = side.next_event()
@@ -310,6 +329,12 @@ class PmpcClient:
                 return
             if isinstance(ev, RoundRequest):
                 await self._answer(conn, ev)
+            elif isinstance(ev, KeyUpdate):
+                try:
+                    self._take_keys(ev.keys, ev.key_epoch)
+                except _Refuse as exc:
+                    conn.writer.write(error_frame("bad_key", str(exc)))
+                    raise
             elif isinstance(ev, StepResult):
                 conn.results[ev.step] = ev
                 for old in [s for s in conn.results if s < ev.step - 8]:
@@ -401,7 +426,8 @@ class PmpcClient:
             try:
                 data = conn.side.send(Contribution(fleet_id=conn.welcome.fleet_id, step=k, width=self.width,
                                                    ciphertexts=tuple(int(c.value) for c in cts), mode=mode,
-                                                   sealed=self.rounds.sealed_out))
+                                                   sealed=self.rounds.sealed_out,
+                                                   key_epoch=self.peer_keys.epoch))
             except LocalProtocolError as exc:  # the connection closed or moved on under us
                 log.warning("event=contribution_not_sent step=%d reason=%r", k, str(exc))
                 return StepOutcome(LinkStatus.UNREACHABLE if conn.lost else LinkStatus.LATE,

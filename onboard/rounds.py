@@ -35,13 +35,14 @@ from typing import Mapping, Sequence
 import gmpy2
 import numpy as np
 
-from pmpc.crypto.paillier_raw import RawPrivateKey
+from pmpc.crypto.paillier_raw import RawPrivateKey, RawPublicKey
 from pmpc.crypto.pool import ObfuscatorPool
 from pmpc.crypto.sealed import SealError, Sealer
 from pmpc.crypto.tracked import BlockTracker, TrackingError
 from pmpc.crypto.validate import receive
 from pmpc.errors import UserError
-from pmpc.wire.packed import KIND_COLUMN, KIND_CONTRIB, KIND_RESULT, PackedCiphertext, PackedError, PackedLayout
+from pmpc.wire.packed import (KIND_COLUMN, KIND_CONTRIB, KIND_RESULT, PackedCiphertext, PackedError, PackedLayout,
+                              key_fingerprint)
 
 __all__ = ["RobotRounds", "own_columns"]
 
@@ -82,12 +83,17 @@ class RobotRounds:
     def __init__(self, index: int, layout: PackedLayout, key: RawPrivateKey,
                  eta_G: np.ndarray, pool: ObfuscatorPool | None = None,
                  columns: Mapping[tuple[int, int], int] | None = None,
-                 sealer: Sealer | None = None) -> None:
+                 sealer: Sealer | None = None,
+                 peers: Mapping[int, tuple[RawPublicKey, ObfuscatorPool]] | None = None) -> None:
         self.index = index
         self.layout = layout
         self.key = key
         self.eta_G = np.asarray(eta_G, dtype=float)
         self.pool = pool if pool is not None else ObfuscatorPool(key)
+        #: owner -> (its public key, a pool of obfuscators for it): whom this robot's shares
+        #: of other robots' blocks are encrypted to (one key per robot, issue 16). Absent
+        #: owners share this robot's key (a fleet with one key, the in-process engine).
+        self.peers: dict[int, tuple[RawPublicKey, ObfuscatorPool]] = dict(peers or {})
         self.own_blocks = layout.blocks_of(index)
         #: The duals this robot owns, in the order :meth:`decrypt` returns them.
         self.own_rows = [r for b in self.own_blocks for r in layout.blocks[b].rows]
@@ -106,22 +112,36 @@ class RobotRounds:
         #: the robot's blocks in order, each block's other contributors in layout order.
         self.sealed_from = [(b, s) for b in self.own_blocks for s in layout.blocks[b].contributors
                             if s != index]
-        self.sealer = sealer
+        self.set_sealer(sealer)
+        #: The sealed blobs of the last contribution, one per ciphertext (``b""`` for own blocks).
+        self.sealed_out: tuple[bytes, ...] = ()
+        self._own_t: dict[int, object] = {}  # own block -> inverse of own contributions' randomness
+        self._step: object = None
+
+    def set_sealer(self, sealer: Sealer | None) -> None:
+        """Use ``sealer``'s pair keys from now on (at start, and after a neighbour was re-keyed)."""
+        index, layout = self.index, self.layout
         if sealer is not None and self.trackers:
             missing = [s for _, s in self.sealed_from if not sealer.can_open_from(s)]
             missing += [blk.owner for b, blk in enumerate(layout.blocks)
                         if b in self.contrib_blocks and blk.owner != index and not sealer.can_seal_to(blk.owner)]
             if missing:
                 raise ValueError(f"robot {index}: no pair key with robot(s) {sorted(set(missing))}")
+        self.sealer = sealer
         #: Every result, the first of a step included, is tracked and checked: the robot
         #: knows all of each step's contribution randomness (own, and sealed from the others).
         self.sealing = bool(self.trackers) and (sealer is not None or not self.sealed_from)
         # Only half-mode owners track (full-mode results are CRT-decrypted): seal for them only.
         self._seal_out = sealer is not None and layout.mode == "half"
-        #: The sealed blobs of the last contribution, one per ciphertext (``b""`` for own blocks).
-        self.sealed_out: tuple[bytes, ...] = ()
-        self._own_t: dict[int, object] = {}  # own block -> inverse of own contributions' randomness
-        self._step: object = None
+
+    def set_peers(self, peers: Mapping[int, tuple[RawPublicKey, ObfuscatorPool]]) -> None:
+        """Encrypt to these owners' keys from the next contribution on (a re-key)."""
+        self.peers = dict(peers)
+
+    def _encryption_key(self, owner: int) -> tuple[RawPublicKey, ObfuscatorPool]:
+        if owner == self.index or owner not in self.peers:
+            return self.key, self.pool
+        return self.peers[owner]
 
     def contributions(self, s: np.ndarray, step: int = 0) -> list[PackedCiphertext]:
         """Fresh packed encryptions of ``eta G_i s_i`` for each block this robot touches."""
@@ -141,19 +161,21 @@ class RobotRounds:
         out, sealed, p2 = [], [], self.key.p2
         for b in self.contrib_blocks:
             blk = self.layout.blocks[b]
+            key, pool = self._encryption_key(blk.owner)
             m = self.layout.encode_contribution(b, share[list(blk.rows)])
-            obfuscator = self.pool.take()
-            c = self.key.encrypt_with(m, obfuscator)
-            out.append(PackedCiphertext(KIND_CONTRIB, b, self.index, self.layout.fingerprint, int(c)))
-            # The inverse of this contribution's randomness mod p^2 (g^m has none) is what
-            # the block owner's tracker multiplies by; inverted now, before the step's rounds.
+            obfuscator = pool.take()
+            c = key.encrypt_with(m, obfuscator)
+            out.append(PackedCiphertext(KIND_CONTRIB, b, self.index, key_fingerprint(key.n), int(c)))
+            # The inverse of this contribution's randomness (g^m has none) is what the block
+            # owner's tracker multiplies by; inverted now, before the step's rounds: mod our
+            # p^2 for our own blocks, mod the owner's n^2 for its (we do not know its p).
             if blk.owner == self.index:
                 if self.sealing:
                     t_inv = gmpy2.invert(obfuscator % p2, p2)
                     self._own_t[b] = self._own_t[b] * t_inv % p2 if b in self._own_t else t_inv
                 sealed.append(b"")
             elif self._seal_out and self.sealer.can_seal_to(blk.owner):
-                t_inv = gmpy2.invert(obfuscator % p2, p2)
+                t_inv = gmpy2.invert(obfuscator, key.n2)
                 sealed.append(self.sealer.seal(int(step), b, blk.owner, int(t_inv)))
             else:
                 sealed.append(b"")
@@ -177,8 +199,8 @@ class RobotRounds:
         p2, t_b_inv = self.key.p2, {}
         for b in self.own_blocks:
             t_b_inv[b] = self._own_t.get(b, 1)
-        for (b, sender), blob in zip(self.sealed_from, sealed):
-            t_b_inv[b] = t_b_inv[b] * self.sealer.open(int(step), b, sender, blob) % p2
+        for (b, sender), blob in zip(self.sealed_from, sealed):  # opened mod our n^2; we track mod p^2
+            t_b_inv[b] = t_b_inv[b] * (self.sealer.open(int(step), b, sender, blob) % p2) % p2
         for b in self.own_blocks:
             self.trackers[b].expect(t_b_inv[b])
 

@@ -12,11 +12,12 @@ from __future__ import annotations
 
 import math
 from concurrent.futures import ThreadPoolExecutor
+from typing import Sequence
 
 import numpy as np
 
 from pmpc.crypto.paillier_raw import RawPrivateKey, release_gil_in_this_thread
-from pmpc.wire.packed import KIND_COLUMN, PackedCiphertext, PackedLayout, plan_layout
+from pmpc.wire.packed import KIND_COLUMN, PackedCiphertext, PackedLayout, key_fingerprint, plan_layout
 
 __all__ = ["default_int_bits", "plan_qp_layout", "encrypt_columns"]
 
@@ -36,9 +37,9 @@ def default_int_bits(qp) -> int:
     return max(4, math.ceil(math.log2(bound)))
 
 
-def plan_qp_layout(qp, n: int, key_bits: int, *, h_frac_bits: int = 46, y_frac_bits: int = 34,
+def plan_qp_layout(qp, key_bits: int, *, h_frac_bits: int = 46, y_frac_bits: int = 34,
                    int_bits: int | None = None, guard_bits: int = 8, mode: str = "auto") -> PackedLayout:
-    """The packed layout for ``qp``'s shape under the key with modulus ``n``.
+    """The packed layout for ``qp``'s shape under keys of ``key_bits`` bits.
 
     One definition shared by the in-process engine and ``pmpc provision``:
     the structural zeros of ``eta H_mu`` and of every ``G_i`` decide which
@@ -46,25 +47,29 @@ def plan_qp_layout(qp, n: int, key_bits: int, *, h_frac_bits: int = 46, y_frac_b
     """
     eta_H = qp.eta * np.asarray(qp.H_mu)
     return plan_layout(
-        key_bits, int(n), [list(g) for g in qp.groups], eta_H != 0,
+        key_bits, [list(g) for g in qp.groups], eta_H != 0,
         [np.any(np.asarray(G) != 0, axis=1) for G in qp.G], h_frac_bits, y_frac_bits,
         default_int_bits(qp) if int_bits is None else int_bits, guard_bits, mode)
 
 
-def encrypt_columns(qp, key: RawPrivateKey, layout: PackedLayout, workers: int = 2) -> list[bytes]:
+def encrypt_columns(qp, keys: RawPrivateKey | Sequence[RawPrivateKey], layout: PackedLayout,
+                    workers: int = 2) -> list[bytes]:
     """Fleet owner: every (block, column) of ``eta H_mu`` as packed wire bytes.
 
-    CRT encryption (the owner holds the key); columns structurally zero for
-    a block are not encrypted. The bytes are what the coordinator receives.
+    Block ``b`` is encrypted under its owner's key (``keys[owner]``; one key
+    for every block when a single key is given). CRT encryption (the fleet
+    owner holds the keys); columns structurally zero for a block are not
+    encrypted. The bytes are what the coordinator receives.
     """
     eta_H = qp.eta * np.asarray(qp.H_mu)
     jobs = [(b, j) for b, blk in enumerate(layout.blocks) for j in blk.cols]
 
     def one(job: tuple[int, int]) -> bytes:
         b, j = job
+        key = keys if isinstance(keys, RawPrivateKey) else keys[layout.blocks[b].owner]
         m = layout.encode_column(b, eta_H[list(layout.blocks[b].rows), j])
         c = key.encrypt(m)
-        return PackedCiphertext(KIND_COLUMN, b, j, layout.fingerprint, int(c)).to_bytes(layout.key_bits)
+        return PackedCiphertext(KIND_COLUMN, b, j, key_fingerprint(key.n), int(c)).to_bytes(layout.key_bits)
 
     with ThreadPoolExecutor(max(1, workers), initializer=release_gil_in_this_thread) as ex:
         return list(ex.map(one, jobs))

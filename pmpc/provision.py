@@ -246,38 +246,72 @@ def _pki(fleet, server_names: Sequence[str], server_ips: Sequence[str]):
            "server_key": key_pem(server.key)}
     robots = {name: {"cert": cert_pem(c.cert), "key": key_pem(c.key), "ca": pem["ca"]}
               for name, c in clients.items()}
-    return pem, robots
+    return pem, robots, ca
+
+
+def _keygen_one(key_bits: int):
+    from phe import paillier
+
+    return paillier.generate_paillier_keypair(n_length=key_bits)
+
+
+def generate_keys(count: int, key_bits: int, workers: int = 2) -> list:
+    """One fresh Paillier key pair per robot, in parallel processes (phe's keygen holds the GIL)."""
+    if workers <= 1 or count <= 1:
+        return [_keygen_one(key_bits) for _ in range(count)]
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(min(workers, count)) as ex:
+        return list(ex.map(_keygen_one, [key_bits] * count))
+
+
+def _statements(fleet, keypairs, x_public: Sequence[bytes], ca_key, serial: int = 0) -> list[bytes]:
+    from pmpc.crypto.key_statement import sign_statement
+
+    return [sign_statement(ca_key, fleet_id=fleet.name, robot=name, index=i, n=int(keypairs[i][0].n),
+                           x25519=x_public[i], serial=serial) for i, name in enumerate(fleet.robots)]
 
 
 def provision(fleet_path: Path | str, out: Path | str, *, key_bits: int = 2048,
               passphrase: str | None = None, server_names: Sequence[str] = (),
               server_ips: Sequence[str] = (), solver: str = DEFAULT_SOLVER, force: bool = False,
-              keypair=None, workers: int = 2) -> ProvisionResult:
-    """Provision a fleet (see the module docstring). ``keypair`` (phe keys) is for tests."""
-    from phe import paillier
+              keypairs: Sequence | None = None, workers: int = 2) -> ProvisionResult:
+    """Provision a fleet (see the module docstring). ``keypairs`` (phe keys, one per robot) is for tests.
 
+    Every robot gets its own Paillier key (issue 16): block ``b`` is
+    encrypted under its owner's key, the others' shares of it too, and the
+    fleet owner signs each robot's public keys (:mod:`pmpc.crypto.key_statement`).
+    """
     from pmpc.control.qp import build_qp
     from pmpc.crypto.keystore import atomic_write, format_fingerprint, write_bundle, write_robot_store
     from pmpc.crypto.paillier_raw import RawPrivateKey
-    from pmpc.crypto.sealed import new_pair_keys
+    from pmpc.crypto.sealed import new_x25519
     from pmpc.packing import encrypt_columns, plan_qp_layout
 
     out, fleet_path = Path(out), Path(fleet_path)
     if solver not in SOLVER_FLAGS:
         raise UserError(f"unknown solver {solver!r} (choose from {', '.join(SOLVER_FLAGS)})")
-    if keypair is None and not 1024 <= key_bits <= 8192:
+    if keypairs is None and not 1024 <= key_bits <= 8192:
         raise UserError(f"--key-bits must be 1024..8192, got {key_bits}")
     fleet = _load_fleet(fleet_path)
     _check_out(out, force)
     qp = build_qp(_params(fleet))
-    pk, sk = keypair if keypair is not None else paillier.generate_paillier_keypair(n_length=key_bits)
-    key = RawPrivateKey(pk, sk)
+    if keypairs is None:
+        keypairs = generate_keys(fleet.vehicles, key_bits, workers)
+    elif len(keypairs) != fleet.vehicles:
+        raise ValueError(f"{len(keypairs)} key pairs for {fleet.vehicles} robots")
+    keys = [RawPrivateKey(pk, sk) for pk, sk in keypairs]
     try:
-        layout = plan_qp_layout(qp, int(pk.n), key.key_bits)
-        columns = encrypt_columns(qp, key, layout, workers)
+        if len({k.key_bits for k in keys}) != 1:
+            raise ValueError("every robot's key must have the same size")
+        layout = plan_qp_layout(qp, keys[0].key_bits)
+        columns = encrypt_columns(qp, keys, layout, workers)
     finally:
-        key.close()
-    pem, robot_tls = _pki(fleet, server_names, server_ips)
+        for k in keys:
+            k.close()
+    pem, robot_tls, ca = _pki(fleet, server_names, server_ips)
+    xkeys = [new_x25519() for _ in fleet.robots]
+    statements = _statements(fleet, keypairs, [x[1] for x in xkeys], ca.key)
     accelerated, carry = SOLVER_FLAGS[solver]
     info = {"robots": {name: i for i, name in enumerate(fleet.robots)}, "vehicles": fleet.vehicles,
             "solver": {"name": solver, "accelerated": accelerated, "carry_momentum": carry},
@@ -287,20 +321,18 @@ def provision(fleet_path: Path | str, out: Path | str, *, key_bits: int = 2048,
             "tls": {"ca": "tls/ca.pem", "cert": "tls/server.pem", "key": "tls/server.key"}}
     files = {COLUMNS_FILE: b"".join(columns),
              LAYOUT_FILE: (json.dumps(layout.to_dict(), indent=1) + "\n").encode(),
-             "tls/ca.pem": pem["ca"], "tls/server.pem": pem["server"], "tls/server.key": pem["server_key"]}
-    bundle = write_bundle(out / "coordinator", pk, fleet_id=fleet.name, files=files, info=info)
+             "tls/server.pem": pem["server"], "tls/server.key": pem["server_key"]}
+    bundle = write_bundle(out / "coordinator", tuple(statements), fleet_id=fleet.name, ca_pem=pem["ca"],
+                          key_bits=keys[0].key_bits, files=files, info=info)
     robot_dirs = {}
-    # One fresh random key per (sender, owner) pair; each robot's store gets the pairs it is in.
-    # Held here only in memory: never in the bundle, never in another robot's store.
-    pair_keys = new_pair_keys(layout)
     for i, name in enumerate(fleet.robots):
         robot_dirs[name] = out / "robots" / name
-        write_robot_store(robot_dirs[name], sk, robot=name, fleet_id=fleet.name,
+        write_robot_store(robot_dirs[name], keypairs[i][1], robot=name, fleet_id=fleet.name,
                           model=_model_doc(qp, i, fleet, solver, layout, columns), passphrase=passphrase,
-                          tls=robot_tls[name], pair_keys={pair: k for pair, k in pair_keys.items() if i in pair})
+                          tls=robot_tls[name], x25519_private=xkeys[i][0], statements=tuple(statements))
     (out / "ca").mkdir(parents=True, exist_ok=True, mode=0o700)
     atomic_write(out / "ca" / "ca.pem", pem["ca"], mode=0o644)
     atomic_write(out / "ca" / "ca.key", pem["ca_key"], mode=0o600)
-    return ProvisionResult(out, fleet.name, format_fingerprint(bundle.fingerprint), key.key_bits,
+    return ProvisionResult(out, fleet.name, format_fingerprint(bundle.fingerprint), keys[0].key_bits,
                            fleet.vehicles, layout.n_mu, len(columns), bundle.directory, robot_dirs,
                            out / "ca", layout.mode)

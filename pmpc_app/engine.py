@@ -3,14 +3,18 @@
 It plays every party on one machine and keeps their roles apart:
 
 - fleet owner (offline, :class:`Engine` constructor): plans the packed
-  layout for the QP's shape, encrypts ``eta H_mu`` by column blocks (CRT
-  encryption, it holds the key), hands the coordinator only ciphertexts,
-  the public key and the layout, and every robot its slice ``eta G_i``;
+  layout for the QP's shape, encrypts ``eta H_mu`` by column blocks, each
+  block under its owner's key (CRT encryption, it holds the keys), hands
+  the coordinator only ciphertexts, the public keys and the layout, and
+  every robot its key and its slice ``eta G_i``;
 - coordinator: :class:`coordinator.affine.EncryptedAffineMap`;
 - robots: :class:`onboard.rounds.RobotRounds` (fresh contributions with
-  pooled obfuscators, their randomness sealed for the blocks' owners with
-  pair keys the fleet owner made, :mod:`pmpc.crypto.sealed`; decrypt own
-  block by tracking from the first round on, as the robots do).
+  pooled obfuscators, each under its block owner's key, their randomness
+  sealed for the blocks' owners with pair keys, :mod:`pmpc.crypto.sealed`;
+  decrypt own block by tracking from the first round on, as the robots do).
+
+One key per robot (issue 16) or one for all (give one key pair): the same
+code either way, so a bench can set the two side by side.
 
 Every ciphertext that crosses a party boundary goes through the wire format
 (bytes out, validated parse in), as it would over the network.
@@ -38,13 +42,13 @@ import numpy as np
 
 from coordinator.affine import EncryptedAffineMap
 from onboard.rounds import RobotRounds
-from pmpc.crypto.paillier_raw import RawPrivateKey, release_gil_in_this_thread
+from pmpc.crypto.paillier_raw import RawPrivateKey, RawPublicKey, release_gil_in_this_thread
 from pmpc.crypto.pool import ObfuscatorPool
 from pmpc.crypto.sealed import Sealer, new_pair_keys
 from pmpc.crypto.validate import receive
 from pmpc.packing import encrypt_columns, plan_qp_layout
 from pmpc.wire.messages import ciphertext_width
-from pmpc.wire.packed import KIND_COLUMN, KIND_CONTRIB, KIND_RESULT, PackedCiphertext, PackedLayout
+from pmpc.wire.packed import KIND_COLUMN, KIND_CONTRIB, KIND_RESULT, PackedCiphertext, PackedLayout, key_fingerprint
 
 __all__ = ["Engine", "EngineStats"]
 
@@ -79,11 +83,12 @@ class EngineStats:
 
 
 class Engine:
-    """Packed Paillier engine for one QP and one key pair (see module docstring).
+    """Packed Paillier engine for one QP (see module docstring).
 
     Args:
         qp: a :class:`pmpc.control.qp.PlatoonQP`.
-        public_key, private_key: phe key objects.
+        keypairs: phe ``(public, private)`` key pairs, one per robot (its
+            own key), or a single pair that every robot shares.
         window: fixed-base window bits at the coordinator.
         coord_workers: coordinator processes sharing the multiplications
             (:class:`coordinator.affine.EncryptedAffineMap`; ``None``: as many
@@ -103,37 +108,34 @@ class Engine:
             fleet provisioned before pair keys (first results half-decrypted).
     """
 
-    def __init__(self, qp, public_key, private_key, *, h_frac_bits: int = 46, y_frac_bits: int = 34,
+    def __init__(self, qp, keypairs: Sequence[tuple], *, h_frac_bits: int = 46, y_frac_bits: int = 34,
                  int_bits: int | None = None, guard_bits: int = 8, mode: str = "auto",
                  window: int | None = None, coord_workers: int | None = 1, pool_size: int = 8,
                  background: bool = False, robot_workers: int = 1,
                  offline_workers: int = 2, track: bool = True, seal: bool = True) -> None:
         t0 = time.perf_counter()
         self.qp = qp
-        self.public_key = public_key
-        self.key = RawPrivateKey(public_key, private_key)
+        V = len(qp.G)
+        if len(keypairs) not in (1, V):
+            raise ValueError(f"{len(keypairs)} key pairs for {V} robots (give one per robot, or one)")
+        shared = [RawPrivateKey(pk, sk) for pk, sk in keypairs]
+        #: Robot i's key (the same object for every robot when the fleet shares one).
+        self.keys = shared * V if len(shared) == 1 else shared
+        self.per_robot_keys = len(shared) > 1
+        self.public_keys = [pk for pk, _ in keypairs] * (V if len(keypairs) == 1 else 1)
         self.stats = EngineStats()
         self.layout: PackedLayout = plan_qp_layout(
-            qp, int(public_key.n), self.key.key_bits, h_frac_bits=h_frac_bits, y_frac_bits=y_frac_bits,
+            qp, self.keys[0].key_bits, h_frac_bits=h_frac_bits, y_frac_bits=y_frac_bits,
             int_bits=int_bits, guard_bits=guard_bits, mode=mode)
         columns = self._encrypt_columns(offline_workers)
-        self.coordinator = EncryptedAffineMap(self.layout, int(public_key.n), columns,
+        self.coordinator = EncryptedAffineMap(self.layout, [int(k.n) for k in self.keys], columns,
                                               window=window, workers=coord_workers)
         self.stats.offline_s = time.perf_counter() - t0
         t1 = time.perf_counter()
-        self.robots = []
         pair_keys = new_pair_keys(self.layout) if seal and track else None
-        width = ciphertext_width(int(public_key.n))
-        for i, G in enumerate(qp.G):
-            pool = ObfuscatorPool(self.key, pool_size)
-            pool.fill()
-            if background:
-                pool.start()
-            own = {(b, j): columns[(b, j)] for b in self.layout.blocks_of(i) for j in self.layout.blocks[b].cols}
-            sealer = (Sealer(ENGINE_FLEET_ID, self.layout.fingerprint, i, pair_keys, width, self.key.p2)
-                      if pair_keys is not None else None)
-            self.robots.append(RobotRounds(i, self.layout, self.key, qp.eta * np.asarray(G), pool,
-                                           columns=own if track else None, sealer=sealer))
+        self._pools: list[ObfuscatorPool] = []
+        self.robots = [self._robot(i, G, columns, pair_keys, pool_size, background, track)
+                       for i, G in enumerate(qp.G)]
         self.stats.pool_fill_s = time.perf_counter() - t1
         self._iteration = 0
         self._round = 0  # rounds of the current step so far
@@ -143,22 +145,45 @@ class Engine:
                                                initializer=release_gil_in_this_thread)
                             if robot_workers > 1 else None)
 
+    def _robot(self, i: int, G, columns, pair_keys, pool_size: int, background: bool, track: bool) -> RobotRounds:
+        """Robot ``i``: its key and pool, a public key and pool per other owner it encrypts to."""
+        key, lay = self.keys[i], self.layout
+        pools = [ObfuscatorPool(key, pool_size)]
+        peers = {}
+        if self.per_robot_keys:
+            owners = {lay.blocks[b].owner for b, blk in enumerate(lay.blocks) if i in blk.contributors} - {i}
+            for o in sorted(owners):
+                pub = RawPublicKey(self.public_keys[o])
+                peers[o] = (pub, ObfuscatorPool(pub, pool_size))
+                pools.append(peers[o][1])
+        for pool in pools:
+            pool.fill()
+            if background:
+                pool.start()
+        own = {(b, j): columns[(b, j)] for b in lay.blocks_of(i) for j in lay.blocks[b].cols}
+        width = ciphertext_width(int(key.n))
+        sealer = Sealer(ENGINE_FLEET_ID, i, pair_keys, width, key.n2) if pair_keys is not None else None
+        self._pools += pools
+        return RobotRounds(i, lay, key, self.qp.eta * np.asarray(G), pools[0],
+                           columns=own if track else None, sealer=sealer, peers=peers)
+
     def close(self) -> None:
         """Stop worker and refill threads."""
-        for r in self.robots:
-            r.pool.stop()
+        for pool in self._pools:
+            pool.stop()
         if self._robot_pool is not None:
             self._robot_pool.shutdown(wait=True)
             self._robot_pool = None
         self.coordinator.close()
-        self.key.close()
+        for key in set(self.keys):
+            key.close()
 
     # --- offline ---------------------------------------------------------------
     def _encrypt_columns(self, workers: int) -> dict[tuple[int, int], int]:
         """Fleet owner encrypts every (block, column); the coordinator parses the bytes."""
         out = {}
-        for data in encrypt_columns(self.qp, self.key, self.layout, workers):
-            ct = receive(data, self.public_key, self.layout, KIND_COLUMN)
+        for data in encrypt_columns(self.qp, self.keys, self.layout, workers):
+            ct = receive(data, self.public_keys, self.layout, KIND_COLUMN)
             out[(ct.block, ct.index)] = ct.value
         return out
 
@@ -187,7 +212,7 @@ class Engine:
             sealed.update({(b, robot.index): blob for b, blob in zip(robot.contrib_blocks, robot.sealed_out)})
         t = time.perf_counter()
         for data in sent:
-            ct = receive(data, self.public_key, lay, KIND_CONTRIB)
+            ct = receive(data, self.public_keys, lay, KIND_CONTRIB)
             by_block[ct.block].append(ct.value)
         self.coordinator.begin_step(by_block)
         # The coordinator relays the opaque blobs to each block's owner with round 1.
@@ -202,8 +227,9 @@ class Engine:
         lay = self.layout
         t = time.perf_counter()
         results = self.coordinator.apply(y)
-        wire = [PackedCiphertext(KIND_RESULT, b, self._iteration & 0xFFFFFFFF, lay.fingerprint,
-                                 int(c)).to_bytes(lay.key_bits) for b, c in enumerate(results)]
+        wire = [PackedCiphertext(KIND_RESULT, b, self._iteration & 0xFFFFFFFF,
+                                 key_fingerprint(self.keys[lay.blocks[b].owner].n), int(c)).to_bytes(lay.key_bits)
+                for b, c in enumerate(results)]
         self.stats.coord_s.append(time.perf_counter() - t)
         self._iteration += 1
         self._round += 1
@@ -211,7 +237,7 @@ class Engine:
 
         def robot_round(robot: RobotRounds) -> tuple[list[int], np.ndarray, float, float]:
             t0, cpu0 = time.perf_counter(), time.thread_time()
-            got = {b: receive(wire[b], self.public_key, lay, KIND_RESULT) for b in robot.own_blocks}
+            got = {b: receive(wire[b], self.public_keys, lay, KIND_RESULT) for b in robot.own_blocks}
             if first:
                 robot.receive_sealed(self._step, self._relay[robot.index])
             values = robot.decrypt(got, y, self._step)

@@ -17,13 +17,14 @@ from pmpc.crypto.keystore import load_robot_store
 from pmpc.provision import fleet_server_name, provision
 from pmpc.wire.messages import Join, Welcome
 from tests.test_coordinator_service import RawRobot, ServiceThread, _ctx
-from tests.test_packed_crypto import fixed_key
+from pmpc.errors import UserError
+from tests.test_packed_crypto import fixed_key, fixed_keys
 
 
 @pytest.fixture(scope="module")
 def fleet(tmp_path_factory):
     return provision(bundled("fleets/platoon2-robot.yaml"), tmp_path_factory.mktemp("cl") / "f",
-                     keypair=fixed_key(1024))
+                     keypairs=fixed_keys(1024, 2))
 
 
 def _free_port() -> int:
@@ -102,27 +103,31 @@ def test_cpu_factor_stretches_crypto_by_sleeping(fleet, monkeypatch):
         client.close()
 
 
-def _strip_pair_keys(store_dir) -> None:
-    """Make ``store_dir`` a key store from before pair keys (no pairkeys.json in its manifest)."""
+def _strip_x25519(store_dir) -> None:
+    """Make ``store_dir`` a key store without its X25519 key (as one from before per-robot keys)."""
     import json
 
     meta = json.loads((store_dir / "meta.json").read_text())
-    del meta["files"]["pairkeys.json"]
-    (store_dir / "pairkeys.json").unlink()
+    del meta["files"]["x25519.json"]
+    (store_dir / "x25519.json").unlink()
     (store_dir / "meta.json").write_text(json.dumps(meta))
 
 
-@pytest.mark.parametrize("stripped", [(), ("r2",), ("r1", "r2")])
-def test_stores_with_and_without_pair_keys_work_together(tmp_path, stripped):
-    """2048 bits (half mode). With pair keys every round of r2 is tracked; a store made before
-    them still works, half-decrypting its first result of each step (r1, the leader, owns a
-    block only it contributes to, and tracks every round either way)."""
-    result = provision(bundled("fleets/platoon2-robot.yaml"), tmp_path / "f", keypair=fixed_key(2048))
-    for name in stripped:
-        _strip_pair_keys(result.robot_dirs[name])
+def test_store_without_its_x25519_key_is_refused_in_one_line(tmp_path):
+    result = provision(bundled("fleets/platoon2-robot.yaml"), tmp_path / "f", keypairs=fixed_keys(1024, 2))
+    _strip_x25519(result.robot_dirs["r2"])
+    with pytest.raises(UserError, match="provision the fleet again"):
+        PmpcClient(load_robot_store(result.robot_dirs["r2"]), "127.0.0.1:1")
+
+
+def test_per_robot_keys_track_every_round(tmp_path):
+    """2048 bits (half mode), each robot its own key: r1 encrypts its share of r2's block
+    under r2's key and seals its randomness for r2; every round of both robots is tracked,
+    the first of each step included."""
+    result = provision(bundled("fleets/platoon2-robot.yaml"), tmp_path / "f", keypairs=fixed_keys(2048, 2))
     svc = ServiceThread([result.coordinator_dir], step_budget_ms=5000)
     stores = [load_robot_store(result.robot_dirs[n]) for n in ("r1", "r2")]
-    assert [bool(s.pair_keys) for s in stores] == [n not in stripped for n in ("r1", "r2")]
+    assert stores[0].private_key.public_key.n != stores[1].private_key.public_key.n
     clients = [PmpcClient(s, svc.address) for s in stores]
     try:
         assert all(c.wait_connected(10) for c in clients)
@@ -140,8 +145,7 @@ def test_stores_with_and_without_pair_keys_work_together(tmp_path, stripped):
             [t.join(30) for t in ts]
             assert [o.status for o in outs] == [LinkStatus.OK] * 2, outs
         r1, r2 = (c.rounds.trackers[i] for i, c in enumerate(clients))
-        assert r1.full == 0 and r1.first_tracked == steps
-        assert (r2.full, r2.first_tracked) == ((steps, 0) if "r2" in stripped else (0, steps))
+        assert (r1.full, r1.first_tracked) == (0, steps) and (r2.full, r2.first_tracked) == (0, steps)
     finally:
         for c in clients:
             c.close()

@@ -35,7 +35,7 @@ from pmpc.provision import _params, fleet_server_name, provision
 from pmpc.wire.framing import FrameDecoder, encode_frame
 from pmpc.wire.messages import (Contribution, Error, Join, StepResult, Welcome, decode_message,
                                 encode_message)
-from tests.test_packed_crypto import fixed_key
+from tests.test_packed_crypto import fixed_key, fixed_keys
 
 FLEET2 = bundled("fleets/platoon2-robot.yaml")
 
@@ -80,8 +80,8 @@ def _second_fleet_file(tmp: Path, name: str) -> Path:
 @pytest.fixture(scope="module")
 def fleets(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("coord")
-    a = provision(FLEET2, tmp / "a", keypair=fixed_key(1024), solver="fista")
-    b = provision(_second_fleet_file(tmp, "platoon2-b"), tmp / "b", keypair=fixed_key(1024), solver="pgs")
+    a = provision(FLEET2, tmp / "a", keypairs=fixed_keys(1024, 2), solver="fista")
+    b = provision(_second_fleet_file(tmp, "platoon2-b"), tmp / "b", keypairs=fixed_keys(1024, 2), solver="pgs")
     return a, b
 
 

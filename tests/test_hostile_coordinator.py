@@ -39,7 +39,7 @@ from pmpc.dualstep import robot_update
 from pmpc.provision import fleet_server_name, provision, robot_model
 from pmpc.wire.messages import Contribution, Error, Join, RoundAnswer, RoundRequest, StepResult, Welcome
 from tests.test_coordinator_service import RawRobot
-from tests.test_packed_crypto import fixed_key
+from tests.test_packed_crypto import fixed_key, fixed_keys
 
 FLEET2 = bundled("fleets/platoon2-robot.yaml")
 SNI = fleet_server_name("platoon2-robot")
@@ -101,7 +101,7 @@ class CryptoRobot(RawRobot):
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("hostile")
-    result = provision(FLEET2, tmp / "fleet", keypair=fixed_key(1024))
+    result = provision(FLEET2, tmp / "fleet", keypairs=fixed_keys(1024, 2))
     coord = CoordinatorProcess(result.coordinator_dir, tmp / "coordinator.log")
     stores = {n: load_robot_store(d) for n, d in result.robot_dirs.items()}
     r1 = PmpcClient(stores["r1"], coord.address)

@@ -29,7 +29,7 @@ from hw_config import bundled
 from pmpc.crypto.keystore import load_robot_store
 from pmpc.errors import UserError
 from pmpc.provision import provision, robot_model
-from tests.test_packed_crypto import fixed_key
+from tests.test_packed_crypto import fixed_key, fixed_keys
 
 FLEET2 = bundled("fleets/platoon2-robot.yaml")
 
@@ -37,9 +37,9 @@ FLEET2 = bundled("fleets/platoon2-robot.yaml")
 @pytest.fixture(scope="module")
 def fleets(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("stores")
-    plain = provision(FLEET2, tmp / "plain", keypair=fixed_key(1024))
-    sealed = provision(FLEET2, tmp / "sealed", keypair=fixed_key(1024), passphrase="correct horse")
-    other = provision(FLEET2, tmp / "other", keypair=fixed_key(512))
+    plain = provision(FLEET2, tmp / "plain", keypairs=fixed_keys(1024, 2))
+    sealed = provision(FLEET2, tmp / "sealed", keypairs=fixed_keys(1024, 2), passphrase="correct horse")
+    other = provision(FLEET2, tmp / "other", keypairs=fixed_keys(512, 2))
     return plain, sealed, other
 
 

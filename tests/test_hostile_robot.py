@@ -52,7 +52,7 @@ from pmpc.provision import fleet_server_name, provision
 from pmpc.wire.framing import FrameDecoder, encode_frame
 from pmpc.wire.messages import Error, RoundAnswer, RoundRequest, decode_message, encode_message
 from tests.test_coordinator_service import ServiceThread
-from tests.test_packed_crypto import fixed_key
+from tests.test_packed_crypto import fixed_key, fixed_keys
 
 FLEET2 = bundled("fleets/platoon2-robot.yaml")
 SNI = fleet_server_name("platoon2-robot")
@@ -159,7 +159,7 @@ class Mitm:
 
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory):
-    result = provision(FLEET2, tmp_path_factory.mktemp("mitm") / "fleet", keypair=fixed_key(KEY_BITS))
+    result = provision(FLEET2, tmp_path_factory.mktemp("mitm") / "fleet", keypairs=fixed_keys(KEY_BITS, 2))
     svc = ServiceThread([result.coordinator_dir], step_budget_ms=5000)
     stores = {n: load_robot_store(d) for n, d in result.robot_dirs.items()}
     mitm = Mitm(result.coordinator_dir, svc.address, stores["r2"])

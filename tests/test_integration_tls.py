@@ -21,7 +21,7 @@ from pmpc.control.closed_loop import plaintext_step, run_closed_loop
 from pmpc.control.dual import FISTA
 from pmpc.control.qp import build_qp, thesis_start
 from pmpc.provision import _params, provision
-from tests.test_packed_crypto import fixed_key
+from tests.test_packed_crypto import fixed_key, fixed_keys
 
 pytestmark = pytest.mark.slow  # hardware-in-the-loop / long runs: `pytest -m 'not slow'` skips them
 
@@ -34,7 +34,7 @@ def _qp():
 
 @pytest.fixture(scope="module")
 def fleet1024(tmp_path_factory):
-    return provision(FLEET4, tmp_path_factory.mktemp("it") / "fleet", keypair=fixed_key(1024), solver="fista")
+    return provision(FLEET4, tmp_path_factory.mktemp("it") / "fleet", keypairs=fixed_keys(1024, 4), solver="fista")
 
 
 def _fleet(result, tmp, **kw) -> ProcessFleet:
@@ -63,7 +63,7 @@ def test_distributed_run_equals_plaintext_closed_loop(fleet1024, tmp_path, steps
 def test_2048_bit_run(tmp_path):
     """A shorter run with a production-size key (half decryption at the robots)."""
     qp = _qp()
-    result = provision(FLEET4, tmp_path / "fleet", keypair=fixed_key(2048), solver="fista")
+    result = provision(FLEET4, tmp_path / "fleet", keypairs=fixed_keys(2048, 4), solver="fista")
     assert result.mode == "half"
     steps = 60
     ref = run_closed_loop(qp, plaintext_step(FISTA), steps=steps, length_scale=1 / 20)

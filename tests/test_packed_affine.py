@@ -35,7 +35,7 @@ def _setup(groups, rng, mask=None, mode="auto"):
     M = rng.uniform(-0.3, 0.3, (n_mu, n_mu))
     if mask is not None:
         M = M * mask
-    lay = plan_layout(1024, int(pk.n), groups, M != 0, [np.ones(n_mu, bool), np.ones(n_mu, bool)],
+    lay = plan_layout(1024, groups, M != 0, [np.ones(n_mu, bool), np.ones(n_mu, bool)],
                       int_bits=10, mode=mode)
     cols = {(b, j): int(key.encrypt(lay.encode_column(b, M[list(blk.rows), j])))
             for b, blk in enumerate(lay.blocks) for j in blk.cols}

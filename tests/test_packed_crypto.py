@@ -19,13 +19,19 @@ from pmpc.wire.packed import (KIND_RESULT, CiphertextError, FingerprintError, Pa
 
 
 @functools.lru_cache(maxsize=None)
-def fixed_key(bits: int):
-    """A deterministic key (primes after fixed offsets) so tests need no keygen."""
+def fixed_key(bits: int, index: int = 0):
+    """A deterministic key (primes after fixed offsets) so tests need no keygen; ``index``
+    picks one of a family of distinct keys (one per robot)."""
     half = bits // 2
-    p = int(gmpy2.next_prime((1 << (half - 1)) + 0x1234567))
-    q = int(gmpy2.next_prime((1 << (half - 1)) + (1 << (half - 3)) + 0x7654321))
+    p = int(gmpy2.next_prime((1 << (half - 1)) + 0x1234567 + (index << 40)))
+    q = int(gmpy2.next_prime((1 << (half - 1)) + (1 << (half - 3)) + 0x7654321 + (index << 41)))
     pk = paillier.PaillierPublicKey(p * q)
     return pk, paillier.PaillierPrivateKey(pk, p, q)
+
+
+def fixed_keys(bits: int, count: int) -> list:
+    """``count`` distinct deterministic keys of ``bits`` bits: one per robot of a fleet."""
+    return [fixed_key(bits, i) for i in range(count)]
 
 
 # phe's own known-answer key (its tests): n = 126869 = 293 * 433.
@@ -106,7 +112,7 @@ def test_packed_encrypt_decrypt_negative_slots():
     # Signed packed plaintexts wrap mod n; with the offset added they decode exactly.
     pk, sk = fixed_key(1024)
     raw = RawPrivateKey(pk, sk)
-    lay = plan_layout(1024, int(pk.n), [range(5)], np.ones((5, 5), bool), [np.ones(5, bool)])
+    lay = plan_layout(1024, [range(5)], np.ones((5, 5), bool), [np.ones(5, bool)])
     vals = [-3.5, 2.0, -0.001, 1000.0, 0.0]
     c = raw.encrypt(lay.encode_contribution(0, vals))
     c = c * raw.plain(pack_signed([lay.offset] * 5, lay.slot_width)) % raw.n2
@@ -116,7 +122,7 @@ def test_packed_encrypt_decrypt_negative_slots():
 def test_tampered_ciphertext_detected_on_decode():
     pk, sk = fixed_key(1024)
     raw = RawPrivateKey(pk, sk)
-    lay = plan_layout(1024, int(pk.n), [range(5)], np.ones((5, 5), bool), [np.ones(5, bool)])
+    lay = plan_layout(1024, [range(5)], np.ones((5, 5), bool), [np.ones(5, bool)])
     good = raw.encrypt(pack_signed([lay.offset + 7] * 5, lay.slot_width))
     assert list(lay.decode_result(0, int(raw.decrypt_crt(good)))) == [7 * 2.0**-80] * 5
     for bit in (0, 1, 100, 1000, 2000):
@@ -136,13 +142,13 @@ def test_validation_errors():
         with pytest.raises(CiphertextError):
             validate_ciphertext(bad, pk)
     assert fingerprint(pk) == key_fingerprint(n) and len(fingerprint(pk)) == 32
-    lay = plan_layout(512, n, [range(2)], np.ones((2, 2), bool), [np.ones(2, bool)])
-    c = PackedCiphertext(KIND_RESULT, 0, 0, lay.fingerprint, int(raw.encrypt(3)))
+    lay = plan_layout(512, [range(2)], np.ones((2, 2), bool), [np.ones(2, bool)])
+    c = PackedCiphertext(KIND_RESULT, 0, 0, key_fingerprint(n), int(raw.encrypt(3)))
     assert receive(c.to_bytes(512), pk, lay).value == c.value
     other_pk, _ = fixed_key(1024)
     with pytest.raises(FingerprintError):
         receive(c.to_bytes(512), other_pk, lay)
-    non_unit = PackedCiphertext(KIND_RESULT, 0, 0, lay.fingerprint, int(raw.q) * 3)
+    non_unit = PackedCiphertext(KIND_RESULT, 0, 0, key_fingerprint(n), int(raw.q) * 3)
     with pytest.raises(CiphertextError, match="factor"):
         receive(non_unit.to_bytes(512), pk, lay)
     assert issubclass(CiphertextError, ValueError) and math.gcd(n, 2) == 1

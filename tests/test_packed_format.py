@@ -22,7 +22,7 @@ N_FAKE = (1 << 2047) + 12345 * 2 + 1
 def layout(rows: int = 10, blocks: int = 2, mode: str = "half", int_bits: int = 13) -> PackedLayout:
     groups = [list(range(b * rows, (b + 1) * rows)) for b in range(blocks)]
     n_mu = rows * blocks
-    return plan_layout(2048, N_FAKE, groups, np.ones((n_mu, n_mu), bool),
+    return plan_layout(2048, groups, np.ones((n_mu, n_mu), bool),
                        [np.ones(n_mu, bool)] * blocks, int_bits=int_bits, mode=mode)
 
 
@@ -40,7 +40,19 @@ def test_default_layout_numbers():
     assert LAY.mode == "half" and LAY.capacity_bits == 1023 and 10 * 102 <= 1023
     assert LAY.offset == 1 << 93
     assert LAY.exponent_bits == 47
-    assert len(LAY.fingerprint) == 32 and LAY.fingerprint == key_fingerprint(N_FAKE)
+    assert "fingerprint" not in LAY.to_dict()  # a layout names no key: keys are per robot (issue 16)
+
+
+def test_each_block_is_checked_against_its_owners_key():
+    n_other = N_FAKE + 2
+    moduli = (N_FAKE, n_other)  # robot 0 owns block 0, robot 1 block 1
+    data = PackedCiphertext(KIND_RESULT, 1, 42, key_fingerprint(n_other), 5).to_bytes(2048)
+    assert PackedCiphertext.from_bytes(data, moduli, LAY).block == 1
+    with pytest.raises(FingerprintError):  # block 1 under robot 0's key: refused
+        PackedCiphertext.from_bytes(data, (N_FAKE, N_FAKE), LAY)
+    wrong_block = PackedCiphertext(KIND_RESULT, 0, 42, key_fingerprint(n_other), 5).to_bytes(2048)
+    with pytest.raises(FingerprintError):  # robot 1's key on robot 0's block
+        PackedCiphertext.from_bytes(wrong_block, moduli, LAY)
 
 
 @settings(max_examples=fuzz_examples(300))
@@ -147,29 +159,29 @@ def test_plan_layout_modes_and_splitting():
     assert [len(b.rows) for b in wide.blocks] == [5, 5, 5, 5]  # near-equal parts, not 8 + 2
     # a 512-bit key holds 2 slots below p, 5 below n: groups are split into blocks
     groups, cols, contrib = [range(0, 7), range(7, 10)], np.eye(10, dtype=bool), [np.ones(10, bool), np.zeros(10, bool)]
-    full = plan_layout(512, (1 << 511) + 3, groups, cols, contrib, mode="full")
+    full = plan_layout(512, groups, cols, contrib, mode="full")
     assert full.mode == "full"
     assert [b.rows for b in full.blocks] == [(0, 1, 2, 3), (4, 5, 6), (7, 8, 9)]
     assert [b.owner for b in full.blocks] == [0, 0, 1]
     assert full.blocks[1].cols == (4, 5, 6) and full.blocks[2].contributors == (0,)
     assert full.blocks_of(0) == [0, 1]
-    auto = plan_layout(512, (1 << 511) + 3, groups, cols, contrib, mode="auto")
+    auto = plan_layout(512, groups, cols, contrib, mode="auto")
     assert auto.mode == "half"
     assert [b.rows for b in auto.blocks] == [(0, 1), (2, 3), (4, 5), (6,), (7, 8), (9,)]
-    assert plan_layout(128, (1 << 127) + 3, groups, cols, contrib, mode="auto").mode == "full"  # no slot below p
+    assert plan_layout(128, groups, cols, contrib, mode="auto").mode == "full"  # no slot below p
     with pytest.raises(PackedError, match="does not fit"):
-        plan_layout(64, (1 << 63) + 3, groups, cols, contrib, mode="auto")
+        plan_layout(64, groups, cols, contrib, mode="auto")
 
 
 def test_layout_validation():
     with pytest.raises(PackedError):
-        PackedLayout(2048, b"x" * 32, 3, 46, 34, 13, 8, "half", (Block(0, (0, 1), (), ()),))
+        PackedLayout(2048, 3, 46, 34, 13, 8, "half", (Block(0, (0, 1), (), ()),))
     with pytest.raises(PackedError):
-        PackedLayout(2048, b"x" * 32, 11, 46, 34, 13, 8, "half", (Block(0, tuple(range(11)), (), ()),))
+        PackedLayout(2048, 11, 46, 34, 13, 8, "half", (Block(0, tuple(range(11)), (), ()),))
     with pytest.raises(PackedError):
-        PackedLayout(2048, b"x" * 31, 1, 46, 34, 13, 8, "half", (Block(0, (0,), (), ()),))
+        PackedLayout(2048, 1, 0, 34, 13, 8, "half", (Block(0, (0,), (), ()),))
     with pytest.raises(PackedError):
-        PackedLayout(2048, b"x" * 32, 1, 46, 34, 13, 8, "quarter", (Block(0, (0,), (), ()),))
+        PackedLayout(2048, 1, 46, 34, 13, 8, "quarter", (Block(0, (0,), (), ()),))
 
 
 def test_layout_dict_round_trip_and_errors():
@@ -185,7 +197,7 @@ def test_layout_dict_round_trip_and_errors():
 
 # --- bytes -----------------------------------------------------------------------
 def _ct(value: int = 3, kind: int = KIND_RESULT, block: int = 1) -> PackedCiphertext:
-    return PackedCiphertext(kind, block, 42, LAY.fingerprint, value)
+    return PackedCiphertext(kind, block, 42, key_fingerprint(N_FAKE), value)
 
 
 def test_ciphertext_bytes_layout():
@@ -193,7 +205,7 @@ def test_ciphertext_bytes_layout():
     assert len(data) == HEADER.size + ciphertext_bytes(2048) == 44 + 512
     assert data[:4] == b"PMPK" and data[4] == 1 and data[5] == KIND_RESULT
     assert data[6:8] == b"\x00\x01" and data[8:12] == (42).to_bytes(4, "big")
-    assert data[12:44] == LAY.fingerprint and data[-2:] == b"\x12\x34"
+    assert data[12:44] == key_fingerprint(N_FAKE) and data[-2:] == b"\x12\x34"
     assert PackedCiphertext.from_bytes(data, N_FAKE, LAY) == _ct(0x1234)
 
 

@@ -61,7 +61,7 @@ from pmpc.provision import _params, provision, robot_model
 from pmpc.wire.framing import FrameDecoder
 from pmpc.wire.messages import Contribution, Join, RoundAnswer, decode_message
 from tests.conftest import int_byte_forms
-from tests.test_packed_crypto import fixed_key
+from tests.test_packed_crypto import fixed_key, fixed_keys
 
 pytestmark = pytest.mark.slow  # hardware-in-the-loop / long runs: `pytest -m 'not slow'` skips them
 
@@ -102,7 +102,7 @@ def _wait_for(pattern: str, folder: Path, timeout: float = 120.0) -> Path:
 @pytest.fixture(scope="module")
 def capture(tmp_path_factory) -> Capture:
     tmp = tmp_path_factory.mktemp("privacy")
-    result = provision(FLEET4, tmp / "fleet", keypair=fixed_key(KEY_BITS))
+    result = provision(FLEET4, tmp / "fleet", keypairs=fixed_keys(KEY_BITS, 4))
     audit = tmp / "audit"
     qp = build_qp(_params(load_fleet(FLEET4)))
     models = [robot_model(load_robot_store(d).model) for d in result.robot_dirs.values()]

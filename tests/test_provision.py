@@ -22,7 +22,8 @@ from pmpc.errors import UserError
 from pmpc.provision import DEFAULT_SOLVER, _params, provision, robot_model
 from pmpc.wire.packed import HEADER, KIND_COLUMN, MAGIC, ciphertext_bytes
 from tests.conftest import int_byte_forms
-from tests.test_packed_crypto import fixed_key
+from pmpc.wire.packed import key_fingerprint
+from tests.test_packed_crypto import fixed_key, fixed_keys
 
 FLEET4 = bundled("fleets/platoon4-robot.yaml")
 
@@ -30,7 +31,7 @@ FLEET4 = bundled("fleets/platoon4-robot.yaml")
 @pytest.fixture(scope="module")
 def fleet4(tmp_path_factory):
     out = tmp_path_factory.mktemp("prov") / "fleet"
-    result = provision(FLEET4, out, keypair=fixed_key(1024), server_names=["coord.example"])
+    result = provision(FLEET4, out, keypairs=fixed_keys(1024, 4), server_names=["coord.example"])
     return out, result
 
 
@@ -54,10 +55,11 @@ def test_layout_of_output_and_permissions(fleet4):
 def test_robot_stores_hold_their_slice_and_identity(fleet4):
     out, _ = fleet4
     qp = _qp()
-    pk, sk = fixed_key(1024)
     for i, name in enumerate(["r1", "r2", "r3", "r4"]):
         store = load_robot_store(out / "robots" / name)
-        assert store.private_key.p == sk.p and store.info.fleet_id == "platoon4-robot"
+        # its own key (issue 16), and no other robot's
+        assert store.private_key.p == fixed_key(1024, i)[1].p and store.info.fleet_id == "platoon4-robot"
+        assert all(store.private_key.public_key.n != fixed_key(1024, j)[0].n for j in range(4) if j != i)
         m = robot_model(store.model)
         ref = qp.robot_slice(i)
         assert m.index == i and m.names == ("r1", "r2", "r3", "r4") and m.eta == qp.eta
@@ -78,10 +80,11 @@ def test_bundle_columns_decrypt_to_eta_h_mu(fleet4):
     fb = load_fleet_bundle(out / "coordinator")
     assert fb.robots == {"r1": 0, "r2": 1, "r3": 2, "r4": 3} and fb.solver == DEFAULT_SOLVER == "fista-carry" and fb.accelerated
     assert fb.step_period_ms == 100 and fb.server_name == "platoon4-robot.pmpc"
-    key = RawPrivateKey(*fixed_key(1024))
+    keys = [RawPrivateKey(*fixed_key(1024, i)) for i in range(4)]
     lay = fb.layout
     eta_H = qp.eta * qp.H_mu
-    for (b, j), c in list(fb.columns.items())[:12]:
+    for (b, j), c in list(fb.columns.items())[::4]:
+        key = keys[lay.blocks[b].owner]  # block b is under its owner's key
         m = int(key.decrypt_crt(c))
         v = m if m < key.n // 2 else m - int(key.n)  # the packed value is signed mod n
         rows, width, slots = list(lay.blocks[b].rows), lay.slot_width, []
@@ -136,9 +139,10 @@ def test_bundle_reveals_no_model_cost_constraint_or_state(fleet4):
     assert len(cols) == size * len(fb.columns)
     for off in range(0, len(cols), size):
         magic, _v, kind, block, index, fp = HEADER.unpack_from(cols, off)
-        assert magic == MAGIC and kind == KIND_COLUMN and fp == fb.layout.fingerprint
+        owner = fb.layout.blocks[block].owner
+        assert magic == MAGIC and kind == KIND_COLUMN and fp == key_fingerprint(fixed_key(1024, owner)[0].n)
     manifest = json.loads((out / "coordinator" / "manifest.json").read_text())
-    assert set(manifest["files"]) == {"public_key.jwk", "columns.bin", "layout.json", "tls/ca.pem",
+    assert set(manifest["files"]) == {"keys.json", "columns.bin", "layout.json", "tls/ca.pem",
                                       "tls/server.pem", "tls/server.key"}
     assert "eta" not in json.dumps(manifest) and "d_safe" not in json.dumps(manifest)
 
@@ -146,8 +150,8 @@ def test_bundle_reveals_no_model_cost_constraint_or_state(fleet4):
 def test_refuses_non_empty_dir_unless_forced(tmp_path):
     (tmp_path / "junk").write_text("x")
     with pytest.raises(UserError, match="not empty"):
-        provision(FLEET4, tmp_path, keypair=fixed_key(1024))
-    provision(FLEET4, tmp_path, keypair=fixed_key(1024), force=True)
+        provision(FLEET4, tmp_path, keypairs=fixed_keys(1024, 4))
+    provision(FLEET4, tmp_path, keypairs=fixed_keys(1024, 4), force=True)
     assert load_bundle(tmp_path / "coordinator").fleet_id == "platoon4-robot"
     assert (tmp_path / "junk").exists()
 
@@ -193,7 +197,7 @@ def test_cli_takes_a_bundled_fleet_name_as_pmpc_sim_does(tmp_path, capsys):
 
 
 def test_tampered_column_is_refused(tmp_path):
-    provision(FLEET4, tmp_path, keypair=fixed_key(1024))
+    provision(FLEET4, tmp_path, keypairs=fixed_keys(1024, 4))
     path = tmp_path / "coordinator" / "columns.bin"
     data = bytearray(path.read_bytes())
     data[-1] ^= 1
@@ -214,22 +218,33 @@ def _key_forms(k: bytes) -> list[bytes]:
     return forms
 
 
-def test_pair_keys_are_in_their_two_robots_stores_and_nowhere_else(fleet4):
+def _pair_keys(store, layout):
+    from pmpc.crypto.key_statement import KeySet, ca_public_key, verify_statement
+    from pmpc.crypto.sealed import derive_pair_keys
+
+    ca = ca_public_key(store.tls_paths["ca"].read_bytes())
+    keys = KeySet(store.info.fleet_id, (verify_statement(b, ca, store.info.fleet_id) for b in store.statements))
+    return derive_pair_keys(store.info.fleet_id, robot_model(store.model).index, store.x25519_private, keys, layout)
+
+
+def test_pair_keys_agree_at_both_ends_and_are_written_nowhere(fleet4):
+    """Pair keys come from static X25519 between the two robots' signed keys: both ends
+    derive the same key, no third robot can, and no file holds one; each X25519 private
+    key is in its own robot's store only."""
     out, _ = fleet4
     stores = {i: load_robot_store(out / "robots" / f"r{i + 1}") for i in range(4)}
-    pairs = {pair: k for s in stores.values() for pair, k in s.pair_keys.items()}
+    layout = robot_model(stores[0].model).layout
+    derived = {i: _pair_keys(s, layout) for i, s in stores.items()}
+    pairs = {pair: k for d in derived.values() for pair, k in d.items()}
     assert sorted(pairs) == [(0, 1), (1, 2), (2, 3)]  # each robot seals for the robot behind it
     assert len(set(pairs.values())) == 3
-    for i, s in stores.items():
-        assert set(s.pair_keys) == {pair for pair in pairs if i in pair}
-        assert all(s.pair_keys[pair] == pairs[pair] for pair in s.pair_keys)  # both ends agree
-    others = {i: b"".join(p.read_bytes() for p in (out / "robots" / f"r{i + 1}").rglob("*") if p.is_file())
-              for i in range(4)}
-    bundle = [p for p in (out / "coordinator").rglob("*") if p.is_file()] + [out / "ca" / "ca.pem"]
+    for i, d in derived.items():
+        assert set(d) == {pair for pair in pairs if i in pair}
+        assert all(d[pair] == pairs[pair] for pair in d)  # both ends agree
+    files = {path: path.read_bytes() for path in out.rglob("*") if path.is_file()}
     for pair, k in pairs.items():
         for form in _key_forms(k):
-            for path in bundle:
-                assert form not in path.read_bytes(), (path, pair)
-            for i, data in others.items():  # a robot outside the pair does not hold it either
-                if i not in pair:
-                    assert form not in data, (i, pair)
+            assert not any(form in data for data in files.values()), pair
+    for i, s in stores.items():
+        holders = {path for form in _key_forms(s.x25519_private) for path, data in files.items() if form in data}
+        assert holders == {out / "robots" / f"r{i + 1}" / "x25519.json"}, (i, holders)

@@ -25,6 +25,7 @@ from pmpc.crypto.sealed import (SEALED_OVERHEAD, SealError, Sealer, new_pair_key
                                 parse_pair_key_name, sealed_size, sealing_pairs)
 from pmpc.crypto.tracked import TrackingError
 from pmpc.wire.messages import ciphertext_width
+from pmpc.wire.packed import key_fingerprint
 from pmpc.wire.packed import KIND_RESULT, PackedCiphertext, plan_layout
 from tests.conftest import fuzz_examples
 from tests.test_packed_crypto import fixed_key
@@ -43,7 +44,7 @@ def rig():
     M[:5, 9:] = M[9:, :5] = 0.0
     # Robot i touches its own rows and the next robot's (as the platoon's followers do).
     contrib = [np.isin(np.arange(N_MU), GROUPS[i] + (GROUPS[i + 1] if i + 1 < 3 else [])) for i in range(3)]
-    lay = plan_layout(1024, int(pk.n), GROUPS, M != 0, contrib, int_bits=10, mode="half")
+    lay = plan_layout(1024, GROUPS, M != 0, contrib, int_bits=10, mode="half")
     cols = {(b, j): int(key.encrypt(lay.encode_column(b, M[list(blk.rows), j])))
             for b, blk in enumerate(lay.blocks) for j in blk.cols}
     amap = EncryptedAffineMap(lay, int(pk.n), cols, window=4)
@@ -53,7 +54,7 @@ def rig():
 
 
 def _sealer(key, lay, keys, i, fleet=FLEET):
-    return Sealer(fleet, lay.fingerprint, i, keys, ciphertext_width(int(key.n)), key.p2)
+    return Sealer(fleet, i, keys, ciphertext_width(int(key.n)), key.n2)
 
 
 def _robots(rig, sealed=True):
@@ -125,7 +126,7 @@ def test_a_prepared_first_round_costs_no_table_multiplication(rig, monkeypatch):
     relay = _contribute(robots, amap, 0, rng)
     for r in robots:
         r.receive_sealed(0, relay[r.index])
-        r.decrypt({b: PackedCiphertext(KIND_RESULT, b, 0, lay.fingerprint, int(c))
+        r.decrypt({b: PackedCiphertext(KIND_RESULT, b, 0, key_fingerprint(key.n), int(c))
                    for b, c in enumerate(amap.apply(y0))}, y0)
     mu = rng.uniform(0, 5, N_MU)  # the StepResult's mu: the next step starts there
     for r in robots:
@@ -152,7 +153,7 @@ def _round1(rig, step_results=2):
         y = rng.uniform(-5, 5, N_MU)
         for r in robots:
             r.receive_sealed(step, relay[r.index])
-            r.decrypt({b: PackedCiphertext(KIND_RESULT, b, 0, lay.fingerprint, int(c))
+            r.decrypt({b: PackedCiphertext(KIND_RESULT, b, 0, key_fingerprint(key.n), int(c))
                        for b, c in enumerate(amap.apply(y))}, y)
     return robots, rng
 
@@ -212,7 +213,7 @@ def test_tampered_moved_or_missing_blobs_are_refused(rig):
         owner.receive_sealed(2, relay_old[2])
     # The round's result without the sealed randomness: refused, never decrypted blindly.
     y = rng.uniform(-5, 5, N_MU)
-    res = {b: PackedCiphertext(KIND_RESULT, b, 0, lay.fingerprint, int(c)) for b, c in enumerate(amap.apply(y))}
+    res = {b: PackedCiphertext(KIND_RESULT, b, 0, key_fingerprint(key.n), int(c)) for b, c in enumerate(amap.apply(y))}
     with pytest.raises(TrackingError):
         owner.decrypt(res, y, step=3)
     with pytest.raises(TrackingError):
@@ -240,7 +241,7 @@ def test_blobs_bind_fleet_step_block_sender_and_owner(rig):
         _sealer(key, lay, keys, 0).open(7, 2, 1, blob)
     other = {pair: bytes(32) for pair in keys}  # another fleet's (or a guessed) key
     with pytest.raises(SealError):
-        Sealer(FLEET, lay.fingerprint, 2, other, ciphertext_width(int(key.n)), key.p2).open(7, 2, 1, blob)
+        Sealer(FLEET, 2, other, ciphertext_width(int(key.n)), key.n2).open(7, 2, 1, blob)
     with pytest.raises(ValueError):
         s1.seal(7, 2, 2, int(key.p2))  # out of range: never sealed
 
@@ -283,7 +284,7 @@ def test_without_pair_keys_a_follower_half_decrypts_its_first_result(rig):
         assert all(b == b"" for r in robots for b in r.sealed_out)
         for _ in range(2):
             y = rng.uniform(-5, 5, N_MU)
-            res = {b: PackedCiphertext(KIND_RESULT, b, 0, lay.fingerprint, int(c))
+            res = {b: PackedCiphertext(KIND_RESULT, b, 0, key_fingerprint(key.n), int(c))
                    for b, c in enumerate(amap.apply(y))}
             for r in robots:
                 if _ == 0:

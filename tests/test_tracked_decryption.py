@@ -17,6 +17,7 @@ from coordinator.affine import EncryptedAffineMap
 from onboard.rounds import RobotRounds
 from pmpc.crypto.paillier_raw import RawPrivateKey
 from pmpc.crypto.tracked import BlockTracker, TrackingError, column_randomness
+from pmpc.wire.packed import key_fingerprint
 from pmpc.wire.packed import KIND_RESULT, PackedCiphertext, SlotOverflowError, plan_layout
 from tests.conftest import fuzz_examples
 from tests.test_packed_crypto import fixed_key
@@ -33,7 +34,7 @@ def rig():
     M = rng.uniform(-0.3, 0.3, (N_MU, N_MU))
     M[:5, 9:] = M[9:, :5] = 0.0  # only neighbours couple: structural zeros
     contrib = [np.ones(N_MU, bool)] * 3
-    lay = plan_layout(1024, int(pk.n), GROUPS, M != 0, contrib, int_bits=10, mode="half")
+    lay = plan_layout(1024, GROUPS, M != 0, contrib, int_bits=10, mode="half")
     cols = {(b, j): int(key.encrypt(lay.encode_column(b, M[list(blk.rows), j])))
             for b, blk in enumerate(lay.blocks) for j in blk.cols}
     amap = EncryptedAffineMap(lay, int(pk.n), cols, window=4)
@@ -164,7 +165,7 @@ def test_robot_rounds_track_per_step_and_decode(rig):
         c_mu = sum(eta_G @ si for si in s)
         for _ in range(3):
             y = rng.uniform(-5, 5, N_MU)
-            res = {b: PackedCiphertext(KIND_RESULT, b, 0, lay.fingerprint, int(c))
+            res = {b: PackedCiphertext(KIND_RESULT, b, 0, key_fingerprint(key.n), int(c))
                    for b, c in enumerate(amap.apply(y))}
             got = [r.decrypt(res, y, step=step) for r in robots]
             for r, g in zip(robots, got):

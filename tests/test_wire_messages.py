@@ -30,7 +30,7 @@ SLOTS = (10, 9, 9, 9)
 def welcome(index: int = 1, next_step: int = 0) -> Welcome:
     return Welcome(fleet_id=FLEET, robot_index=index, slot_counts=SLOTS, ciphertext_width=WIDTH,
                    ciphertexts_per_contribution=1, step_period_ms=100, step_budget_ms=80,
-                   max_iter_per_step=6, next_step=next_step)
+                   max_iter_per_step=6, next_step=next_step, keys=(b"statement",))
 
 
 def contribution(step: int) -> Contribution:
@@ -97,7 +97,9 @@ def welcomes(draw: st.DrawFn) -> Welcome:
                    slot_counts=counts, ciphertext_width=draw(st.integers(1, 2048)),
                    ciphertexts_per_contribution=draw(st.integers(1, 256)),
                    step_period_ms=draw(st.integers(1, 3_600_000)), step_budget_ms=draw(st.integers(0, 10**6)),
-                   max_iter_per_step=draw(st.integers(0, 65535)), next_step=draw(steps))
+                   max_iter_per_step=draw(st.integers(0, 65535)), next_step=draw(steps),
+                   keys=tuple(draw(st.lists(st.binary(min_size=1, max_size=64), min_size=1, max_size=4))),
+                   key_epoch=draw(st.integers(0, 2**31 - 1)))
 
 
 @st.composite
@@ -143,22 +145,22 @@ def test_every_message_round_trips(msg: Message) -> None:
 
 def test_body_layout_matches_spec() -> None:
     """docs/protocol.md: body = msgpack [version, type, fields in order]; ciphertexts fixed width."""
-    blob = bytes(range(30))  # width 4: 28 + 2 bytes
+    blob = bytes(range(32))  # width 4: 28 + 4 bytes
     msg = Contribution(fleet_id="f", step=5, width=4, ciphertexts=(1, 0x01020304), mode="brake",
                        sealed=(b"", blob))
     frame = encode_frame(encode_message(msg))
-    body = msgpack.packb([4, 3, "f", 5, 4, [b"\x00\x00\x00\x01", b"\x01\x02\x03\x04"], "brake", [b"", blob]],
+    body = msgpack.packb([5, 3, "f", 5, 4, [b"\x00\x00\x00\x01", b"\x01\x02\x03\x04"], "brake", [b"", blob], 0],
                          use_bin_type=True)
     assert frame == struct.pack(">I", len(body)) + body
     # No sealed blobs given: one empty entry per ciphertext on the wire.
     assert encode_message(Contribution(fleet_id="f", step=5, width=4, ciphertexts=(1,))) == msgpack.packb(
-        [4, 3, "f", 5, 4, [b"\x00\x00\x00\x01"], "pmpc", [b""]], use_bin_type=True)
+        [5, 3, "f", 5, 4, [b"\x00\x00\x00\x01"], "pmpc", [b""], 0], use_bin_type=True)
     req = RoundRequest(fleet_id="f", step=5, round=1, width=4, ciphertexts=(1,), y=(0.5,), deadline_ms=9,
                        sealed=(blob,))
-    assert encode_message(req) == msgpack.packb([4, 4, "f", 5, 1, 4, [b"\x00\x00\x00\x01"], [0.5], 9, [blob]],
+    assert encode_message(req) == msgpack.packb([5, 4, "f", 5, 1, 4, [b"\x00\x00\x00\x01"], [0.5], 9, [blob]],
                                                 use_bin_type=True)
     res = StepResult(fleet_id="f", step=5, mu=(0.5,), rounds=1, status="ok", reason="", modes=("pmpc", "absent"))
-    body = msgpack.packb([4, 6, "f", 5, [0.5], 1, "ok", "", ["pmpc", "absent"]], use_bin_type=True)
+    body = msgpack.packb([5, 6, "f", 5, [0.5], 1, "ok", "", ["pmpc", "absent"]], use_bin_type=True)
     assert encode_message(res) == body
 
 
@@ -166,20 +168,20 @@ def test_sealed_blob_size_is_the_spec_and_the_crypto_layer_s() -> None:
     from pmpc.crypto.sealed import NONCE_BYTES, TAG_BYTES, payload_size, sealed_size
 
     assert SEALED_OVERHEAD == NONCE_BYTES + TAG_BYTES == 28
-    assert sealed_blob_size(512) == 284 == sealed_size(512) == 28 + payload_size(512)
-    assert sealed_blob_size(256) == 156 and sealed_blob_size(3) == 30
-    for bits in (512, 1023, 1024, 2047, 2048, 3072, 4096):  # the payload holds any value below n
+    assert sealed_blob_size(512) == 540 == sealed_size(512) == 28 + payload_size(512)
+    assert sealed_blob_size(256) == 284 and sealed_blob_size(3) == 31
+    for bits in (512, 1023, 1024, 2047, 2048, 3072, 4096):  # the payload holds any value below n^2
         n = (1 << bits) - 1
-        assert 8 * payload_size(ciphertext_width(n)) >= bits
+        assert 8 * payload_size(ciphertext_width(n)) >= 2 * bits
 
 
 @pytest.mark.parametrize("sealed, why", [
     ((b"",), "one entry per ciphertext"),                        # 1 blob for 2 ciphertexts
     ((b"", b"", b""), "one entry per ciphertext"),
-    ((b"", bytes(29)), "exactly 30 bytes"),                      # one byte short
-    ((b"", bytes(31)), "exactly 30 bytes"),
-    ((b"", "x" * 30), "exactly 30 bytes"),                       # str, not bytes
-    ((b"", bytearray(30)), "exactly 30 bytes"),
+    ((b"", bytes(31)), "exactly 32 bytes"),                      # one byte short
+    ((b"", bytes(33)), "exactly 32 bytes"),
+    ((b"", "x" * 32), "exactly 32 bytes"),                       # str, not bytes
+    ((b"", bytearray(32)), "exactly 32 bytes"),
     (b"", "list"),
     ((b"",) * 257, "at most 256"),
 ])
@@ -191,9 +193,9 @@ def test_contribution_blobs_are_validated(sealed, why) -> None:
 
 def test_round_request_blobs_are_validated_and_only_in_round_one() -> None:
     ok = dict(fleet_id="f", step=0, width=4, ciphertexts=(1,), y=(0.0,), deadline_ms=1)
-    assert RoundRequest(round=1, sealed=[bytes(30), b""], **ok).sealed == (bytes(30), b"")
+    assert RoundRequest(round=1, sealed=[bytes(32), b""], **ok).sealed == (bytes(32), b"")
     assert RoundRequest(round=2, **ok).sealed == ()
-    for rnd, bad in ((1, (bytes(31),)), (1, (None,)), (1, (bytes(30),) * 257), (2, (bytes(30),))):
+    for rnd, bad in ((1, (bytes(33),)), (1, (None,)), (1, (bytes(32),) * 257), (2, (bytes(32),))):
         with pytest.raises(LocalProtocolError, match="sealed"):
             RoundRequest(round=rnd, sealed=bad, **ok)
 
@@ -258,21 +260,24 @@ def test_ciphertexts_must_fit_width_and_be_nonempty() -> None:
     ([V, 99, ""], "unknown_type"),
     ([V, 8], "malformed"),                                                  # missing field
     ([V, 8, "", "extra"], "malformed"),
-    ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02"], "pmpc", [b""]], "invalid_field"),      # short ciphertext
-    ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02\x03\x04"], "pmpc", [b""]], "invalid_field"),  # long ciphertext
-    ([V, 3, FLEET, 0, 4, ["abcd"], "pmpc", [b""]], "invalid_field"),               # str, not bytes
+    ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02"], "pmpc", [b""], 0], "invalid_field"),      # short ciphertext
+    ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02\x03\x04"], "pmpc", [b""], 0], "invalid_field"),  # long ciphertext
+    ([V, 3, FLEET, 0, 4, ["abcd"], "pmpc", [b""], 0], "invalid_field"),               # str, not bytes
     ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02\x03"]], "malformed"),              # version 2 contribution
     ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02\x03"], "pmpc"], "malformed"),      # version 3 contribution
-    ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02\x03"], "cruise", [b""]], "invalid_field"),  # unknown mode
-    ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02\x03"], "pmpc", None], "invalid_field"),  # nil is not "no blobs"
-    ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02\x03"], "pmpc", []], "invalid_field"),    # one per ciphertext
-    ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02\x03"], "pmpc", [bytes(29)]], "invalid_field"),  # blob size
-    ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02\x03"], "pmpc", [bytes(30), b""]], "invalid_field"),
+    ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02\x03"], "cruise", [b""], 0], "invalid_field"),  # unknown mode
+    ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02\x03"], "pmpc", None, 0], "invalid_field"),  # nil is not "no blobs"
+    ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02\x03"], "pmpc", [], 0], "invalid_field"),    # one per ciphertext
+    ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02\x03"], "pmpc", [bytes(31)], 0], "invalid_field"),  # blob size
+    ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02\x03"], "pmpc", [bytes(32), b""], 0], "invalid_field"),
+    ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02\x03"], "pmpc", [b""]], "malformed"),  # version 4 contribution
+    ([V, 3, FLEET, 0, 4, [b"\x00\x01\x02\x03"], "pmpc", [b""], -1], "invalid_field"),  # key epoch
     ([V, 4, FLEET, 0, 1, 4, [b"\x00\x01\x02\x03"], [0.0], 5], "malformed"),  # version 3 request
-    ([V, 4, FLEET, 0, 2, 4, [b"\x00\x01\x02\x03"], [0.0], 5, [bytes(30)]], "invalid_field"),  # round 2
-    ([V, 4, FLEET, 0, 1, 4, [b"\x00\x01\x02\x03"], [0.0], 5, ["x" * 30]], "invalid_field"),
-    ([V, 4, FLEET, 0, 1, 4, [b"\x00\x01\x02\x03"], [0.0], 5, [bytes(30)] * 257], "invalid_field"),
+    ([V, 4, FLEET, 0, 2, 4, [b"\x00\x01\x02\x03"], [0.0], 5, [bytes(32)]], "invalid_field"),  # round 2
+    ([V, 4, FLEET, 0, 1, 4, [b"\x00\x01\x02\x03"], [0.0], 5, ["x" * 32]], "invalid_field"),
+    ([V, 4, FLEET, 0, 1, 4, [b"\x00\x01\x02\x03"], [0.0], 5, [bytes(32)] * 257], "invalid_field"),
     ([3, 8, ""], "version"),                                                # version 3 peers
+    ([4, 8, ""], "version"),                                                # version 4: one shared key
     ([V, 6, FLEET, 0, [], 0, "fine", "", ["pmpc"]], "invalid_field"),       # unknown status
     ([V, 6, FLEET, 0, [], 0, "ok", "", ["gone"]], "invalid_field"),         # unknown relayed mode
     ([V, 7, "x", "caf\u00e9"], "invalid_field"),                            # non-ASCII text
@@ -344,7 +349,7 @@ def _react(coord: CoordinatorSide, ev: object) -> None:
 def welcome_for(fleet: str) -> Welcome:
     return Welcome(fleet_id=fleet, robot_index=1, slot_counts=SLOTS, ciphertext_width=WIDTH,
                    ciphertexts_per_contribution=1, step_period_ms=100, step_budget_ms=80,
-                   max_iter_per_step=6, next_step=0)
+                   max_iter_per_step=6, next_step=0, keys=(b"statement",))
 
 
 def test_stream_whole_byte_by_byte_and_with_trailing_bytes() -> None:
@@ -635,4 +640,4 @@ def test_valid_streams_used_by_the_fuzzer_are_accepted() -> None:
     assert len(coordinator_reading([VALID_R2C, b""])) == 6
     _robot_reading(VALID_C2R, 5)
     assert decode_message(VALID_C2R[4:4 + struct.unpack(">I", VALID_C2R[:4])[0]]) == welcome()
-    assert PROTOCOL_VERSION == 4
+    assert PROTOCOL_VERSION == 5

@@ -11,11 +11,14 @@ A **robot key store** is a directory (0700) of 0600 files::
                      or ``paillier.jwk.sealed`` when a passphrase is used
     model.json       the robot's private model slice (opaque JSON from the
                      provisioning code), or ``model.json.sealed``
-    pairkeys.json    the AEAD keys this robot shares with each robot it seals
-                     contribution randomness for or from (one per (sender,
-                     owner) pair, :mod:`pmpc.crypto.sealed`), or
-                     ``pairkeys.json.sealed``; absent in stores made before
-                     them (the robot then half-decrypts its first results)
+    x25519.json      the robot's X25519 private key (its pair keys with the
+                     robots it seals contribution randomness for or from are
+                     derived from it, :func:`pmpc.crypto.sealed.derive_pair_keys`),
+                     or ``x25519.json.sealed``
+    keys.json        the fleet owner's signed statements of the robots' public
+                     keys at provisioning (:mod:`pmpc.crypto.key_statement`):
+                     public, and the floor below which the robot accepts no
+                     key statement from the coordinator
     tls/...          optional client certificate, key and fleet CA (PEM)
 
 Sealed files use scrypt (parameters in ``meta.json``) and AES-256-GCM with
@@ -24,8 +27,9 @@ between stores or renamed fails to open. Every JSON file carries the
 fingerprint; PEM files are bound to it through the manifest digests.
 
 A **coordinator bundle** holds only public material: ``manifest.json``
-(format, fingerprint, fleet, key size, extra info, file digests) and
-``public_key.jwk``; other files (encrypted matrices, slot layout) are added
+(format, fleet fingerprint = SHA-256 of the fleet CA certificate, fleet,
+key size, extra info, file digests), ``keys.json`` (every robot's signed key
+statement: one Paillier key per robot, issue 16) and ``tls/ca.pem``; other files (encrypted matrices, slot layout) are added
 by name with :func:`write_bundle` / :func:`add_bundle_files` and verified on
 load.
 
@@ -58,7 +62,8 @@ __all__ = [
     "fingerprint_bytes", "format_fingerprint", "parse_fingerprint",
     "int_to_b64", "b64_to_int", "public_jwk", "private_jwk", "public_key_from_jwk",
     "private_key_from_jwk", "atomic_write", "check_private_permissions",
-    "StoreInfo", "RobotKeyStore", "write_robot_store", "read_store_info", "load_robot_store", "PAIR_KEYS_FILE",
+    "StoreInfo", "RobotKeyStore", "write_robot_store", "read_store_info", "load_robot_store",
+    "X25519_FILE", "KEYS_FILE", "ca_fingerprint",
     "CoordinatorBundle", "write_bundle", "add_bundle_files", "load_bundle",
 ]
 
@@ -69,10 +74,9 @@ KDF_DEFAULTS = {"name": "scrypt", "n": 2**15, "r": 8, "p": 1, "length": 32}
 _B64 = re.compile(r"[A-Za-z0-9_-]+")
 _FILE_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9._-]{0,99}(/[A-Za-z0-9_][A-Za-z0-9._-]{0,99}){0,3}")
 _MAX_FILE = 256 * 1024 * 1024
-PAIR_KEYS_FILE = "pairkeys.json"
-_PAIR_NAME = re.compile(r"[0-9]{1,4}-[0-9]{1,4}")
-_PAIR_KEY_BYTES = 32
-_MAX_PAIRS = 1024
+X25519_FILE = "x25519.json"
+KEYS_FILE = "keys.json"
+_MAX_STATEMENTS = 1024
 
 
 class KeyStoreError(UserError):
@@ -316,7 +320,7 @@ class StoreInfo:
 
     def secret_files(self) -> list[Path]:
         """Files that must be 0600: key, model, pair keys, TLS key."""
-        names = [n for n in self.files if n.startswith(("paillier.jwk", "model.json", PAIR_KEYS_FILE))]
+        names = [n for n in self.files if n.startswith(("paillier.jwk", "model.json", X25519_FILE))]
         if "key" in self.tls:
             names.append(self.tls["key"])
         return [self.directory / n for n in names]
@@ -342,8 +346,10 @@ class RobotKeyStore:
     private_key: PaillierPrivateKey
     model: dict[str, Any]
     tls_paths: dict[str, Path] = field(default_factory=dict)
-    #: ``(sender, owner) -> 32-byte key`` (robot indices); empty in stores made before pair keys.
-    pair_keys: dict[tuple[int, int], bytes] = field(default_factory=dict)
+    #: The robot's X25519 private key (raw 32 bytes): its pair keys are derived from it.
+    x25519_private: bytes | None = None
+    #: Signed key statements of the fleet's robots at provisioning (blobs).
+    statements: tuple[bytes, ...] = ()
 
     @property
     def public_key(self) -> PaillierPublicKey:
@@ -361,10 +367,11 @@ def _now() -> str:
 def write_robot_store(directory: Path | str, private_key: PaillierPrivateKey, *, robot: str, fleet_id: str,
                       model: Mapping[str, Any], passphrase: str | bytes | None = None,
                       tls: Mapping[str, bytes] | None = None, kdf_n: int = KDF_DEFAULTS["n"],
-                      created: str | None = None,
-                      pair_keys: Mapping[tuple[int, int], bytes] | None = None) -> StoreInfo:
+                      created: str | None = None, x25519_private: bytes | None = None,
+                      statements: tuple[bytes, ...] = ()) -> StoreInfo:
     """Write a robot's key store; ``tls`` maps ``cert``/``key``/``ca`` to PEM bytes,
-    ``pair_keys`` ``(sender, owner)`` robot indices to 32-byte keys (sealed like the key).
+    ``x25519_private`` is sealed like the key, ``statements`` (signed key
+    statements, public) go to ``keys.json``.
 
     ``meta.json`` is written last, so a store interrupted half-way has no
     manifest and refuses to load rather than loading half a key.
@@ -378,8 +385,11 @@ def write_robot_store(directory: Path | str, private_key: PaillierPrivateKey, *,
     key_doc = _dump({"format": STORE_FORMAT, "fingerprint": fps, "jwk": private_jwk(private_key, kid)})
     model_doc = _dump({"format": STORE_FORMAT, "fingerprint": fps, "robot": robot, "model": dict(model)})
     docs = {"paillier.jwk": key_doc, "model.json": model_doc}
-    if pair_keys:
-        docs[PAIR_KEYS_FILE] = _pair_keys_doc(pair_keys, fps, robot)
+    if x25519_private is not None:
+        if type(x25519_private) is not bytes or len(x25519_private) != 32:
+            raise KeyStoreError("an X25519 private key is 32 bytes")
+        docs[X25519_FILE] = _dump({"format": STORE_FORMAT, "fingerprint": fps, "robot": robot,
+                                   "x25519": base64.b64encode(x25519_private).decode()})
     kdf = None
     if passphrase is not None:
         kdf = dict(KDF_DEFAULTS, n=kdf_n, salt=base64.b64encode(secrets.token_bytes(16)).decode())
@@ -388,6 +398,8 @@ def write_robot_store(directory: Path | str, private_key: PaillierPrivateKey, *,
             files[f"{name}.sealed"] = _seal(key, name, fp, doc)
     else:
         files.update(docs)
+    if statements:
+        files[KEYS_FILE] = _statements_doc(statements, fps, robot)
     tls_names = {}
     if tls:
         _make_dir(directory / "tls")
@@ -433,29 +445,31 @@ def load_robot_store(directory: Path | str, passphrase: str | bytes | None = Non
     if problems:
         raise KeyStoreError(problems[0], lines=problems)
     paths = _verify_manifest(info.directory, info.files, "meta.json")
-    pairs_name = PAIR_KEYS_FILE + (".sealed" if info.encrypted else "")
-    pairs_doc = None
+    x_name = X25519_FILE + (".sealed" if info.encrypted else "")
+    x_doc = None
     if info.encrypted:
         if passphrase is None:
             raise KeyStoreError(f"{info.directory}: key store is encrypted; a passphrase is needed")
         key = _derive(passphrase, info.kdf or {})
         key_doc = _unseal(key, info.directory / "paillier.jwk.sealed", info.fingerprint)
         model_doc = _unseal(key, info.directory / "model.json.sealed", info.fingerprint)
-        if pairs_name in info.files:
-            pairs_doc = _unseal(key, info.directory / pairs_name, info.fingerprint)
+        if x_name in info.files:
+            x_doc = _unseal(key, info.directory / x_name, info.fingerprint)
     else:
         key_doc = _read(info.directory / "paillier.jwk", "private key")
         model_doc = _read(info.directory / "model.json", "model slice")
-        if pairs_name in info.files:
-            pairs_doc = _read(info.directory / pairs_name, "pair keys")
+        if x_name in info.files:
+            x_doc = _read(info.directory / x_name, "X25519 key")
     private_key = _parse_key(key_doc, info)
     model = _parse_model(model_doc, info)
-    pair_keys = _parse_pair_keys(pairs_doc, info) if pairs_doc is not None else {}
+    x25519 = _parse_x25519(x_doc, info) if x_doc is not None else None
+    statements = (_parse_statements(_read(info.directory / KEYS_FILE, "key statements"), info)
+                  if KEYS_FILE in info.files else ())
     tls_paths = {role: info.directory / _check_name(name) for role, name in info.tls.items()}
     missing = [str(p) for p in tls_paths.values() if p not in paths.values()]
     if missing:
         raise KeyStoreError(f"{missing[0]}: TLS file is not in the manifest")
-    return RobotKeyStore(info, private_key, model, tls_paths, pair_keys)
+    return RobotKeyStore(info, private_key, model, tls_paths, x25519, statements)
 
 
 def _parse_key(data: bytes, info: StoreInfo) -> PaillierPrivateKey:
@@ -473,35 +487,38 @@ def _parse_key(data: bytes, info: StoreInfo) -> PaillierPrivateKey:
     return key
 
 
-def _pair_keys_doc(pair_keys: Mapping[tuple[int, int], bytes], fps: str, robot: str) -> bytes:
-    pairs = {}
-    for (sender, owner), k in sorted(pair_keys.items()):
-        if type(k) is not bytes or len(k) != _PAIR_KEY_BYTES or sender == owner:
-            raise KeyStoreError(f"pair key ({sender}, {owner}) must be {_PAIR_KEY_BYTES} bytes between two robots")
-        pairs[f"{int(sender)}-{int(owner)}"] = base64.b64encode(k).decode()
-    return _dump({"format": STORE_FORMAT, "fingerprint": fps, "robot": robot, "pairs": pairs})
-
-
-def _parse_pair_keys(data: bytes, info: StoreInfo) -> dict[tuple[int, int], bytes]:
-    path = info.directory / PAIR_KEYS_FILE
-    doc = _json(data, path, "pair keys")
+def _parse_x25519(data: bytes, info: StoreInfo) -> bytes:
+    path = info.directory / X25519_FILE
+    doc = _json(data, path, "X25519 key")
     _check_fp(doc, info.fingerprint, path)
-    pairs = doc.get("pairs")
-    if doc.get("robot") != info.robot or not isinstance(pairs, dict) or len(pairs) > _MAX_PAIRS:
-        raise KeyStoreError(f"{path}: pair keys are not robot {info.robot!r}'s")
-    out = {}
-    for name, text in pairs.items():
-        try:
-            if not isinstance(name, str) or not _PAIR_NAME.fullmatch(name) or not isinstance(text, str):
-                raise ValueError
-            k = base64.b64decode(text, validate=True)
-        except (ValueError, binascii.Error):
-            raise KeyStoreError(f"{path}: malformed pair key entry {str(name)[:20]!r}") from None
-        sender, owner = (int(v) for v in name.split("-"))
-        if len(k) != _PAIR_KEY_BYTES or sender == owner:
-            raise KeyStoreError(f"{path}: pair key {name!r} is not {_PAIR_KEY_BYTES} bytes between two robots")
-        out[(sender, owner)] = k
-    return out
+    try:
+        if doc.get("robot") != info.robot:
+            raise ValueError
+        key = base64.b64decode(str(doc["x25519"]), validate=True)
+    except (KeyError, ValueError, binascii.Error):
+        raise KeyStoreError(f"{path}: X25519 key is not robot {info.robot!r}'s or malformed") from None
+    if len(key) != 32:
+        raise KeyStoreError(f"{path}: an X25519 private key is 32 bytes")
+    return key
+
+
+def _statements_doc(statements: tuple[bytes, ...], fps: str, robot: str) -> bytes:
+    return _dump({"format": STORE_FORMAT, "fingerprint": fps, "robot": robot,
+                  "statements": [base64.b64encode(b).decode() for b in statements]})
+
+
+def _parse_statements(data: bytes, info: StoreInfo) -> tuple[bytes, ...]:
+    """The blobs only: the caller verifies them against the fleet CA (it knows the fleet)."""
+    path = info.directory / KEYS_FILE
+    doc = _json(data, path, "key statements")
+    _check_fp(doc, info.fingerprint, path)
+    items = doc.get("statements")
+    if doc.get("robot") != info.robot or not isinstance(items, list) or not 0 < len(items) <= _MAX_STATEMENTS:
+        raise KeyStoreError(f"{path}: key statements are not robot {info.robot!r}'s or malformed")
+    try:
+        return tuple(base64.b64decode(str(t), validate=True) for t in items)
+    except (ValueError, binascii.Error):
+        raise KeyStoreError(f"{path}: a key statement is not base64") from None
 
 
 def _parse_model(data: bytes, info: StoreInfo) -> dict[str, Any]:
@@ -515,18 +532,35 @@ def _parse_model(data: bytes, info: StoreInfo) -> dict[str, Any]:
 
 # --------------------------------------------------------------------------- coordinator bundle
 
+def ca_fingerprint(ca_pem: bytes) -> bytes:
+    """The fleet's identity: SHA-256 of its CA certificate (DER). Stable across re-keys."""
+    from cryptography import x509
+    from cryptography.hazmat.primitives.serialization import Encoding
+
+    try:
+        cert = x509.load_pem_x509_certificate(bytes(ca_pem))
+    except ValueError:
+        raise KeyStoreError("fleet CA certificate is not PEM") from None
+    return hashlib.sha256(cert.public_bytes(Encoding.DER)).digest()
+
+
 @dataclass(frozen=True)
 class CoordinatorBundle:
-    """A verified coordinator bundle: public key plus named files."""
+    """A verified coordinator bundle: every robot's signed public key plus named files."""
 
     directory: Path
-    public_key: PaillierPublicKey
-    fingerprint: bytes
+    keys: Any            # pmpc.crypto.key_statement.KeySet
+    fingerprint: bytes   # the fleet's (its CA certificate's)
     fleet_id: str
     key_bits: int
     created: str
     info: dict[str, Any]
     files: dict[str, Path]
+
+    @property
+    def public_keys(self) -> tuple[PaillierPublicKey, ...]:
+        """Every robot's Paillier public key, by robot index."""
+        return tuple(self.keys[i].public_key() for i in range(len(self.keys)))
 
     def read(self, name: str) -> bytes:
         """A listed file's bytes, re-checked against the manifest digest."""
@@ -540,21 +574,32 @@ class CoordinatorBundle:
         return data
 
 
-def write_bundle(directory: Path | str, public_key: PaillierPublicKey, *, fleet_id: str,
-                 files: Mapping[str, bytes] | None = None, info: Mapping[str, Any] | None = None,
-                 created: str | None = None) -> CoordinatorBundle:
-    """Write a bundle; ``files`` (name -> bytes) join ``public_key.jwk`` in the manifest."""
+BUNDLE_CA = "tls/ca.pem"
+
+
+def write_bundle(directory: Path | str, statements: tuple[bytes, ...], *, fleet_id: str, ca_pem: bytes,
+                 key_bits: int, files: Mapping[str, bytes] | None = None,
+                 info: Mapping[str, Any] | None = None, created: str | None = None) -> CoordinatorBundle:
+    """Write a bundle; ``statements`` (every robot's signed key, robot order) go to
+    ``keys.json``, ``ca_pem`` to ``tls/ca.pem``; ``files`` (name -> bytes) join them."""
     directory = Path(directory)
     _make_dir(directory)
-    fps = format_fingerprint(fingerprint_bytes(public_key.n))
-    jwk_doc = _dump({"format": BUNDLE_FORMAT, "fingerprint": fps,
-                     "jwk": public_jwk(public_key, f"pmpc {fleet_id} {fps}")})
-    all_files = {"public_key.jwk": jwk_doc, **{_check_name(k): bytes(v) for k, v in (files or {}).items()}}
+    fps = format_fingerprint(ca_fingerprint(ca_pem))
+    keys_doc = _dump({"format": BUNDLE_FORMAT, "fingerprint": fps, "fleet_id": fleet_id,
+                      "statements": [base64.b64encode(b).decode() for b in statements]})
+    all_files = {KEYS_FILE: keys_doc, BUNDLE_CA: bytes(ca_pem),
+                 **{_check_name(k): bytes(v) for k, v in (files or {}).items()}}
     manifest = {"format": BUNDLE_FORMAT, "version": FORMAT_VERSION, "fingerprint": fps, "fleet_id": fleet_id,
-                "key_bits": public_key.n.bit_length(), "created": created or _now(),
+                "key_bits": int(key_bits), "created": created or _now(),
                 "info": dict(info or {}), "files": {}}
     _write_bundle_files(directory, manifest, all_files)
     return load_bundle(directory)
+
+
+def bundle_statements_doc(bundle: CoordinatorBundle, statements: tuple[bytes, ...]) -> bytes:
+    """``keys.json`` of ``bundle`` with ``statements`` in place of its current ones (re-keying)."""
+    return _dump({"format": BUNDLE_FORMAT, "fingerprint": format_fingerprint(bundle.fingerprint),
+                  "fleet_id": bundle.fleet_id, "statements": [base64.b64encode(b).decode() for b in statements]})
 
 
 def add_bundle_files(directory: Path | str, files: Mapping[str, bytes],
@@ -578,7 +623,9 @@ def _write_bundle_files(directory: Path, manifest: dict[str, Any], files: Mappin
 
 
 def load_bundle(directory: Path | str) -> CoordinatorBundle:
-    """Load a bundle, verifying format, every digest and the key fingerprint."""
+    """Load a bundle, verifying format, every digest, the fleet CA and every key statement."""
+    from pmpc.crypto.key_statement import KeySet, ca_public_key, verify_statement
+
     directory = Path(directory)
     path = directory / "manifest.json"
     manifest = _json(_read(path, "bundle manifest"), path, "bundle manifest")
@@ -591,15 +638,24 @@ def load_bundle(directory: Path | str) -> CoordinatorBundle:
         created, info = str(manifest["created"]), dict(manifest.get("info") or {})
     except (KeyError, TypeError, ValueError):
         raise KeyStoreError(f"{path}: manifest fields are missing or malformed") from None
-    if "public_key.jwk" not in files:
-        raise KeyStoreError(f"{path}: bundle lists no public_key.jwk")
-    jwk_path = files["public_key.jwk"]
-    doc = _json(_read(jwk_path, "public key"), jwk_path, "public key")
-    _check_fp(doc, fp, jwk_path)
+    for name in (KEYS_FILE, BUNDLE_CA):
+        if name not in files:
+            raise KeyStoreError(f"{path}: bundle lists no {name} (made by an older pmpc with one shared "
+                                f"key? provision the fleet again)")
+    ca_pem = _read(files[BUNDLE_CA], "fleet CA")
+    if ca_fingerprint(ca_pem) != fp:
+        raise KeyStoreError(f"{files[BUNDLE_CA]}: fleet CA does not have the manifest's fingerprint")
+    keys_path = files[KEYS_FILE]
+    doc = _json(_read(keys_path, "key statements"), keys_path, "key statements")
+    _check_fp(doc, fp, keys_path)
     try:
-        public_key = public_key_from_jwk(doc.get("jwk"))
-    except ValueError as exc:
-        raise KeyStoreError(f"{jwk_path}: invalid public key: {exc}") from None
-    if fingerprint_bytes(public_key.n) != fp or public_key.n.bit_length() != key_bits:
-        raise KeyStoreError(f"{jwk_path}: public key does not match the manifest's fingerprint/key size")
-    return CoordinatorBundle(directory, public_key, fp, fleet_id, key_bits, created, info, files)
+        ca = ca_public_key(ca_pem)
+        blobs = [base64.b64decode(str(t), validate=True) for t in doc["statements"]]
+        keys = KeySet(fleet_id, (verify_statement(b, ca, fleet_id) for b in blobs))
+    except (KeyError, TypeError, ValueError, binascii.Error) as exc:
+        raise KeyStoreError(f"{keys_path}: key statements are malformed: {exc}") from None
+    if sorted(keys.statements) != list(range(len(blobs))) or not blobs:
+        raise KeyStoreError(f"{keys_path}: one key statement per robot 0..V-1 is needed")
+    if any(keys[i].key_bits != key_bits for i in range(len(keys))):
+        raise KeyStoreError(f"{keys_path}: every robot's key must have the manifest's {key_bits} bits")
+    return CoordinatorBundle(directory, keys, fp, fleet_id, key_bits, created, info, files)

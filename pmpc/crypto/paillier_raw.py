@@ -60,6 +60,16 @@ class RawPublicKey:
         """Encrypt ``m mod n`` with a precomputed ``r^n mod n^2``."""
         return self.plain(m) * obfuscator % self.n2
 
+    def obfuscator(self, parallel: bool = False) -> mpz:
+        """A fresh random ``r^n mod n^2`` with the public key only: one full exponentiation.
+
+        What a robot pays for a share of another robot's block (one key per
+        robot, issue 16): without ``p`` and ``q`` there is no CRT, so it costs
+        about 4x the key holder's :meth:`RawPrivateKey.obfuscator`; pools fill
+        it in idle time. ``parallel`` is ignored (no halves).
+        """
+        return gmpy2.powmod(self.random_unit(), self.n, self.n2)
+
     def random_unit(self) -> mpz:
         """A uniformly random ``r`` in ``Z_n^*`` (from the OS CSPRNG)."""
         while True:

@@ -15,15 +15,15 @@ from __future__ import annotations
 import threading
 from collections import deque
 
-from pmpc.crypto.paillier_raw import RawPrivateKey, release_gil_in_this_thread
+from pmpc.crypto.paillier_raw import RawPrivateKey, RawPublicKey, release_gil_in_this_thread
 
 __all__ = ["ObfuscatorPool"]
 
 
 class ObfuscatorPool:
-    """Single-use ``r^n`` values for one key; thread-safe."""
+    """Single-use ``r^n`` values for one key (own or another robot's public key); thread-safe."""
 
-    def __init__(self, key: RawPrivateKey, target: int = 16) -> None:
+    def __init__(self, key: RawPrivateKey | RawPublicKey, target: int = 16) -> None:
         if target < 1:
             raise ValueError("pool target must be >= 1")
         self.key = key

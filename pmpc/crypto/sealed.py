@@ -1,4 +1,4 @@
-"""Sealed randomness: a contributor tells a block's owner its contribution's randomness mod ``p^2``.
+"""Sealed randomness: a contributor tells a block's owner its contribution's randomness.
 
 Why (DESIGN.md lever 13, issue 14): a step's first result for block ``b``
 has randomness ``R(k) = T_B prod_j T_j^(k_j) mod p^2``, where ``T_B`` is the
@@ -9,29 +9,35 @@ rows) is the missing piece. With it the owner tracks the first result of a
 step too (:meth:`pmpc.crypto.tracked.BlockTracker.expect`): no round costs an
 exponentiation, and every round's result is checked.
 
-The value is a secret from the coordinator: a contribution ``c`` is
-``T (1 + m n) mod p^2``, so ``c - T`` is a multiple of ``p`` and
-``gcd(c - T, n)`` factors the key. The contributor therefore seals it with
-AES-256-GCM under a key it shares with the owner only (one per (sender,
-owner) pair, 32 random bytes made at provisioning and kept in both robots'
-key stores, never in the coordinator's bundle), and the coordinator relays
-the blob as opaque bytes (``Contribution.sealed`` in,
-``RoundRequest.sealed`` of round 1 out: docs/protocol.md).
+With one key per robot (issue 16) the contribution to block ``b`` is under
+its owner's key, whose ``p`` the contributor does not know: it seals the
+inverse of its obfuscator modulo the owner's ``n^2`` (``r^-n``, inverted
+in idle time by its pool), and the owner reduces it modulo its ``p^2``.
 
-A blob is ``nonce (12) || AES-GCM(T mod p^2 as ceil(width/2) big-endian
-bytes) || tag (16)``, :func:`sealed_size` bytes for ciphertext width
-``width``. The nonce is random per blob (a restarted robot cannot repeat a
+The value is a secret from the coordinator: with ``r^n`` and the
+contribution ``c = (1 + m n) r^n`` anyone reads ``m``, the contributor's
+private share. The contributor therefore seals it with AES-256-GCM under a
+key it shares with the owner only, and the coordinator relays the blob as
+opaque bytes (``Contribution.sealed`` in, ``RoundRequest.sealed`` of round
+1 out: docs/protocol.md). The pair key is derived by static X25519 between
+the two robots' keys, each signed by the fleet owner
+(:func:`derive_pair_keys`, :mod:`pmpc.crypto.key_statement`), bound to both
+robots' Paillier key fingerprints: it is never written anywhere, the
+coordinator holds only the public halves, and re-keying either robot gives
+the pair a new key without touching the other robot's store.
+
+A blob is ``nonce (12) || AES-GCM(value as width big-endian bytes) || tag
+(16)``, :func:`sealed_size` bytes for ciphertext width ``width``. The nonce is random per blob (a restarted robot cannot repeat a
 counter it lost); with 10 blobs a second per pair the birthday bound of 96-bit
 random nonces (2^-32 after 2^32 blobs) is some 13 years of continuous
-driving away. The associated data binds protocol label, fleet, key
-fingerprint, step, block, sender and owner: a blob moved to another step,
+driving away. The associated data binds protocol label, fleet,
+step, block, sender and owner (the key binds the two robots' keys): a blob moved to another step,
 block or robot, truncated or altered fails to open (:class:`SealError`), and
 the owner refuses the round - it never falls back to a blind decryption,
 which is exactly what a dishonest coordinator stripping blobs would want.
 
 The AEAD key is derived from the pair key with HKDF-SHA256 (info names the
-purpose), so later uses of a pair key (issue 14's per-robot keys) get keys
-of their own. Nothing here is sent anywhere; the caller moves the bytes.
+purpose), so other uses of a pair key would get keys of their own. Nothing here is sent anywhere; the caller moves the bytes.
 """
 
 from __future__ import annotations
@@ -45,13 +51,15 @@ from pmpc.wire.messages import SEALED_OVERHEAD, sealed_blob_size
 from pmpc.wire.packed import CiphertextError
 
 __all__ = ["SealError", "Sealer", "SEALED_OVERHEAD", "PAIR_KEY_BYTES", "sealed_size", "payload_size",
-           "sealing_pairs", "new_pair_keys", "pair_key_name", "parse_pair_key_name"]
+           "sealing_pairs", "new_pair_keys", "derive_pair_keys", "new_x25519", "pair_key_name",
+           "parse_pair_key_name"]
 
 NONCE_BYTES = 12
 TAG_BYTES = 16
 # SEALED_OVERHEAD (the wire's size rule, pmpc.wire.messages) is NONCE_BYTES + TAG_BYTES (tested).
 PAIR_KEY_BYTES = 32
-_LABEL = b"pmpc-sealed-randomness/1"
+_LABEL = b"pmpc-sealed-randomness/2"
+_PAIR_INFO = b"pmpc pair key from X25519, v1"
 _HKDF_INFO = b"pmpc pair key -> AES-256-GCM for sealed contribution randomness, v1"
 
 
@@ -60,12 +68,12 @@ class SealError(CiphertextError):
 
 
 def payload_size(width: int) -> int:
-    """Bytes of the sealed value for ciphertext width ``width``: ``ceil(width / 2)`` (holds any value < n)."""
-    return (width + 1) // 2
+    """Bytes of the sealed value for ciphertext width ``width``: ``width`` (holds any value < n^2)."""
+    return width
 
 
 def sealed_size(width: int) -> int:
-    """Bytes of one sealed blob for ciphertext width ``width`` (284 for a 2048-bit key)."""
+    """Bytes of one sealed blob for ciphertext width ``width`` (540 for a 2048-bit key)."""
     return sealed_blob_size(width)
 
 
@@ -75,8 +83,49 @@ def sealing_pairs(layout) -> list[tuple[int, int]]:
 
 
 def new_pair_keys(layout) -> dict[tuple[int, int], bytes]:
-    """Fresh random AEAD pair keys (fleet owner, at provisioning) for :func:`sealing_pairs`."""
+    """Fresh random pair keys for :func:`sealing_pairs` (the in-process engine, tests)."""
     return {pair: secrets.token_bytes(PAIR_KEY_BYTES) for pair in sealing_pairs(layout)}
+
+
+def new_x25519() -> tuple[bytes, bytes]:
+    """A fresh X25519 key pair as (private, public) raw 32-byte strings (fleet owner)."""
+    from cryptography.hazmat.primitives.asymmetric.x25519 import X25519PrivateKey
+    from cryptography.hazmat.primitives.serialization import Encoding, NoEncryption, PrivateFormat, PublicFormat
+
+    key = X25519PrivateKey.generate()
+    return (key.private_bytes(Encoding.Raw, PrivateFormat.Raw, NoEncryption()),
+            key.public_key().public_bytes(Encoding.Raw, PublicFormat.Raw))
+
+
+def derive_pair_keys(fleet_id: str, index: int, x25519_private: bytes, keys, layout) -> dict[tuple[int, int], bytes]:
+    """The pair keys robot ``index`` shares with every robot it seals for or opens from.
+
+    ``keys``: the fleet's signed statements in force
+    (:class:`pmpc.crypto.key_statement.KeySet`). Static X25519 between the
+    two robots gives both the same secret; HKDF binds it to the fleet, the
+    pair's direction and both robots' Paillier and X25519 keys, so a re-key
+    of either robot changes the pair's key. Pairs whose other robot has no
+    statement here are left out (the rounds then name the missing pair).
+    """
+    from cryptography.hazmat.primitives import hashes
+    from cryptography.hazmat.primitives.asymmetric.x25519 import X25519PrivateKey, X25519PublicKey
+    from cryptography.hazmat.primitives.kdf.hkdf import HKDF
+
+    own = X25519PrivateKey.from_private_bytes(x25519_private)
+    out = {}
+    for sender, owner in sealing_pairs(layout):
+        if index not in (sender, owner):
+            continue
+        other = owner if sender == index else sender
+        if other not in keys or index not in keys:
+            continue
+        secret = own.exchange(X25519PublicKey.from_public_bytes(keys[other].x25519))
+        s, o = keys[sender], keys[owner]
+        info = b"|".join([_PAIR_INFO, fleet_id.encode(), b"%d" % sender, b"%d" % owner,
+                          s.fingerprint.hex().encode(), o.fingerprint.hex().encode(), s.x25519.hex().encode(),
+                          o.x25519.hex().encode()])
+        out[(sender, owner)] = HKDF(hashes.SHA256(), PAIR_KEY_BYTES, salt=None, info=info).derive(secret)
+    return out
 
 
 def pair_key_name(sender: int, owner: int) -> str:
@@ -105,19 +154,19 @@ class Sealer:
     """Robot ``index``'s sealing and opening with the pair keys it holds.
 
     Args:
-        fleet_id, fingerprint: bound into every blob's associated data.
+        fleet_id: bound into every blob's associated data.
         index: this robot.
         pair_keys: ``(sender, owner) -> 32 bytes`` for the pairs this robot
             is part of (others are ignored).
         width: ciphertext width (bytes of ``n^2``): fixes the blob size.
-        modulus: ``p^2`` of the owner's key (the range opened values must lie in).
+        modulus: ``n^2`` of this robot's own key (the range opened values must lie in).
     """
 
-    def __init__(self, fleet_id: str, fingerprint: bytes, index: int,
-                 pair_keys: Mapping[tuple[int, int], bytes], width: int, modulus: int) -> None:
+    def __init__(self, fleet_id: str, index: int, pair_keys: Mapping[tuple[int, int], bytes],
+                 width: int, modulus: int) -> None:
         from cryptography.hazmat.primitives.ciphers.aead import AESGCM
 
-        self.fleet_id, self.fingerprint, self.index = str(fleet_id), bytes(fingerprint), int(index)
+        self.fleet_id, self.index = str(fleet_id), int(index)
         self.width, self.size, self.payload = width, sealed_size(width), payload_size(width)
         self.modulus = mpz(modulus)
         if self.modulus.bit_length() > 8 * self.payload:
@@ -131,15 +180,14 @@ class Sealer:
         return (sender, self.index) in self._aead
 
     def _ad(self, step: int, block: int, sender: int, owner: int) -> bytes:
-        return b"|".join([_LABEL, self.fleet_id.encode(), self.fingerprint.hex().encode(),
-                          b"%d" % step, b"%d" % block, b"%d" % sender, b"%d" % owner])
+        return b"|".join([_LABEL, self.fleet_id.encode(), b"%d" % step, b"%d" % block, b"%d" % sender, b"%d" % owner])
 
     def seal(self, step: int, block: int, owner: int, value: int) -> bytes:
-        """The blob carrying ``value`` (a contribution's randomness mod ``p^2``) to ``owner``."""
+        """The blob carrying ``value`` (a contribution's inverse randomness mod the owner's ``n^2``)."""
         aead = self._aead.get((self.index, owner))
         if aead is None:
             raise KeyError(f"robot {self.index} has no pair key for owner {owner}")
-        if not 0 < value < self.modulus:
+        if not 0 < value < 1 << (8 * self.payload):
             raise ValueError("sealed value out of range")
         nonce = secrets.token_bytes(NONCE_BYTES)
         data = int(value).to_bytes(self.payload, "big")

@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import gmpy2
 
-from pmpc.wire.packed import CiphertextError, FingerprintError, PackedCiphertext, PackedLayout, key_fingerprint
+from typing import Sequence
+
+from pmpc.wire.packed import CiphertextError, FingerprintError, PackedCiphertext, PackedLayout
 
 __all__ = ["CiphertextError", "FingerprintError", "validate_ciphertext", "receive"]
 
@@ -26,8 +28,12 @@ def validate_ciphertext(c: int, public_key) -> None:
         raise CiphertextError("ciphertext shares a factor with n (not a unit mod n^2)")
 
 
-def receive(data: bytes, public_key, layout: PackedLayout, kind: int | None = None) -> PackedCiphertext:
-    """Parse received bytes into a validated :class:`PackedCiphertext` (see module doc)."""
-    if key_fingerprint(int(public_key.n)) != layout.fingerprint:
-        raise FingerprintError("layout is for another key (fingerprint mismatch)")
-    return PackedCiphertext.from_bytes(data, int(public_key.n), layout, kind)
+def receive(data: bytes, keys, layout: PackedLayout, kind: int | None = None) -> PackedCiphertext:
+    """Parse received bytes into a validated :class:`PackedCiphertext` (see module doc).
+
+    ``keys``: one public key every block must be under, or a sequence of
+    them indexed by robot (each block under its owner's key, issue 16).
+    """
+    if isinstance(keys, (list, tuple)):
+        return PackedCiphertext.from_bytes(data, tuple(int(k.n) for k in keys), layout, kind)
+    return PackedCiphertext.from_bytes(data, int(keys.n), layout, kind)

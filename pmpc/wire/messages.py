@@ -42,14 +42,14 @@ __all__ = [
     "MAX_STEP", "MAX_ROUND", "MAX_TEXT", "STATUSES", "DRIVE_MODES", "RELAYED_MODES",
     "ProtocolError", "LocalProtocolError", "RemoteProtocolError",
     "Message", "Join", "Welcome", "Contribution", "RoundRequest", "RoundAnswer",
-    "StepResult", "Error", "Bye", "Late", "MESSAGE_TYPES",
+    "StepResult", "Error", "Bye", "KeyUpdate", "Late", "MESSAGE_TYPES", "MAX_KEY_STATEMENT",
     "Sentinel", "NEED_DATA", "CONNECTION_CLOSED",
     "Role", "State", "TRANSITIONS",
     "encode_message", "decode_message", "error_frame", "ciphertext_width",
     "RobotSide", "CoordinatorSide",
 ]
 
-PROTOCOL_VERSION = 4
+PROTOCOL_VERSION = 5
 MAX_ROBOTS = 256
 MAX_DUALS = 4096          # floats in one vector (a whole fleet's mu)
 MAX_CIPHERTEXTS = 256     # ciphertexts in one message
@@ -58,8 +58,12 @@ MAX_STEP = 2**63 - 1
 MAX_ROUND = 65535
 MAX_MS = 3_600_000
 MAX_TEXT = 256
-#: A sealed blob: 12-byte nonce and 16-byte tag around ``ceil(width / 2)`` bytes (version 4).
+#: A sealed blob: 12-byte nonce and 16-byte tag around ``width`` bytes (version 5; 4 had
+#: ``ceil(width / 2)``: with one key per robot the sender knows its randomness mod ``n^2`` only).
 SEALED_OVERHEAD = 28
+#: Bytes of one signed key statement (:mod:`pmpc.crypto.key_statement`; ~0.9 KB at 2048 bits).
+MAX_KEY_STATEMENT = 4096
+MAX_KEY_EPOCH = 2**31 - 1
 STATUSES = ("ok", "cut", "late", "degraded")
 #: What a robot says it drives this period (its supervisor's mode): the joint
 #: plan, its AUTOTRAC fallback, or a stop (version 3).
@@ -195,8 +199,18 @@ def _ciphertexts(value: Any, name: str, msg: Any) -> tuple[int, ...]:
 
 
 def sealed_blob_size(width: int) -> int:
-    """Bytes of one sealed blob for ciphertext width ``width`` (284 for a 2048-bit key)."""
-    return SEALED_OVERHEAD + (width + 1) // 2
+    """Bytes of one sealed blob for ciphertext width ``width`` (540 for a 2048-bit key)."""
+    return SEALED_OVERHEAD + width
+
+
+def _key_statements(value: Any, name: str, _msg: Any) -> tuple[bytes, ...]:
+    """Opaque signed key statements (the robot verifies them against its fleet CA)."""
+    if not isinstance(value, (list, tuple)) or not 1 <= len(value) <= MAX_ROBOTS:
+        raise _fail(name, f"must be a list of 1-{MAX_ROBOTS} key statements")
+    for blob in value:
+        if type(blob) is not bytes or not 1 <= len(blob) <= MAX_KEY_STATEMENT:
+            raise _fail(name, f"every key statement must be 1-{MAX_KEY_STATEMENT} bytes")
+    return tuple(value)
 
 
 def _blobs(value: Any, name: str, msg: Any) -> tuple[bytes, ...]:
@@ -224,6 +238,7 @@ _STEP = _uint(0, MAX_STEP)
 _ROUND = _uint(1, MAX_ROUND)
 _MS = _uint(0, MAX_MS)
 _WIDTH = _uint(1, MAX_CT_WIDTH)
+_EPOCH = _uint(0, MAX_KEY_EPOCH)
 
 
 # --------------------------------------------------------------------------- messages
@@ -267,12 +282,16 @@ class Join(Message):
               ("slot_counts", _counts), ("ciphertext_width", _WIDTH),
               ("ciphertexts_per_contribution", _uint(1, MAX_CIPHERTEXTS)),
               ("step_period_ms", _uint(1, MAX_MS)), ("step_budget_ms", _MS),
-              ("max_iter_per_step", _uint(0, MAX_ROUND)), ("next_step", _STEP)))
+              ("max_iter_per_step", _uint(0, MAX_ROUND)), ("next_step", _STEP),
+              ("keys", _key_statements), ("key_epoch", _EPOCH)))
 class Welcome(Message):
     """Coordinator -> robot: the robot's index and the public slot layout.
 
     ``slot_counts[i]`` is the number of duals robot i owns (its ``mu_i``
-    length); ``max_iter_per_step`` 0 means no iteration budget.
+    length); ``max_iter_per_step`` 0 means no iteration budget. ``keys``
+    (version 5): the fleet owner's signed statements of the current public
+    keys of the robots this one exchanges ciphertexts or sealed blobs with
+    (itself included); ``key_epoch``: the fleet's key-set version they belong to.
     """
 
     fleet_id: str
@@ -284,6 +303,8 @@ class Welcome(Message):
     step_budget_ms: int
     max_iter_per_step: int
     next_step: int
+    keys: tuple[bytes, ...]
+    key_epoch: int = 0
 
     def _cross_check(self) -> None:
         if self.robot_index >= len(self.slot_counts):
@@ -293,7 +314,8 @@ class Welcome(Message):
 
 
 @_message(3, (("fleet_id", _ident), ("step", _STEP), ("width", _WIDTH),
-              ("ciphertexts", _ciphertexts), ("mode", _drive_mode), ("sealed", _contribution_blobs)))
+              ("ciphertexts", _ciphertexts), ("mode", _drive_mode), ("sealed", _contribution_blobs),
+              ("key_epoch", _EPOCH)))
 class Contribution(Message):
     """Robot -> coordinator: fresh encryption(s) of the robot's share of ``eta c_mu``,
     and what the robot drives this period (``mode``, public: the others must
@@ -302,6 +324,9 @@ class Contribution(Message):
     ``sealed`` (version 4): one opaque blob per ciphertext, the
     contribution's randomness sealed for the owner of its block (empty for
     the sender's own blocks); the coordinator relays them in round 1.
+    ``key_epoch`` (version 5): the key set the ciphertexts are under (each
+    under its block owner's key), so a contribution that crossed a re-key
+    on the wire is dropped as stale instead of refused.
     """
 
     fleet_id: str
@@ -310,6 +335,7 @@ class Contribution(Message):
     ciphertexts: tuple[int, ...]
     mode: str = "pmpc"
     sealed: tuple[bytes, ...] | None = None
+    key_epoch: int = 0
 
 
 @_message(4, (("fleet_id", _ident), ("step", _STEP), ("round", _ROUND), ("width", _WIDTH),
@@ -384,8 +410,23 @@ class Bye(Message):
     reason: str = ""
 
 
+@_message(9, (("fleet_id", _ident), ("keys", _key_statements), ("key_epoch", _EPOCH)))
+class KeyUpdate(Message):
+    """Coordinator -> robot, at any time after Welcome (version 5): a robot was re-keyed.
+
+    ``keys``: the new signed statements of the robots this one exchanges
+    ciphertexts with; ``key_epoch`` must grow. The robot verifies every
+    statement against its fleet CA before it uses a key.
+    """
+
+    fleet_id: str
+    keys: tuple[bytes, ...]
+    key_epoch: int
+
+
 MESSAGE_TYPES: dict[int, type[Message]] = {
-    cls.TYPE: cls for cls in (Join, Welcome, Contribution, RoundRequest, RoundAnswer, StepResult, Error, Bye)
+    cls.TYPE: cls for cls in (Join, Welcome, Contribution, RoundRequest, RoundAnswer, StepResult, Error, Bye,
+                              KeyUpdate)
 }
 
 
@@ -528,6 +569,9 @@ TRANSITIONS: dict[tuple[Role, State, type[Message]], State] = {
     (C, S.IN_ROUND, StepResult): S.READY,   # cut by the deadline while the robot works
     (C, S.READY, StepResult): S.READY,      # step closed without this robot (degraded)
     (R, S.READY, RoundAnswer): S.READY,     # only as Late (guard decides)
+    (C, S.READY, KeyUpdate): S.READY,       # a re-key: between steps or during one
+    (C, S.IN_STEP, KeyUpdate): S.IN_STEP,
+    (C, S.IN_ROUND, KeyUpdate): S.IN_ROUND,
 }
 for _role in Role:
     for _state in (S.IDLE, S.JOINING, S.READY, S.IN_STEP, S.IN_ROUND):
@@ -549,6 +593,7 @@ class _Conversation:
         self.closed = -1                    # last closed step
         self.late_contribution = False      # closed step may still get a (late) contribution
         self.late_round: int | None = None  # closed step may still get this round's answer
+        self.key_epoch = 0                  # key set in force (Welcome, then KeyUpdates)
 
     def apply(self, role: Role, msg: Message) -> Late | None:
         """Check ``msg`` from ``role`` against the table and guards; update state."""
@@ -581,6 +626,14 @@ class _Conversation:
         self._fleet(msg)
         self.welcome = msg
         self.closed = msg.next_step - 1
+        self.key_epoch = msg.key_epoch
+        return False
+
+    def _key_update(self, msg: KeyUpdate) -> bool:
+        self._fleet(msg)
+        if msg.key_epoch <= self.key_epoch:
+            raise LocalProtocolError(f"key epoch {msg.key_epoch} is not after {self.key_epoch}", "replay")
+        self.key_epoch = msg.key_epoch
         return False
 
     def _width(self, msg: Contribution | RoundRequest) -> None:
@@ -664,6 +717,7 @@ _GUARDS: dict[type[Message], Callable[[_Conversation, Any], bool]] = {
     RoundRequest: _Conversation._request,
     RoundAnswer: _Conversation._answer,
     StepResult: _Conversation._result,
+    KeyUpdate: _Conversation._key_update,
 }
 
 

@@ -60,6 +60,8 @@ __all__ = [
 ]
 
 FORMAT_VERSION = 1
+#: Version of the layout document (2: no key fingerprint, keys are per robot).
+LAYOUT_VERSION = 2
 MAGIC = b"PMPK"
 KIND_COLUMN, KIND_CONTRIB, KIND_RESULT = 1, 2, 3
 _KINDS = {KIND_COLUMN: "column", KIND_CONTRIB: "contribution", KIND_RESULT: "result"}
@@ -88,7 +90,7 @@ class FingerprintError(CiphertextError):
     """A ciphertext belongs to another key (fingerprint mismatch)."""
 
 
-@functools.lru_cache(maxsize=16)  # checked on every ciphertext received: a handful of keys per process
+@functools.lru_cache(maxsize=256)  # checked on every ciphertext received: one key per robot
 def key_fingerprint(n: int) -> bytes:
     """SHA-256 of the modulus ``n`` as minimal big-endian bytes (32 bytes)."""
     return hashlib.sha256(int(n).to_bytes((int(n).bit_length() + 7) // 8, "big")).digest()
@@ -175,10 +177,15 @@ class Block:
 
 @dataclass(frozen=True)
 class PackedLayout:
-    """All public parameters of the packed format for one key and one QP shape."""
+    """All public parameters of the packed format for one key size and one QP shape.
+
+    The layout names no key: block ``b`` is encrypted under the key of its
+    owner (one Paillier key per robot, issue 16), and a robot can be re-keyed
+    without changing the layout every other robot holds. Which key a
+    ciphertext is under is in its header (:class:`PackedCiphertext`).
+    """
 
     key_bits: int
-    fingerprint: bytes
     n_mu: int
     h_frac_bits: int
     y_frac_bits: int
@@ -190,8 +197,6 @@ class PackedLayout:
     def __post_init__(self) -> None:
         if self.mode not in _MODES:
             raise PackedError(f"mode must be one of {_MODES}, got {self.mode!r}")
-        if len(self.fingerprint) != 32:
-            raise PackedError("fingerprint must be 32 bytes (SHA-256 of n)")
         for name in ("h_frac_bits", "y_frac_bits", "int_bits", "guard_bits"):
             if getattr(self, name) < 1:
                 raise PackedError(f"{name} must be >= 1")
@@ -274,8 +279,7 @@ class PackedLayout:
 
     # serialization (for the provisioning bundle)
     def to_dict(self) -> dict[str, Any]:
-        return {"version": FORMAT_VERSION, "key_bits": self.key_bits,
-                "fingerprint": self.fingerprint.hex(), "n_mu": self.n_mu,
+        return {"version": LAYOUT_VERSION, "key_bits": self.key_bits, "n_mu": self.n_mu,
                 "h_frac_bits": self.h_frac_bits, "y_frac_bits": self.y_frac_bits,
                 "int_bits": self.int_bits, "guard_bits": self.guard_bits, "mode": self.mode,
                 "blocks": [b.to_dict() for b in self.blocks]}
@@ -284,12 +288,13 @@ class PackedLayout:
     def from_dict(cls, d: Mapping[str, Any]) -> "PackedLayout":
         """Inverse of :meth:`to_dict`; raises :class:`PackedError` on a bad document."""
         try:
-            if d["version"] != FORMAT_VERSION:
-                raise PackedError(f"unsupported packed layout version {d['version']!r}")
+            if d["version"] != LAYOUT_VERSION:
+                raise PackedError(f"unsupported packed layout version {d['version']!r} (one shared key: "
+                                  f"made by an older pmpc, provision the fleet again)")
             blocks = tuple(Block(int(b["owner"]), tuple(map(int, b["rows"])),
                                  tuple(map(int, b["cols"])), tuple(map(int, b["contributors"])))
                            for b in d["blocks"])
-            return cls(int(d["key_bits"]), bytes.fromhex(d["fingerprint"]), int(d["n_mu"]),
+            return cls(int(d["key_bits"]), int(d["n_mu"]),
                        int(d["h_frac_bits"]), int(d["y_frac_bits"]), int(d["int_bits"]),
                        int(d["guard_bits"]), str(d["mode"]), blocks)
         except (KeyError, TypeError, ValueError) as exc:
@@ -300,7 +305,6 @@ class PackedLayout:
 
 def plan_layout(
     key_bits: int,
-    n: int,
     groups: Sequence[Sequence[int]],
     col_nonzero: np.ndarray,
     contrib_nonzero: Sequence[np.ndarray],
@@ -341,7 +345,7 @@ def plan_layout(
             cols = tuple(int(j) for j in np.flatnonzero(np.any(col_nonzero[list(rows)], axis=0)))
             contribs = tuple(i for i, nz in enumerate(contrib_nonzero) if np.any(nz[list(rows)]))
             blocks.append(Block(owner, rows, cols, contribs))
-    return PackedLayout(key_bits, key_fingerprint(n), sum(len(g) for g in groups), h_frac_bits,
+    return PackedLayout(key_bits, sum(len(g) for g in groups), h_frac_bits,
                         y_frac_bits, int_bits, guard_bits, mode, tuple(blocks))
 
 
@@ -378,9 +382,13 @@ class PackedCiphertext:
         return head + int(self.value).to_bytes(width, "big")
 
     @classmethod
-    def from_bytes(cls, data: bytes, n: int, layout: PackedLayout, kind: int | None = None
+    def from_bytes(cls, data: bytes, n: int | Sequence[int], layout: PackedLayout, kind: int | None = None
                    ) -> "PackedCiphertext":
-        """Parse and fully validate received bytes (width, header, key, range, gcd)."""
+        """Parse and fully validate received bytes (width, header, key, range, gcd).
+
+        ``n``: the modulus of every robot's key, indexed by robot (a block is
+        under its owner's key), or one modulus all blocks must be under.
+        """
         width = ciphertext_bytes(layout.key_bits)
         if len(data) != HEADER.size + width:
             raise CiphertextError(f"packed ciphertext must be {HEADER.size + width} bytes, "
@@ -392,7 +400,10 @@ class PackedCiphertext:
             raise CiphertextError(f"unexpected ciphertext kind {k}")
         if block >= len(layout.blocks):
             raise CiphertextError(f"block {block} not in layout ({len(layout.blocks)} blocks)")
-        if fp != layout.fingerprint or key_fingerprint(n) != layout.fingerprint:
+        if isinstance(n, (list, tuple)):
+            n = n[layout.blocks[block].owner]
+        n = int(n)
+        if fp != key_fingerprint(n):
             raise FingerprintError("ciphertext is for another key (fingerprint mismatch)")
         value = int.from_bytes(data[HEADER.size:], "big")
         check_ciphertext_int(value, n)

@@ -156,12 +156,12 @@ def run_world(fleet: ProcessFleet, positions: np.ndarray, speeds: np.ndarray, dt
             "robot_ms": np.array(robot_ms), "statuses": statuses, "world_step_s": np.array(wall)}
 
 
-def _engine_iteration_ms(qp, store, solver, steps: int) -> float:
+def _engine_iteration_ms(qp, keypairs, solver, steps: int) -> float:
     """Median in-process engine iteration (coordinator map + slowest robot decrypt) on the same QP."""
     from pmpc.control.closed_loop import run_closed_loop
     from pmpc_app.engine import Engine
 
-    eng = Engine(qp, store.public_key, store.private_key, coord_workers=1, pool_size=4)
+    eng = Engine(qp, keypairs, coord_workers=1, pool_size=4)
     try:
         run_closed_loop(qp, eng.step_fn(solver), steps=steps, length_scale=1 / 20)
         per = np.array(eng.stats.coord_s) + np.array(eng.stats.decrypt_s)
@@ -176,8 +176,7 @@ def run_network_bench(vehicles: int = 4, steps: int = 300, key_bits: int = 2048,
     from hw_config import bundled
     from pmpc.control.dual import SOLVERS
     from pmpc.control.qp import build_qp, thesis_start
-    from pmpc.crypto.keystore import load_robot_store
-    from pmpc.provision import _load_fleet, _params, provision
+    from pmpc.provision import _load_fleet, _params, generate_keys, provision
 
     fleet_file = bundled(f"fleets/platoon{vehicles}-robot.yaml")
     if not fleet_file.exists():
@@ -185,7 +184,8 @@ def run_network_bench(vehicles: int = 4, steps: int = 300, key_bits: int = 2048,
     work = Path(tempfile.mkdtemp(prefix="pmpc-netbench-"))
     try:
         t = time.perf_counter()
-        result = provision(fleet_file, work / "fleet", key_bits=key_bits, solver=solver)
+        keypairs = generate_keys(vehicles, key_bits)  # kept to run the engine on the same keys
+        result = provision(fleet_file, work / "fleet", key_bits=key_bits, solver=solver, keypairs=keypairs)
         provision_s = time.perf_counter() - t
         qp = build_qp(_params(_load_fleet(fleet_file)))
         pos, vel = thesis_start(qp.params, 1 / 20)
@@ -196,8 +196,7 @@ def run_network_bench(vehicles: int = 4, steps: int = 300, key_bits: int = 2048,
             wall = time.perf_counter() - t
             fleet.close()
             metrics = list(fleet.metrics)
-        store = load_robot_store(result.robot_dirs[next(iter(result.robot_dirs))])
-        engine_ms = _engine_iteration_ms(qp, store, SOLVERS[solver], min(steps, 60))
+        engine_ms = _engine_iteration_ms(qp, keypairs, SOLVERS[solver], min(steps, 60))
     finally:
         shutil.rmtree(work, ignore_errors=True)  # keys and logs of a bench run are not kept
     return _report(run, metrics, wall, engine_ms, provision_s, vehicles, steps, key_bits, solver, step_budget_ms)

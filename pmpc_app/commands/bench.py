@@ -178,8 +178,7 @@ def _engine_pass(eng, ys) -> list[tuple[float, float]]:
 def _engine(qp, keys, states, args, workers: int):
     from pmpc_app.engine import Engine
 
-    pk, sk = keys
-    eng = Engine(qp, pk, sk, window=args.window, coord_workers=workers, pool_size=8)
+    eng = Engine(qp, keys[:len(qp.G)], window=args.window, coord_workers=workers, pool_size=8)
     eng.begin_step(states)
     return eng
 
@@ -225,7 +224,7 @@ def _measure(V: int, qp, keys, states, c_mu, ys, engines: dict, args) -> dict:
     import numpy as np
     from pmpc.baseline_phe import ElementwiseBaseline
 
-    pk, sk = keys
+    pk, sk = keys[0]  # the element-wise baseline is the thesis's: one key for the fleet
     eng = engines["configured"]
     row = {"n_mu": qp.n_mu, "engine_offline_s": eng.stats.offline_s,
            "engine_pool_fill_s": eng.stats.pool_fill_s, "engine_contrib_step_s": eng.stats.contrib_s[0],
@@ -365,11 +364,11 @@ def bench_decrypt(args, keys) -> dict:
 
     V = _parse_vehicles(args.vehicles)[0]
     qp, states, _, ys = _problem(V, args.robot_scale, 40)
-    pk, sk = keys
-    eng = Engine(qp, pk, sk, coord_workers=1, pool_size=4)
+    eng = Engine(qp, keys[:V], coord_workers=1, pool_size=4)
     try:
         eng.begin_step(states)
-        robot, key = eng.robots[-1], eng.key
+        robot = eng.robots[-1]
+        key, sk = eng.keys[robot.index], keys[robot.index][1]
         b = robot.own_blocks[0]
         results = [(eng.coordinator.apply(y)[b], eng.layout.quantize_y(y)) for y in ys]
         c = results[-1][0]
@@ -473,7 +472,7 @@ def _print_row(V: int, row: dict) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from phe import paillier
+    from pmpc.provision import generate_keys
 
     if args.key_bits < 256 or args.key_bits % 2:
         raise UserError(f"--key-bits must be an even number >= 256, got {args.key_bits}")
@@ -489,9 +488,10 @@ def run(args: argparse.Namespace) -> int:
     keys, keygen = None, 0.0
     if name in NEEDS_KEYS:
         t0 = time.perf_counter()
-        keys = paillier.generate_paillier_keypair(n_length=args.key_bits)
+        # One key per robot (issue 16), enough for the largest platoon asked for.
+        keys = generate_keys(max(_parse_vehicles(args.vehicles)), args.key_bits)
         keygen = time.perf_counter() - t0
-        print(f"key_bits: {args.key_bits}\nkeygen_s: {keygen:.4g}")
+        print(f"key_bits: {args.key_bits}\nkeygen_s: {keygen:.4g} ({len(keys)} key pairs)")
     results = BENCHES[name](args, keys)
     doc = {"bench": name, "key_bits": args.key_bits, "keygen_s": keygen, **env, "results": results}
     if args.json:

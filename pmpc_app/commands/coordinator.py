@@ -7,6 +7,11 @@ certificate must come from that fleet's CA and names the robot. Per step it
 runs the encrypted rounds with a deadline (``--step-budget-ms``) and an
 optional iteration budget (``--max-iter-per-step``). ``--metrics`` prints
 one line per step on stdout. SIGTERM/SIGINT stop it cleanly.
+
+SIGHUP reloads every ``--bundle`` directory: a bundle that ``pmpc provision
+--rekey ROBOT`` updated (copy its coordinator/ folder over the served one
+first) puts the robot's new key in force between two steps; the fleet's
+other robots stay connected and are told the new key.
 """
 
 from __future__ import annotations
@@ -74,6 +79,7 @@ def run(args: argparse.Namespace) -> int:
                                      on_metrics=metrics if args.metrics else None, workers=args.workers)
         stop = asyncio.Event()
         install_signal_handlers(stop)
+        _reload_on_hangup(service, args.bundle)
         try:
             bound = await service.start()
         except OSError as exc:
@@ -83,3 +89,25 @@ def run(args: argparse.Namespace) -> int:
 
     asyncio.run(main())
     return 0
+
+
+def _reload_on_hangup(service, bundles) -> None:
+    """SIGHUP: reload the bundles and apply re-keys (one line per outcome, never a crash)."""
+    import asyncio
+    import signal
+
+    from coordinator.bundle import load_fleet_bundle
+
+    async def reload() -> None:
+        for directory in bundles:
+            try:
+                names = await service.rekey(load_fleet_bundle(directory))
+                print(f"reloaded {directory}: re-keyed {', '.join(names) or 'nothing'}", flush=True)
+            except (UserError, ValueError) as exc:
+                print(f"reload {directory}: kept the running keys: {exc}", flush=True)
+
+    loop = asyncio.get_running_loop()
+    try:
+        loop.add_signal_handler(signal.SIGHUP, lambda: loop.create_task(reload()))
+    except (NotImplementedError, RuntimeError, AttributeError):  # pragma: no cover - non-Unix
+        pass

@@ -129,8 +129,10 @@ def _bundle(directory: Path, action: str) -> int:
     bundle = load_bundle(directory)  # verifies every digest, also for show
     print(f"{'bundle':12s} {bundle.directory}")
     print(f"{'fleet':12s} {bundle.fleet_id}")
-    print(f"{'fingerprint':12s} {format_fingerprint(bundle.fingerprint)}")
-    print(f"{'key size':12s} {bundle.key_bits} bits")
+    print(f"{'fingerprint':12s} {format_fingerprint(bundle.fingerprint)}  (fleet CA)")
+    print(f"{'key size':12s} {bundle.key_bits} bits, one key per robot (key epoch {bundle.keys.epoch})")
+    for i, st in sorted(bundle.keys.statements.items()):
+        print(f"{'robot':12s} {st.robot:10s} serial {st.serial}  {format_fingerprint(st.fingerprint)}")
     print(f"{'created':12s} {bundle.created}")
     print(f"{'files':12s} {len(bundle.files)} (digests ok)")
     if action == "check":

@@ -117,16 +117,17 @@ def _encrypted(args, qp, solver, scale, plain) -> dict:
     import time
 
     import numpy as np
-    from phe import paillier
 
     from pmpc.control.closed_loop import run_closed_loop
+    from pmpc.provision import generate_keys
     from pmpc_app.engine import Engine
 
-    print(f"generating a {args.key_bits}-bit Paillier key pair ...", file=sys.stderr)
+    V = qp.params.vehicles
+    print(f"generating {V} {args.key_bits}-bit Paillier key pairs (one per robot) ...", file=sys.stderr)
     t0 = time.perf_counter()
-    public_key, private_key = paillier.generate_paillier_keypair(n_length=args.key_bits)
+    keypairs = generate_keys(V, args.key_bits)
     keygen_s = time.perf_counter() - t0
-    engine = Engine(qp, public_key, private_key, background=True, robot_workers=2, coord_workers=None)
+    engine = Engine(qp, keypairs, background=True, robot_workers=2, coord_workers=None)
     try:
         print(f"offline set-up {engine.stats.offline_s:.2f} s; running {args.steps} encrypted steps ...",
               file=sys.stderr)
@@ -140,6 +141,7 @@ def _encrypted(args, qp, solver, scale, plain) -> dict:
     return {
         "encrypted": True,
         "key_bits": engine.layout.key_bits,
+        "keys": "one per robot" if engine.per_robot_keys else "one for the fleet",
         "keygen_s": round(keygen_s, 3),
         "max_accel_diff_vs_plaintext": float(np.max(np.abs(enc.accels - plain.accels))),
         "iterations_equal_plaintext": same_iterations,

@@ -1,0 +1,100 @@
+"""The keys a robot encrypts to and seals with: its neighbours', as the fleet owner signed them.
+
+Every robot has its own Paillier key (issue 16). Robot ``i`` encrypts its
+share of robot ``o``'s block under ``o``'s public key, and seals that
+share's randomness for ``o`` with a pair key derived from the two robots'
+X25519 keys (:func:`pmpc.crypto.sealed.derive_pair_keys`). Both come from
+key statements signed by the fleet CA (:mod:`pmpc.crypto.key_statement`):
+the store's, made at provisioning, and newer ones the coordinator relays
+after a re-key (Welcome, KeyUpdate). A statement that does not verify, is
+older than one already known, or names another key for this robot itself
+is refused: an untrusted coordinator can relay keys but not choose them.
+
+Obfuscators for a neighbour's key cost a full exponentiation (no CRT
+without its factors), so each owner gets its own pool, filled in idle time
+by the client's refill thread.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+from pmpc.crypto.key_statement import KeySet, StatementError, ca_public_key, verify_statement
+from pmpc.crypto.paillier_raw import RawPrivateKey, RawPublicKey
+from pmpc.crypto.pool import ObfuscatorPool
+from pmpc.crypto.sealed import Sealer, derive_pair_keys
+from pmpc.errors import UserError
+from pmpc.wire.messages import ciphertext_width
+from pmpc.wire.packed import key_fingerprint
+
+__all__ = ["PeerKeys"]
+
+
+class PeerKeys:
+    """Robot ``model.index``'s view of the fleet's keys (see the module docstring)."""
+
+    def __init__(self, store, model, key: RawPrivateKey, pool: ObfuscatorPool, pool_size: int = 16) -> None:
+        self.index, self.layout = model.index, model.layout
+        self.fleet_id = store.info.fleet_id
+        self.key, self.pool, self.pool_size = key, pool, pool_size
+        self.x25519 = store.x25519_private
+        ca_path = store.tls_paths.get("ca")
+        if ca_path is None or not store.statements or self.x25519 is None:
+            raise UserError(f"{store.info.directory}: key store has no fleet CA, key statements or X25519 "
+                            f"key (made by an older pmpc: provision the fleet again)")
+        self.ca = ca_public_key(Path(ca_path).read_bytes())
+        try:
+            self.keys = KeySet(self.fleet_id, (verify_statement(b, self.ca, self.fleet_id)
+                                               for b in store.statements))
+            if self.keys[self.index].fingerprint != key_fingerprint(key.n):
+                raise StatementError("the store's statement for this robot names another key")
+        except StatementError as exc:
+            raise UserError(f"{store.info.directory}: {exc}") from None
+        self.owners = sorted({self.layout.blocks[b].owner for b, blk in enumerate(self.layout.blocks)
+                              if self.index in blk.contributors} - {self.index})
+        self.epoch = self.keys.epoch
+        self.peers: dict[int, tuple[RawPublicKey, ObfuscatorPool]] = {}
+        self._build_peers()
+
+    @property
+    def width(self) -> int:
+        """Ciphertext width on the wire (every key of a fleet has the same size)."""
+        return ciphertext_width(int(self.key.n))
+
+    def _build_peers(self) -> None:
+        """A public key and a pool for each owner whose key is new or changed."""
+        for o in self.owners:
+            if o not in self.keys:
+                continue
+            old = self.peers.get(o)
+            if old is not None and int(old[0].n) == self.keys[o].n:
+                continue
+            pub = RawPublicKey(self.keys[o].public_key())
+            self.peers[o] = (pub, ObfuscatorPool(pub, self.pool_size))
+
+    def pools(self) -> list[ObfuscatorPool]:
+        """Every pool the refill thread keeps full: own first."""
+        return [self.pool] + [pool for _, pool in self.peers.values()]
+
+    def sealer(self) -> Sealer:
+        """Pair keys with every robot this one seals for or opens from, under the keys in force."""
+        pairs = derive_pair_keys(self.fleet_id, self.index, self.x25519, self.keys, self.layout)
+        return Sealer(self.fleet_id, self.index, pairs, self.width, self.key.n2)
+
+    def accept(self, blobs: Sequence[bytes], epoch: int) -> bool:
+        """Take the statements of a Welcome or KeyUpdate; True if a key in use changed.
+
+        Raises :class:`StatementError` for a statement that does not verify,
+        is older than one known, or would change this robot's own key.
+        """
+        changed = False
+        for blob in blobs:
+            st = verify_statement(blob, self.ca, self.fleet_id)
+            if st.index == self.index and st.fingerprint != key_fingerprint(self.key.n):
+                raise StatementError("the coordinator relays another key for this robot (not this store's)")
+            changed |= self.keys.update(st)
+        self.epoch = max(self.epoch, int(epoch))
+        if changed:
+            self._build_peers()
+        return changed
