@@ -162,3 +162,38 @@ def test_headway_gap_form_equals_absolute_form_and_keeps_the_time_gap(V):
     for i in range(1, V):
         p_ahead, p_own, v_own = x[i - 1][2::2], x[i][2::2], x[i][3::2]
         assert np.all(p_ahead - p_own >= qp.params.d_safe + h * v_own - 1e-6)
+
+
+def test_per_robot_values_equal_to_the_fleet_wide_ones_give_the_same_qp_bit_for_bit():
+    """Uniform per-robot tuples must not move a single bit of any matrix (issue 16)."""
+    from dataclasses import replace
+
+    base = PlatoonParams(vehicles=4, headway=0.1).scaled(1 / 20).soft()
+    each = replace(base, q_each=tuple(base.qs), r_each=tuple(base.rs), v_set_each=tuple(base.setpoints),
+                   d_safe_each=tuple(base.d_safes), headway_each=tuple(base.headways))
+    a, b = build_qp(base), build_qp(each)
+    for name in ("E", "Ex", "ex", "H_mu", "owner", "Qf_lead", "Qf_follow"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert a.eta == b.eta
+    for x, y in zip(a.G + a.H_blocks + a.F_blocks, b.G + b.H_blocks + b.F_blocks):
+        assert np.array_equal(x, y)
+
+
+def test_per_robot_values_only_move_their_own_slice():
+    """Robot 2's weight, set-point, d_safe and headway change its slice and no other robot's."""
+    from dataclasses import replace
+
+    base = PlatoonParams(vehicles=4, headway=0.1).scaled(1 / 20)
+
+    def robot2(values, value):
+        return tuple(value if i == 2 else float(v) for i, v in enumerate(values))
+
+    tweak = replace(base, q_each=robot2(base.qs, 7.0), r_each=robot2(base.rs, 2.0),
+                    v_set_each=robot2(base.setpoints, 0.75), d_safe_each=robot2(base.d_safes, 0.6),
+                    headway_each=robot2(base.headways, 0.2))
+    a, b = build_qp(base), build_qp(tweak)
+    for i in (0, 1, 3):
+        sa, sb = a.robot_slice(i), b.robot_slice(i)
+        assert np.array_equal(sa.G, sb.G) and np.array_equal(sa.H_inv, sb.H_inv) and sa.v_set == sb.v_set
+    assert not np.array_equal(a.robot_slice(2).G, b.robot_slice(2).G)
+    assert not np.array_equal(a.robot_slice(2).H_inv, b.robot_slice(2).H_inv)

@@ -40,7 +40,11 @@ __all__ = ["PlatoonParams", "PlatoonQP", "RobotSlice", "build_qp", "dare_velocit
 
 @dataclass(frozen=True)
 class PlatoonParams:
-    """Parameters of the platoon MPC (thesis section 5-1 defaults, full scale)."""
+    """Parameters of the platoon MPC (thesis section 5-1 defaults, full scale).
+
+    The model is a double integrator: it has no mass and no time constant
+    (the input is the acceleration), so there is no such parameter to set.
+    """
 
     vehicles: int
     horizon: int = 10
@@ -67,6 +71,16 @@ class PlatoonParams:
     #: in Plexe's ACC/CACC). It only adds the follower's own speed to the rows
     #: it owns, so it lives in its own slice. 0: the thesis's constant spacing.
     headway: float = 0.0
+    #: Per-robot values, leader first (``None``: the fleet-wide value above for every
+    #: robot). Each robot's weights, set-point, ``d_safe`` and headway only enter its
+    #: own slice, which is what lets a key store carry one robot's parameters alone.
+    #: ``d_safe_each[0]`` and ``headway_each[0]`` are the leader's and unused by the
+    #: QP (it has no coupling row); ``v_platoon`` is the leader's own already.
+    q_each: tuple[float, ...] | None = None
+    r_each: tuple[float, ...] | None = None
+    v_set_each: tuple[float, ...] | None = None
+    d_safe_each: tuple[float, ...] | None = None
+    headway_each: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         if self.vehicles < 2:
@@ -80,6 +94,21 @@ class PlatoonParams:
             raise ValueError(f"headway must be >= 0, got {self.headway}")
         if self.mu_max is not None and not self.mu_max > 0:
             raise ValueError(f"mu_max must be > 0 or None, got {self.mu_max}")
+        for name, low in (("q_each", 0.0), ("r_each", 0.0), ("v_set_each", None), ("d_safe_each", None),
+                          ("headway_each", None)):
+            self._check_each(name, low)
+
+    def _check_each(self, name: str, positive_from: float | None) -> None:
+        """A per-robot tuple has one finite value per robot (weights > 0, headways >= 0)."""
+        values = getattr(self, name)
+        if values is None:
+            return
+        if len(values) != self.vehicles or not all(np.isfinite(values)):
+            raise ValueError(f"{name} needs {self.vehicles} finite values, got {values!r}")
+        if positive_from is not None and not all(v > positive_from for v in values):
+            raise ValueError(f"{name} must be > 0, got {values!r}")
+        if name == "headway_each" and not all(v >= 0 for v in values):
+            raise ValueError(f"headway_each must be >= 0, got {values!r}")
 
     def soft(self, factor: float = 32.0) -> "PlatoonParams":
         """Soft constraints with ``mu_max = factor * V * d_safe``.
@@ -97,6 +126,9 @@ class PlatoonParams:
         one times ``factor`` (the QP is homogeneous in lengths), so solvers
         take the same iterations. ``delta`` is a length/speed too.
         """
+        def times(values: tuple[float, ...] | None) -> tuple[float, ...] | None:
+            return None if values is None else tuple(v * factor for v in values)
+
         return replace(
             self,
             v_lead=self.v_lead * factor,
@@ -105,12 +137,40 @@ class PlatoonParams:
             d_safe=self.d_safe * factor,
             delta=self.delta * factor,
             mu_max=None if self.mu_max is None else self.mu_max * factor,
+            v_set_each=times(self.v_set_each),
+            d_safe_each=times(self.d_safe_each),
         )
+
+    def _each(self, values: tuple[float, ...] | None, leader: float, follower: float) -> np.ndarray:
+        """One value per robot: the per-robot tuple, else ``leader`` then ``follower`` for the rest."""
+        if values is not None:
+            return np.array(values, dtype=float)
+        return np.array([leader] + [follower] * (self.vehicles - 1), dtype=float)
 
     @property
     def setpoints(self) -> np.ndarray:
         """Velocity set-point of each robot (leader first)."""
-        return np.array([self.v_lead] + [self.v_follow] * (self.vehicles - 1))
+        return self._each(self.v_set_each, self.v_lead, self.v_follow)
+
+    @property
+    def qs(self) -> np.ndarray:
+        """Speed-error weight of each robot (leader first)."""
+        return self._each(self.q_each, self.q_lead, self.q_follow)
+
+    @property
+    def rs(self) -> np.ndarray:
+        """Input weight of each robot (leader first)."""
+        return self._each(self.r_each, self.r, self.r)
+
+    @property
+    def d_safes(self) -> np.ndarray:
+        """Each robot's ``d_safe`` (entry 0, the leader's, is not used by the QP)."""
+        return self._each(self.d_safe_each, self.d_safe, self.d_safe)
+
+    @property
+    def headways(self) -> np.ndarray:
+        """Each robot's time headway (entry 0, the leader's, is not used by the QP)."""
+        return self._each(self.headway_each, self.headway, self.headway)
 
     @property
     def n_mu(self) -> int:
@@ -335,14 +395,15 @@ def _constraint_rows(params: PlatoonParams) -> tuple[np.ndarray, np.ndarray, np.
         rows.append(row)
         rhs.append(params.v_platoon)
         owner.append(0)
-    for i in range(1, V):  # p_i(k) + h v_i(k) - p_{i-1}(k) <= -d_safe for k = 2..N
+    d_safe, headway = params.d_safes, params.headways
+    for i in range(1, V):  # p_i(k) + h_i v_i(k) - p_{i-1}(k) <= -d_safe_i for k = 2..N
         for k in range(2, N + 1):
             row = np.zeros(n_x)
             row[col(i, k, 0)] = 1.0
-            row[col(i, k, 1)] = params.headway
+            row[col(i, k, 1)] = float(headway[i])
             row[col(i - 1, k, 0)] = -1.0
             rows.append(row)
-            rhs.append(-params.d_safe)
+            rhs.append(-float(d_safe[i]))
             owner.append(i)
     return np.array(rows), np.array(rhs), np.array(owner)
 
@@ -362,6 +423,7 @@ def _contribution_columns(qp_parts: dict, params: PlatoonParams) -> tuple[np.nda
     kt = np.zeros(n_mu)
     kt[N:] = ks * t
     cols = []
+    d_safe, headway = params.d_safes, params.headways
     for i in range(V):
         f_col = -E[:, i * N : (i + 1) * N] @ (Hinv[i] @ F[i][:, 1])
         v_col = f_col.copy()
@@ -370,8 +432,8 @@ def _contribution_columns(qp_parts: dict, params: PlatoonParams) -> tuple[np.nda
             v_col[owner == 0] += 1.0
             const[owner == 0] -= params.v_platoon
         else:
-            v_col[owner == i] += kt[owner == i] + params.headway
-            const[owner == i] += params.d_safe
+            v_col[owner == i] += kt[owner == i] + float(headway[i])
+            const[owner == i] += float(d_safe[i])
         if i + 1 < V:
             v_col[owner == i + 1] -= kt[owner == i + 1]
         if i == 0:
@@ -386,15 +448,16 @@ def build_qp(params: PlatoonParams) -> PlatoonQP:
     """Condense the platoon MPC into the QP and its dual (see module docstring)."""
     N, V = params.horizon, params.vehicles
     P, S = _prediction(N, params.dt)
-    qf_lead = dare_velocity_weight(params.q_lead, params.r, params.dt)
-    qf_follow = dare_velocity_weight(params.q_follow, params.r, params.dt)
+    qs, rs = params.qs, params.rs
+    qfs = [dare_velocity_weight(float(q), float(r), params.dt) for q, r in zip(qs, rs)]
+    qf_lead, qf_follow = qfs[0], qfs[1]
     H_blocks, F_blocks = [], []
     for i in range(V):
-        q, qf = (params.q_lead, qf_lead) if i == 0 else (params.q_follow, qf_follow)
+        q, qf = float(qs[i]), qfs[i]
         Qbar = np.zeros((2 * N, 2 * N))
         for k in range(N):
             Qbar[2 * k + 1, 2 * k + 1] = q if k < N - 1 else qf
-        H_blocks.append(S.T @ Qbar @ S + params.r * np.eye(N))
+        H_blocks.append(S.T @ Qbar @ S + float(rs[i]) * np.eye(N))
         F_blocks.append(S.T @ Qbar @ P)
     Ex, ex, owner = _constraint_rows(params)
     S_all = np.zeros((2 * N * V, N * V))
