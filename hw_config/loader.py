@@ -15,7 +15,10 @@ File layout (keys equal the dataclass field names):
   the usual way to share, are refused).
 - fleet: ``kind: fleet, name, scale, robot`` (path to a robot file, relative
   to the fleet file's folder), ``robots`` (leader first), ``controller``,
-  ``start_gaps_m``, ``start_speeds_mps``.
+  ``start_gaps_m``, ``start_speeds_mps``; optional ``robot_params``: robot
+  name -> overrides of the controller defaults for that robot alone (keys:
+  :data:`hw_config.models.ROBOT_PARAM_KEYS`; a key for the other role, e.g.
+  ``v_cap`` on a follower, is an error).
 - scenario: ``kind: scenario, name, duration_s, leader`` (``kind`` plus the
   fields that kind uses), optional ``seed``, ``start_gaps_m``, ``start_speeds_mps``.
 """
@@ -30,6 +33,7 @@ from hw_config._yaml import read_yaml
 from hw_config.issues import ConfigError, ConfigIssue
 from hw_config.models import (
     LEADER_KINDS,
+    ROBOT_PARAM_KEYS,
     ControllerConfig,
     FleetConfig,
     LeaderProfile,
@@ -100,6 +104,17 @@ _CONTROLLER_NUMBERS: dict[str, dict[str, float]] = {
 _CONTROLLER_OPTIONAL: dict[str, dict[str, float]] = {
     "headway_s": {"ge": 0, "le": 10},
     "follow_margin_mps": {"gt": 0, "le": _MAX_SPEED},
+}
+#: Bounds of the ``robot_params.<name>`` values (the roles are in ROBOT_PARAM_KEYS).
+_ROBOT_PARAM_NUMBERS: dict[str, dict[str, float]] = {
+    "q": {"gt": 0, "le": 1e6},
+    "r": {"gt": 0, "le": 1e6},
+    "v_set": {"gt": 0, "le": _MAX_SPEED},
+    "d_safe_m": {"gt": 0, "le": 1000},
+    "v_cap": {"gt": 0, "le": _MAX_SPEED},
+    "headway_s": {"ge": 0, "le": 10},
+    "follow_margin_mps": {"gt": 0, "le": _MAX_SPEED},
+    "fallback_v_mps": {"gt": 0, "le": _MAX_SPEED},
 }
 _LEADER_KEYS = {
     "constant": ["speed_mps"],
@@ -251,28 +266,85 @@ def _fleet_robot(c: Checker, value: Any, base_dir: Path) -> RobotConfig | None:
         return None
 
 
-def _fleet_cross(c: Checker, ctl: ControllerConfig, robot: RobotConfig | None, scale: str | None,
-                 v: int, gaps: list[float], speeds: list[float]) -> None:
+def _robot_params(c: Checker, value: Any, robots: list[str]) -> dict[str, dict[str, Any]] | None:
+    """``robot_params``: per-robot overrides; unknown robots, unknown keys and keys of the
+    other role (a follower's ``v_cap``, the leader's ``headway_s``) are errors."""
+    if not isinstance(value, dict):
+        c.mapping(value, "robot_params", ())
+        return None
+    out: dict[str, dict[str, Any]] = {}
+    for name, given in value.items():
+        if name not in robots:
+            c.issue(join("robot_params", str(name)), f"unknown robot (this fleet's robots: {', '.join(robots)})")
+            continue
+        path = join("robot_params", name)
+        role = "leader" if name == robots[0] else "follower"
+        allowed = [k for k, who in ROBOT_PARAM_KEYS.items() if who in ("all", role)]
+        o = c.mapping(given, path, (), ROBOT_PARAM_KEYS) if given is not None else {}
+        if o is None:
+            continue
+        for key in o:
+            if key in ROBOT_PARAM_KEYS and key not in allowed:
+                who = "the leader" if ROBOT_PARAM_KEYS[key] == "leader" else "a follower"
+                c.issue(join(path, key), f"only {who} has {key} ({name} is {'the leader' if role == 'leader' else 'a follower'})")
+        vals = {k: c.number(o, path, k, **_ROBOT_PARAM_NUMBERS[k]) for k in o if k in allowed}
+        out[name] = {k: v for k, v in vals.items() if v is not None}
+    return out
+
+
+def _origin(fleet: FleetConfig, index: int, key: str, default: str) -> str:
+    """Where a robot's value comes from: its ``robot_params`` key, else the controller's."""
+    name = fleet.robots[index]
+    return f"robot_params.{name}.{key}" if key in fleet.robot_params.get(name, {}) else f"controller.{default}"
+
+
+def _fleet_cross(c: Checker, fleet: FleetConfig) -> None:
+    ctl, robot, v = fleet.controller, fleet.robot, fleet.vehicles
+    gaps, speeds = fleet.start_gaps_m, fleet.start_speeds_mps
     if len(gaps) != v - 1:
         c.issue("start_gaps_m", f"expected {v - 1} gaps for {v} robots (gap i: robot i-1 to robot i), got {len(gaps)}")
     if len(speeds) != v:
         c.issue("start_speeds_mps", f"expected {v} speeds, one per robot, got {len(speeds)}")
-    for i, g in enumerate(gaps):
-        if g <= ctl.d_safe_m:
-            c.issue(f"start_gaps_m[{i}]", f"start gap {i} ({g:g} m) must be > controller.d_safe_m ({ctl.d_safe_m:g} m)")
-    if scale == "robot" and robot is not None:
-        cap = robot.max_speed_mps
-        for key in ("v_lead", "v_follow", "v_platoon"):
-            if getattr(ctl, key) > cap:
-                c.issue(f"controller.{key}", f"{getattr(ctl, key):g} m/s exceeds the robot's max_speed_mps ({cap:g})")
-        for i, s in enumerate(speeds):
-            if s > cap:
-                c.issue(f"start_speeds_mps[{i}]", f"{s:g} m/s exceeds the robot's max_speed_mps ({cap:g})")
+    params = [fleet.params_of(i) for i in range(v)]
+    for i, g in enumerate(gaps[: v - 1]):
+        d = params[i + 1].d_safe_m
+        if g <= d:
+            c.issue(f"start_gaps_m[{i}]", f"start gap {i} ({g:g} m) must be > {_origin(fleet, i + 1, 'd_safe_m', 'd_safe_m')} "
+                                          f"({d:g} m)")
+    cap = params[0].v_cap
+    for p in params[1:]:
+        if p.v_set <= cap:  # type: ignore[operator]
+            c.issue(_origin(fleet, p.index, "v_set", "v_follow"),
+                    f"{fleet.robots[p.index]}'s set-point ({p.v_set:g}) must be > the leader's speed cap "
+                    f"({cap:g}) so it can close up to the platoon")
+        if p.fallback_v_mps > p.v_set:  # type: ignore[operator]
+            c.issue(_origin(fleet, p.index, "fallback_v_mps", "v_lead"),
+                    f"{fleet.robots[p.index]}'s fallback speed ({p.fallback_v_mps:g}) must be <= its set-point "
+                    f"({p.v_set:g})")
+    if fleet.scale == "robot":
+        _speed_caps(c, fleet, params, robot.max_speed_mps)
+
+
+def _speed_caps(c: Checker, fleet: FleetConfig, params: list, cap: float) -> None:
+    """At robot scale no speed may exceed the robot's ``max_speed_mps``."""
+    ctl = fleet.controller
+    for key in ("v_lead", "v_follow", "v_platoon"):
+        if getattr(ctl, key) > cap:
+            c.issue(f"controller.{key}", f"{getattr(ctl, key):g} m/s exceeds the robot's max_speed_mps ({cap:g})")
+    for p in params:
+        for key in ("v_set", "v_cap", "fallback_v_mps"):
+            value = getattr(p, key)
+            if key in fleet.robot_params.get(fleet.robots[p.index], {}) and value > cap:
+                c.issue(f"robot_params.{fleet.robots[p.index]}.{key}",
+                        f"{value:g} m/s exceeds the robot's max_speed_mps ({cap:g})")
+    for i, s in enumerate(fleet.start_speeds_mps):
+        if s > cap:
+            c.issue(f"start_speeds_mps[{i}]", f"{s:g} m/s exceeds the robot's max_speed_mps ({cap:g})")
 
 
 def _fleet(c: Checker, d: dict[str, Any], base_dir: Path) -> FleetConfig | None:
     keys = ["kind", "name", "scale", "robot", "robots", "controller", "start_gaps_m", "start_speeds_mps"]
-    c.mapping(d, "", keys)
+    c.mapping(d, "", keys, ["robot_params"])
     name = c.name(d, "", "name")
     scale = c.choice(d, "", "scale", ("full", "robot"))
     robot = _fleet_robot(c, d["robot"], base_dir) if "robot" in d else None
@@ -280,11 +352,12 @@ def _fleet(c: Checker, d: dict[str, Any], base_dir: Path) -> FleetConfig | None:
     ctl = _controller(c, d["controller"]) if "controller" in d else None
     gaps = c.num_list(d, "", "start_gaps_m", min_len=1, max_len=99, gt=0, le=_MAX_LENGTH)
     speeds = c.num_list(d, "", "start_speeds_mps", min_len=2, max_len=100, ge=0, le=_MAX_SPEED)
-    if ctl is not None and robots is not None and gaps is not None and speeds is not None:
-        _fleet_cross(c, ctl, robot, scale, len(robots), gaps, speeds)
-    if c.issues or None in (name, scale, robot, robots, ctl, gaps, speeds):
+    overrides = _robot_params(c, d["robot_params"], robots) if "robot_params" in d and robots is not None else {}
+    if c.issues or None in (name, scale, robot, robots, ctl, gaps, speeds, overrides):
         return None
-    return FleetConfig(name, scale, robot, robots, ctl, gaps, speeds)  # type: ignore[arg-type]
+    fleet = FleetConfig(name, scale, robot, robots, ctl, gaps, speeds, overrides)  # type: ignore[arg-type]
+    _fleet_cross(c, fleet)
+    return None if c.issues else fleet
 
 
 # ---------------------------------------------------------------- scenario
@@ -456,9 +529,10 @@ def start_state(fleet: FleetConfig, scenario: ScenarioConfig) -> tuple[list[floa
         issues.append(ConfigIssue(where, "start_gaps_m", f"expected {fleet.vehicles - 1} gaps, got {len(gaps)}"))
     if len(speeds) != fleet.vehicles:
         issues.append(ConfigIssue(where, "start_speeds_mps", f"expected {fleet.vehicles} speeds, got {len(speeds)}"))
+    d_safe = [fleet.params_of(i + 1).d_safe_m for i in range(min(len(gaps), fleet.vehicles - 1))]
     issues += [ConfigIssue(where, f"start_gaps_m[{i}]", f"start gap {i} ({g:g} m) must be > d_safe_m "
-                                                         f"({fleet.controller.d_safe_m:g} m)")
-               for i, g in enumerate(gaps) if g <= fleet.controller.d_safe_m]
+                                                         f"({d:g} m)")
+               for i, (g, d) in enumerate(zip(gaps, d_safe)) if g <= d]
     if issues:
         raise ConfigError(issues)
     return list(gaps), list(speeds)

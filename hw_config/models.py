@@ -9,12 +9,15 @@ classes themselves stay plain.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
 
 __all__ = [
     "RangeSensorConfig",
     "RobotConfig",
     "ControllerConfig",
+    "RobotParams",
+    "ROBOT_PARAM_KEYS",
     "FleetConfig",
     "TramSegment",
     "LeaderProfile",
@@ -88,6 +91,45 @@ class ControllerConfig:
     follow_margin_mps: float | None = None
 
 
+#: Keys of a fleet file's ``robot_params.<name>`` section, and who may set them:
+#: ``"all"``, ``"leader"`` or ``"follower"`` (a follower's coupling constraint and
+#: fallback; the leader's speed cap). Unknown keys are errors.
+ROBOT_PARAM_KEYS: dict[str, str] = {
+    "q": "all",                  # speed-error weight (default q_lead / q_follow)
+    "r": "all",                  # input (acceleration) weight (default r)
+    "v_set": "all",              # speed set-point, m/s (default v_lead / v_follow)
+    "d_safe_m": "all",           # follower: its coupling constraint; leader: its supervisor's margin only
+    "v_cap": "leader",           # the leader's speed cap, m/s (default v_platoon)
+    "headway_s": "follower",     # time headway of its coupling constraint (default headway_s)
+    "follow_margin_mps": "follower",  # its set-point's margin over its own speed (default follow_margin_mps)
+    "fallback_v_mps": "follower",     # its AUTOTRAC fallback's speed at d_safe (default v_lead)
+}
+
+
+@dataclass(frozen=True)
+class RobotParams:
+    """One robot's own controller parameters: the fleet's ``controller`` defaults with
+    its ``robot_params`` overrides applied. A key store carries these and no other robot's.
+
+    The QP's model is a double integrator (the input is the acceleration): it
+    has no mass and no time constant, so neither is a parameter here.
+    """
+
+    index: int
+    q: float
+    r: float
+    v_set: float
+    d_safe_m: float
+    v_cap: float | None               # leader only
+    headway_s: float                  # followers; 0 for the leader (no coupling row)
+    follow_margin_mps: float | None   # followers; None for the leader
+    fallback_v_mps: float | None      # followers; None for the leader
+
+    @property
+    def leader(self) -> bool:
+        return self.index == 0
+
+
 @dataclass(frozen=True)
 class FleetConfig:
     """A platoon: which robot type, which robots (leader first), controller and start state."""
@@ -99,11 +141,30 @@ class FleetConfig:
     controller: ControllerConfig
     start_gaps_m: list[float]
     start_speeds_mps: list[float]
+    #: Per-robot overrides of the controller defaults (robot name -> key -> value,
+    #: keys from :data:`ROBOT_PARAM_KEYS`), already validated.
+    robot_params: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     @property
     def vehicles(self) -> int:
         """Number of robots V (the QP's vehicle count)."""
         return len(self.robots)
+
+    def params_of(self, index: int) -> RobotParams:
+        """Robot ``index``'s own parameters (see :class:`RobotParams`)."""
+        c, leader = self.controller, index == 0
+        o = self.robot_params.get(self.robots[index], {})
+        return RobotParams(
+            index=index,
+            q=float(o.get("q", c.q_lead if leader else c.q_follow)),
+            r=float(o.get("r", c.r)),
+            v_set=float(o.get("v_set", c.v_lead if leader else c.v_follow)),
+            d_safe_m=float(o.get("d_safe_m", c.d_safe_m)),
+            v_cap=float(o.get("v_cap", c.v_platoon)) if leader else None,
+            headway_s=0.0 if leader else float(o.get("headway_s", c.headway_s)),
+            follow_margin_mps=None if leader else o.get("follow_margin_mps", c.follow_margin_mps),
+            fallback_v_mps=None if leader else float(o.get("fallback_v_mps", c.v_lead)),
+        )
 
 
 @dataclass(frozen=True)

@@ -47,7 +47,7 @@ from typing import Any
 
 import numpy as np
 
-from onboard.rounds import RobotRounds, own_columns
+from onboard.rounds import RobotRounds, own_inverses
 from onboard.service import StepOutcome
 from onboard.supervisor import LinkStatus
 from pmpc.crypto.paillier_raw import RawPrivateKey, release_gil_in_this_thread
@@ -131,7 +131,7 @@ class PmpcClient:
         sealer = (Sealer(store.info.fleet_id, store.info.fingerprint, m.index, store.pair_keys, self.width,
                          self.key.p2) if getattr(store, "pair_keys", None) else None)
         self.rounds = RobotRounds(m.index, m.layout, self.key, m.eta * m.slice.G, self.pool,
-                                  columns=own_columns(m, store.public_key), sealer=sealer)
+                                  inverses=own_inverses(m), sealer=sealer)
         self.tol = m.eta * m.delta
         self.connects = 0
         self._conn: _Conn | None = None

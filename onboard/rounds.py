@@ -6,8 +6,9 @@ duals and the next robot's coupling rows), using pooled obfuscators so the
 step only pays one multiplication per ciphertext. Per iteration it
 validates and decrypts the result block(s) it owns: half decryption modulo
 ``p^2`` when the layout keeps blocks below ``p`` (one exponentiation with a
-half-size modulus), otherwise CRT with both halves in parallel. Given its
-blocks' column ciphertexts, a half-mode robot decrypts by tracking the
+half-size modulus), otherwise CRT with both halves in parallel. Given the
+inverses of its blocks' column randomness (``T_j^-1 mod p^2``, from its key
+store; never the column ciphertexts), a half-mode robot decrypts by tracking the
 results' randomness instead (:mod:`pmpc.crypto.tracked`: ~0.1 ms instead of
 ~1.3 ms here), which also rejects any result that is not the honest one at
 the public point it was sent with. With pair keys (:mod:`pmpc.crypto.sealed`)
@@ -39,41 +40,30 @@ from pmpc.crypto.paillier_raw import RawPrivateKey
 from pmpc.crypto.pool import ObfuscatorPool
 from pmpc.crypto.sealed import SealError, Sealer
 from pmpc.crypto.tracked import BlockTracker, TrackingError
-from pmpc.crypto.validate import receive
-from pmpc.errors import UserError
-from pmpc.wire.packed import KIND_COLUMN, KIND_CONTRIB, KIND_RESULT, PackedCiphertext, PackedError, PackedLayout
+from pmpc.wire.packed import KIND_CONTRIB, KIND_RESULT, PackedCiphertext, PackedError, PackedLayout
 
-__all__ = ["RobotRounds", "own_columns"]
+__all__ = ["RobotRounds", "own_inverses"]
 
 
-def own_columns(model, public_key) -> dict[tuple[int, int], int] | None:
-    """The column ciphertexts of the robot's own blocks from its model slice, validated.
+def own_inverses(model) -> dict[tuple[int, int], int] | None:
+    """``(block, j) -> T_j^-1 mod p^2`` of the robot's own blocks, from its model slice.
 
-    ``None`` when the store has none (made before they were added): the
-    robot then half-decrypts every result.
+    ``None`` when the store carries none (a full-mode layout): the robot
+    then decrypts every result by CRT.
     """
-    if not model.column_records:
-        return None
-    out = {}
-    try:
-        for data in model.column_records:
-            ct = receive(data, public_key, model.layout, KIND_COLUMN)
-            out[(ct.block, ct.index)] = ct.value
-    except PackedError as exc:
-        raise UserError(f"robot model slice: a column ciphertext is invalid: {exc}") from None
-    return out
+    return dict(model.inverses) if model.inverses else None
 
 
 class RobotRounds:
     """Robot ``index``'s packed-crypto work, given its private slice ``eta * G_i``.
 
-    ``columns``: ``(block, j) -> ciphertext`` for the columns of this
-    robot's own blocks (or more); with them, half-mode results are decrypted
-    by tracking (see the module docstring), without them every result costs
-    a half decryption.
+    ``inverses``: ``(block, j) -> T_j^-1 mod p^2`` for the columns of this
+    robot's own blocks (or more; :func:`pmpc.crypto.tracked.column_inverse`);
+    with them, half-mode results are decrypted by tracking (see the module
+    docstring), without them every result costs a half decryption.
 
     ``sealer``: this robot's pair keys (:class:`pmpc.crypto.sealed.Sealer`).
-    With it (and the columns) the robot seals its contributions' randomness
+    With it (and the inverses) the robot seals its contributions' randomness
     for the other blocks' owners and tracks the first result of every step
     from the blobs it receives (:attr:`sealing`); without it (a key store
     made before pair keys) a follower's first result is half-decrypted.
@@ -81,7 +71,7 @@ class RobotRounds:
 
     def __init__(self, index: int, layout: PackedLayout, key: RawPrivateKey,
                  eta_G: np.ndarray, pool: ObfuscatorPool | None = None,
-                 columns: Mapping[tuple[int, int], int] | None = None,
+                 inverses: Mapping[tuple[int, int], int] | None = None,
                  sealer: Sealer | None = None) -> None:
         self.index = index
         self.layout = layout
@@ -95,12 +85,12 @@ class RobotRounds:
         if layout.mode == "half" and key.half_bits < layout.capacity_bits:
             raise ValueError("key's p is too small for the layout's half-decryption capacity")
         self.trackers: dict[int, BlockTracker] = {}
-        if columns is not None and layout.mode == "half":
+        if inverses is not None and layout.mode == "half":
             for b in self.own_blocks:
-                missing = [j for j in layout.blocks[b].cols if (b, j) not in columns]
+                missing = [j for j in layout.blocks[b].cols if (b, j) not in inverses]
                 if missing:
-                    raise ValueError(f"robot {index}: no column ciphertext for block {b}, columns {missing[:3]}")
-                self.trackers[b] = BlockTracker(key, {j: columns[(b, j)] for j in layout.blocks[b].cols},
+                    raise ValueError(f"robot {index}: no column randomness for block {b}, columns {missing[:3]}")
+                self.trackers[b] = BlockTracker(key, {j: inverses[(b, j)] for j in layout.blocks[b].cols},
                                                 layout.exponent_bits)
         #: (block, sender) of every sealed blob a round-1 request must carry, in order:
         #: the robot's blocks in order, each block's other contributors in layout order.

@@ -148,30 +148,43 @@ def leader_speed_cap(setpoint, v_cruise: float, v_platoon: float):
     return cap
 
 
+def _fallback_speeds(model) -> tuple[float, float]:
+    """``(v at d_platoon, cruise)`` of this robot's AUTOTRAC fallback, from its own parameters.
+
+    A follower's are its provisioned ``fallback_v_mps`` (default: the fleet's
+    ``v_lead``) and its own set-point. The leader never drives its fallback
+    (it follows its mission's set-point), so both are its own set-point.
+    """
+    v_set = float(model.slice.v_set)
+    if model.leader or model.own.get("fallback_v_mps") is None:
+        return v_set, v_set
+    return float(model.own["fallback_v_mps"]), v_set
+
+
 def build_runtime(args, robot, store, scenario) -> Runtime:
     """The wired-up stack; ``args`` carries the CLI options of ``pmpc onboard``."""
     from pmpc.provision import robot_model
 
     model = robot_model(store.model)
     leader = model.leader
-    ctl = model.controller
+    own = model.own   # this robot's own parameters only (pmpc.provision.OWN_KEYS)
+    d_safe = float(own["d_safe_m"])
     # In lockstep the board is silent whenever the world waits for a slower
     # robot or a long step: that is not a dead board, so do not re-handshake.
     silence = 1.0 if args.clock == "realtime" else 20.0
     link = Core2Link(args.port or robot.serial_device, args.baud or robot.serial_baud,
                      enable_joint_states=True, silence_timeout_s=silence)
     fusion = Fusion(FusionConfig.from_robot(robot, leader=leader), t0=0.0)
-    hard_min = HARD_MIN_FRACTION * ctl["d_safe_m"]
+    hard_min = HARD_MIN_FRACTION * d_safe
     if args.controller == "pmpc":
         # As the fallback under the supervisor it must stop *above* the supervisor's
         # hard minimum: with d_stop = 0.25 m a follower whose robot ahead stopped dead
         # (its stack killed, the watchdog braking it at 1.5 m/s^2) ran into the 0.30 m
         # floor at speed (0.285 m in the fault tests); stopping exactly at it still
         # undershot by a few mm (0.297 m). The margin is 0.1 d_safe.
-        fallback = AutotracController(ctl["v_lead"], ctl["v_follow"], d_platoon=ctl["d_safe_m"],
-                                      d_stop=hard_min + 0.1 * ctl["d_safe_m"])
+        fallback = AutotracController(*_fallback_speeds(model), d_platoon=d_safe, d_stop=hard_min + 0.1 * d_safe)
     else:
-        fallback = AutotracController.for_platoon(ctl["v_lead"], ctl["v_follow"], ctl["d_safe_m"])
+        fallback = AutotracController.for_platoon(*_fallback_speeds(model), d_safe)
     supervisor = Supervisor(SupervisorConfig(hard_min_gap_m=hard_min), leader=leader)
     client = None
     if args.controller == "pmpc":
@@ -188,12 +201,12 @@ def build_runtime(args, robot, store, scenario) -> Runtime:
     if leader and getattr(args, "mission_end_s", None) is not None:
         setpoint = mission_end(setpoint, float(args.mission_end_s))
     if leader and (scenario is not None or getattr(args, "mission_end_s", None) is not None):
-        speed_cap = leader_speed_cap(setpoint, v_set, float(ctl["v_platoon"]))
-    margin = ctl.get("follow_margin_mps")   # absent in key stores provisioned before the option
+        speed_cap = leader_speed_cap(setpoint, v_set, float(model.slice.v_cap))
+    margin = own.get("follow_margin_mps")
     cfg = ServiceConfig(dt=model.dt, max_speed=robot.max_speed_mps, ramp=robot.ramp_mps2, clock=args.clock,
                         step_budget_s=args.step_budget_ms / 1000.0, speed_cap=args.controller == "pmpc",
                         follow_margin=None if margin is None else float(margin),
-                        follow_within_m=FOLLOW_WITHIN_D_SAFE * ctl["d_safe_m"])
+                        follow_within_m=FOLLOW_WITHIN_D_SAFE * d_safe)
     service = OnboardService(cfg, link, fusion, supervisor, fallback, client, model.slice, setpoint, leader,
                              speed_cap=speed_cap)
     return Runtime(service=service, link=link, client=client,

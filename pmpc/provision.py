@@ -31,7 +31,7 @@ from __future__ import annotations
 import json
 import math
 import shutil
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -40,12 +40,19 @@ import numpy as np
 from pmpc.dualstep import DEFAULT_SOLVER
 from pmpc.errors import UserError
 
-__all__ = ["ProvisionResult", "RobotModel", "provision", "robot_model", "fleet_server_name",
-           "SOLVER_FLAGS", "DEFAULT_SOLVER", "COLUMNS_FILE", "LAYOUT_FILE", "MODEL_FORMAT"]
+__all__ = ["ProvisionResult", "RobotModel", "provision", "robot_model", "fleet_server_name", "own_records",
+           "tracking_inverses", "SOLVER_FLAGS", "DEFAULT_SOLVER", "COLUMNS_FILE", "LAYOUT_FILE", "MODEL_FORMAT",
+           "MODEL_VERSION", "OWN_KEYS"]
 
 COLUMNS_FILE = "columns.bin"
 LAYOUT_FILE = "layout.json"
 MODEL_FORMAT = "pmpc-robot-model"
+#: Version 2 (issue 16): no column ciphertexts, no fleet-wide ``controller`` dict.
+MODEL_VERSION = 2
+#: The ``own`` section of a robot's model: what its own control loop reads
+#: (onboard/runtime.py: supervisor margins, fallback, follower set-point rule).
+#: Its set-point and (leader) speed cap are in the slice (``v_set``, ``v_cap``).
+OWN_KEYS = ("horizon", "dt_s", "delta", "d_safe_m", "follow_margin_mps", "fallback_v_mps")
 #: Public facts of each solver the coordinator needs (it may not import pmpc.control).
 SOLVER_FLAGS = {"pgs": (False, False), "fista": (True, False), "fista-carry": (True, True)}
 
@@ -102,10 +109,11 @@ class RobotModel:
     mu_max: float
     slice: Any           # pmpc.control.qp.RobotSlice
     layout: Any          # pmpc.wire.packed.PackedLayout
-    controller: dict[str, Any]
-    #: Wire records of the column ciphertexts of this robot's own blocks
-    #: (validated against the key when used; empty in stores made before them).
-    column_records: tuple[bytes, ...] = ()
+    #: This robot's own loop parameters (:data:`OWN_KEYS`), nothing of another robot's.
+    own: dict[str, Any]
+    #: ``(block, j) -> T_j^-1 mod p^2`` for the columns of this robot's own blocks
+    #: (half-mode layouts only; empty otherwise): what its trackers are built from.
+    inverses: dict[tuple[int, int], int] = field(default_factory=dict)
 
     @property
     def vehicles(self) -> int:
@@ -124,43 +132,75 @@ class RobotModel:
         return np.array([float(gap), float(speed), 1.0])
 
 
-def _own_column_records(layout, index: int, records: Sequence[bytes]) -> list[str]:
-    """Base64 of the column records of robot ``index``'s own blocks (``records`` in layout order).
-
-    The robot decrypts its results by tracking their randomness
-    (:mod:`pmpc.crypto.tracked`), which needs the randomness of the
-    ciphertexts the coordinator raises to public powers. The ciphertexts
-    themselves are more than that: decrypted with the robot's key they give
-    ``eta H_mu`` on its rows, which couple to its predecessor's private model
-    (a review rebuilt the leader's ``H^-1`` rows and weights from r2's store).
-    Writing only ``T_j^-1 mod p^2`` instead is issue 16's first step.
-    """
-    import base64
-
+def own_records(layout, index: int, records: Sequence[bytes]) -> list[bytes]:
+    """The column records of robot ``index``'s own blocks (``records`` in layout order)."""
     jobs = [(b, j) for b, blk in enumerate(layout.blocks) for j in blk.cols]
     own = set(layout.blocks_of(index))
-    return [base64.b64encode(rec).decode() for (b, _), rec in zip(jobs, records) if b in own]
+    return [rec for (b, _), rec in zip(jobs, records) if b in own]
 
 
-def _model_doc(qp, index: int, fleet, solver: str, layout, records: Sequence[bytes] = ()) -> dict[str, Any]:
+def tracking_inverses(key, layout, records: Sequence[bytes]) -> list[dict[str, Any]]:
+    """``T_j^-1 mod p^2`` of each column record given, under the blocks' OWNER's key.
+
+    ``key`` (a :class:`pmpc.crypto.paillier_raw.RawPrivateKey`) must be the
+    key the records' block is encrypted under: its owner's. The robot tracks
+    its results' randomness (:mod:`pmpc.crypto.tracked`), which needs only
+    these inverses. The ciphertexts themselves would be more: decrypted with
+    the robot's key they give ``eta H_mu`` on its rows, which couple to its
+    predecessor's private model (a review rebuilt the leader's ``H^-1`` rows
+    and weights from them), so a key store never carries them. Only
+    half-mode layouts are tracked: full mode gets none.
+    """
+    from pmpc.crypto.keystore import int_to_b64
+    from pmpc.crypto.tracked import column_inverse
+    from pmpc.wire.packed import KIND_COLUMN, PackedCiphertext
+
+    if layout.mode != "half":
+        return []
+    out = []
+    for rec in records:
+        ct = PackedCiphertext.from_bytes(rec, int(key.n), layout, KIND_COLUMN)
+        out.append({"block": ct.block, "column": ct.index, "t_inv": int_to_b64(int(column_inverse(key, ct.value)))})
+    return out
+
+
+def _own_params(fleet, index: int) -> dict[str, Any]:
+    """The robot's own loop parameters (:data:`OWN_KEYS`): no other robot's, no fleet-wide set."""
+    c, p = fleet.controller, fleet.params_of(index)
+    return {"horizon": c.horizon, "dt_s": c.dt_s, "delta": c.delta, "d_safe_m": p.d_safe_m,
+            "follow_margin_mps": p.follow_margin_mps, "fallback_v_mps": p.fallback_v_mps}
+
+
+def _model_doc(qp, index: int, fleet, solver: str, layout, inverses: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     sl = qp.robot_slice(index)
-    return {"format": MODEL_FORMAT, "version": 1, "index": index, "fleet_id": fleet.name,
+    return {"format": MODEL_FORMAT, "version": MODEL_VERSION, "index": index, "fleet_id": fleet.name,
             "names": list(fleet.robots), "vehicles": fleet.vehicles, "solver": solver,
-            "controller": asdict(fleet.controller), "eta": float(qp.eta), "mu_max": qp.params.mu_max,
+            "own": _own_params(fleet, index), "eta": float(qp.eta), "mu_max": qp.params.mu_max,
             "slice": {"G": sl.G.tolist(), "H_inv": sl.H_inv.tolist(), "E_cols": sl.E_cols.tolist(),
                       "F_vel": sl.F_vel.tolist(), "v_set": sl.v_set,
                       "cap_rows": None if sl.cap_rows is None else sl.cap_rows.tolist(), "v_cap": sl.v_cap},
-            "layout": layout.to_dict(), "columns": _own_column_records(layout, index, records)}
+            "layout": layout.to_dict(), "tracking": list(inverses)}
+
+
+def _inverses(doc: Mapping[str, Any], layout, index: int) -> dict[tuple[int, int], int]:
+    """Parse ``tracking``: exactly the columns of the robot's own blocks, in half mode."""
+    from pmpc.crypto.keystore import b64_to_int
+
+    out = {(int(e["block"]), int(e["column"])): b64_to_int(e["t_inv"]) for e in doc.get("tracking") or ()}
+    want = {(b, j) for b in layout.blocks_of(index) for j in layout.blocks[b].cols} if layout.mode == "half" else set()
+    if set(out) != want:
+        raise ValueError("tracking holds other columns than the robot's own blocks'")
+    return out
 
 
 def robot_model(doc: Mapping[str, Any]) -> RobotModel:
     """Parse a key store's model slice; :class:`UserError` on a malformed one."""
-    import base64
-    import binascii
-
     from pmpc.control.qp import RobotSlice
     from pmpc.wire.packed import PackedError, PackedLayout
 
+    if doc.get("format") == MODEL_FORMAT and doc.get("version") != MODEL_VERSION:
+        raise UserError(f"robot model slice is version {doc.get('version')!r}, this pmpc reads version "
+                        f"{MODEL_VERSION}: re-provision the fleet (pmpc provision)")
     try:
         if doc.get("format") != MODEL_FORMAT:
             raise ValueError(f"format {doc.get('format')!r} is not {MODEL_FORMAT}")
@@ -168,8 +208,8 @@ def robot_model(doc: Mapping[str, Any]) -> RobotModel:
         s = doc["slice"]
         arrays = {k: np.asarray(s[k], dtype=float) for k in ("G", "H_inv", "E_cols", "F_vel")}
         index, names = int(doc["index"]), tuple(str(n) for n in doc["names"])
-        ctl = dict(doc["controller"])
-        N = int(ctl["horizon"])
+        own = {k: doc["own"][k] for k in OWN_KEYS}
+        N = int(own["horizon"])
         if not 0 <= index < len(names):
             raise ValueError("index out of range")
         if arrays["G"].shape != (layout.n_mu, 2 if index == 0 else 3) or arrays["H_inv"].shape != (N, N) \
@@ -183,14 +223,13 @@ def robot_model(doc: Mapping[str, Any]) -> RobotModel:
         mu_max = math.inf if doc.get("mu_max") is None else float(doc["mu_max"])
         if not mu_max > 0:
             raise ValueError("mu_max must be > 0")
-        eta, delta, dt = float(doc["eta"]), float(ctl["delta"]), float(ctl["dt_s"])
-        if not all(math.isfinite(v) and v > 0 for v in (eta, delta, dt)) \
+        eta, delta, dt = float(doc["eta"]), float(own["delta"]), float(own["dt_s"])
+        if not all(math.isfinite(v) and v > 0 for v in (eta, delta, dt, float(own["d_safe_m"]))) \
                 or not all(np.all(np.isfinite(a)) for a in arrays.values()):  # NaN would only fail mid-run
-            raise ValueError("eta, delta and dt_s must be finite and > 0, the slice arrays finite")
-        records = tuple(base64.b64decode(str(r), validate=True) for r in doc.get("columns") or ())
+            raise ValueError("eta, delta, dt_s and d_safe_m must be finite and > 0, the slice arrays finite")
         return RobotModel(index, str(doc["fleet_id"]), names, str(doc["solver"]), eta, delta, dt, mu_max, sl,
-                          layout, ctl, records)
-    except (KeyError, TypeError, ValueError, AttributeError, PackedError, binascii.Error) as exc:
+                          layout, own, _inverses(doc, layout, index))
+    except (KeyError, TypeError, ValueError, AttributeError, PackedError) as exc:
         raise UserError(f"robot model slice is malformed: {exc}") from None
 
 
@@ -224,12 +263,17 @@ def _params(fleet):
     from pmpc.control.qp import PlatoonParams
 
     c = fleet.controller
+    own = [fleet.params_of(i) for i in range(fleet.vehicles)]
     # Deployed fleets use soft constraints (dual box 0 <= mu <= mu_max): a
     # measured gap below d_safe must not make the dual explode (see PlatoonParams).
+    # mu_max scales with the fleet-wide default d_safe (no robot's own value).
+    # Each robot's weights, set-point, d_safe and headway only enter its own slice.
     return PlatoonParams(vehicles=fleet.vehicles, horizon=c.horizon, dt=c.dt_s, q_lead=c.q_lead,
                          q_follow=c.q_follow, r=c.r, v_lead=c.v_lead, v_follow=c.v_follow,
-                         v_platoon=c.v_platoon, d_safe=c.d_safe_m, delta=c.delta,
-                         headway=c.headway_s).soft()
+                         v_platoon=own[0].v_cap, d_safe=c.d_safe_m, delta=c.delta, headway=c.headway_s,
+                         q_each=tuple(p.q for p in own), r_each=tuple(p.r for p in own),
+                         v_set_each=tuple(p.v_set for p in own), d_safe_each=tuple(p.d_safe_m for p in own),
+                         headway_each=tuple(p.headway_s for p in own)).soft()
 
 
 def _pki(fleet, server_names: Sequence[str], server_ips: Sequence[str]):
@@ -275,8 +319,9 @@ def provision(fleet_path: Path | str, out: Path | str, *, key_bits: int = 2048,
     try:
         layout = plan_qp_layout(qp, int(pk.n), key.key_bits)
         columns = encrypt_columns(qp, key, layout, workers)
-    finally:
+    except BaseException:
         key.close()
+        raise
     pem, robot_tls = _pki(fleet, server_names, server_ips)
     accelerated, carry = SOLVER_FLAGS[solver]
     info = {"robots": {name: i for i, name in enumerate(fleet.robots)}, "vehicles": fleet.vehicles,
@@ -293,11 +338,16 @@ def provision(fleet_path: Path | str, out: Path | str, *, key_bits: int = 2048,
     # One fresh random key per (sender, owner) pair; each robot's store gets the pairs it is in.
     # Held here only in memory: never in the bundle, never in another robot's store.
     pair_keys = new_pair_keys(layout)
-    for i, name in enumerate(fleet.robots):
-        robot_dirs[name] = out / "robots" / name
-        write_robot_store(robot_dirs[name], sk, robot=name, fleet_id=fleet.name,
-                          model=_model_doc(qp, i, fleet, solver, layout, columns), passphrase=passphrase,
-                          tls=robot_tls[name], pair_keys={pair: k for pair, k in pair_keys.items() if i in pair})
+    try:
+        for i, name in enumerate(fleet.robots):
+            robot_dirs[name] = out / "robots" / name
+            # Robot i's blocks are under its owner's key: ``key`` (one fleet key, today).
+            inverses = tracking_inverses(key, layout, own_records(layout, i, columns))
+            write_robot_store(robot_dirs[name], sk, robot=name, fleet_id=fleet.name,
+                              model=_model_doc(qp, i, fleet, solver, layout, inverses), passphrase=passphrase,
+                              tls=robot_tls[name], pair_keys={pair: k for pair, k in pair_keys.items() if i in pair})
+    finally:
+        key.close()
     (out / "ca").mkdir(parents=True, exist_ok=True, mode=0o700)
     atomic_write(out / "ca" / "ca.pem", pem["ca"], mode=0o644)
     atomic_write(out / "ca" / "ca.key", pem["ca_key"], mode=0o600)

@@ -41,6 +41,7 @@ from onboard.rounds import RobotRounds
 from pmpc.crypto.paillier_raw import RawPrivateKey, release_gil_in_this_thread
 from pmpc.crypto.pool import ObfuscatorPool
 from pmpc.crypto.sealed import Sealer, new_pair_keys
+from pmpc.crypto.tracked import column_inverse
 from pmpc.crypto.validate import receive
 from pmpc.packing import encrypt_columns, plan_qp_layout
 from pmpc.wire.messages import ciphertext_width
@@ -129,11 +130,13 @@ class Engine:
             pool.fill()
             if background:
                 pool.start()
-            own = {(b, j): columns[(b, j)] for b in self.layout.blocks_of(i) for j in self.layout.blocks[b].cols}
+            # The owner's T_j^-1 of each own column, as a key store carries them (no ciphertexts).
+            own = {(b, j): column_inverse(self.key, columns[(b, j)])
+                   for b in self.layout.blocks_of(i) for j in self.layout.blocks[b].cols} if track else None
             sealer = (Sealer(ENGINE_FLEET_ID, self.layout.fingerprint, i, pair_keys, width, self.key.p2)
                       if pair_keys is not None else None)
             self.robots.append(RobotRounds(i, self.layout, self.key, qp.eta * np.asarray(G), pool,
-                                           columns=own if track else None, sealer=sealer))
+                                           inverses=own, sealer=sealer))
         self.stats.pool_fill_s = time.perf_counter() - t1
         self._iteration = 0
         self._round = 0  # rounds of the current step so far

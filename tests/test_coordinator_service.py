@@ -225,9 +225,8 @@ def drive_fleet(clients, steps: int, deadline_s: float, check) -> list[list]:
     """The 2-robot thesis start driven through real clients for ``steps`` steps, both robots
     stepping concurrently; ``check(outs)`` vets each step's outcomes before the world
     integrates their first inputs. Returns every step's outcomes."""
-    m0 = clients[0].model
     pos = np.array([0.0, -0.65])
-    vel = np.array([m0.controller["v_lead"], m0.controller["v_follow"]])
+    vel = np.array([c.model.slice.v_set for c in clients])  # each robot's own set-point
     history = []
     for k in range(steps):
         gap = pos[0] - pos[1]

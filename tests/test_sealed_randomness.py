@@ -23,7 +23,7 @@ from onboard.rounds import RobotRounds
 from pmpc.crypto.paillier_raw import RawPrivateKey
 from pmpc.crypto.sealed import (SEALED_OVERHEAD, SealError, Sealer, new_pair_keys, pair_key_name,
                                 parse_pair_key_name, sealed_size, sealing_pairs)
-from pmpc.crypto.tracked import TrackingError
+from pmpc.crypto.tracked import TrackingError, column_inverse
 from pmpc.wire.messages import ciphertext_width
 from pmpc.wire.packed import KIND_RESULT, PackedCiphertext, plan_layout
 from tests.conftest import fuzz_examples
@@ -52,6 +52,11 @@ def rig():
     key.close()
 
 
+def _inverses(key, cols):
+    """``(b, j) -> T_j^-1 mod p^2``: what the fleet owner writes into a robot's key store."""
+    return {bj: column_inverse(key, c) for bj, c in cols.items()}
+
+
 def _sealer(key, lay, keys, i, fleet=FLEET):
     return Sealer(fleet, lay.fingerprint, i, keys, ciphertext_width(int(key.n)), key.p2)
 
@@ -59,7 +64,7 @@ def _sealer(key, lay, keys, i, fleet=FLEET):
 def _robots(rig, sealed=True):
     key, lay, cols, _, keys = rig
     eta_G = np.random.default_rng(5).uniform(-0.1, 0.1, (N_MU, 3))
-    return [RobotRounds(i, lay, key, eta_G, columns=cols, sealer=_sealer(key, lay, keys, i) if sealed else None)
+    return [RobotRounds(i, lay, key, eta_G, inverses=_inverses(key, cols), sealer=_sealer(key, lay, keys, i) if sealed else None)
             for i in range(3)]
 
 
@@ -299,4 +304,4 @@ def test_a_robot_missing_a_pair_key_is_a_clear_error(rig):
     key, lay, cols, _, keys = rig
     partial = {pair: k for pair, k in keys.items() if pair != (1, 2)}
     with pytest.raises(ValueError, match=r"no pair key with robot\(s\) \[1\]"):
-        RobotRounds(2, lay, key, np.zeros((N_MU, 3)), columns=cols, sealer=_sealer(key, lay, partial, 2))
+        RobotRounds(2, lay, key, np.zeros((N_MU, 3)), inverses=_inverses(key, cols), sealer=_sealer(key, lay, partial, 2))

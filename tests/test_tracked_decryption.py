@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 from coordinator.affine import EncryptedAffineMap
 from onboard.rounds import RobotRounds
 from pmpc.crypto.paillier_raw import RawPrivateKey
-from pmpc.crypto.tracked import BlockTracker, TrackingError, column_randomness
+from pmpc.crypto.tracked import BlockTracker, TrackingError, column_inverse, column_randomness
 from pmpc.wire.packed import KIND_RESULT, PackedCiphertext, SlotOverflowError, plan_layout
 from tests.conftest import fuzz_examples
 from tests.test_packed_crypto import fixed_key
@@ -47,8 +47,35 @@ def _step(key, lay, amap, rng):
                      for b, blk in enumerate(lay.blocks)})
 
 
+def _inverses(key, cols):
+    """``(b, j) -> T_j^-1 mod p^2``: what the fleet owner writes into a robot's key store."""
+    return {bj: column_inverse(key, c) for bj, c in cols.items()}
+
+
 def _tracker(key, lay, cols, b):
-    return BlockTracker(key, {j: cols[(b, j)] for j in lay.blocks[b].cols}, lay.exponent_bits, window=4)
+    """A tracker built as a robot builds it: from the inverses alone, no ciphertext."""
+    inv = _inverses(key, {(b, j): cols[(b, j)] for j in lay.blocks[b].cols})
+    return BlockTracker(key, {j: inv[(b, j)] for j in lay.blocks[b].cols}, lay.exponent_bits, window=4)
+
+
+def test_a_tracker_from_the_inverses_equals_one_from_the_ciphertexts(rig):
+    key, lay, _, cols, amap = rig
+    from_inv = _tracker(key, lay, cols, 1)
+    from_cts = BlockTracker.from_columns(key, {j: cols[(1, j)] for j in lay.blocks[1].cols}, lay.exponent_bits,
+                                         window=4)
+    assert from_inv.tables == from_cts.tables
+    _step(key, lay, amap, np.random.default_rng(3))
+    for y in (np.zeros(N_MU), np.full(N_MU, 1.5), np.linspace(-4, 4, N_MU)):
+        c = amap.apply(y)[1]
+        assert from_inv.decrypt(c, lay.quantize_y(y)) == from_cts.decrypt(c, lay.quantize_y(y)) \
+            == key.decrypt_half(c)
+
+
+def test_an_inverse_that_is_not_a_unit_below_p2_is_refused(rig):
+    key, lay, _, _, _ = rig
+    for bad in (0, int(key.p), int(key.p2), int(key.p2) + 1):
+        with pytest.raises(ValueError, match="not a unit below p"):
+            BlockTracker(key, {0: bad}, lay.exponent_bits, window=4)
 
 
 def test_column_randomness_strips_the_plaintext(rig):
@@ -151,8 +178,9 @@ def test_robot_rounds_track_per_step_and_decode(rig):
     key, lay, M, cols, amap = rig
     rng = np.random.default_rng(11)
     eta_G = rng.uniform(-0.1, 0.1, (N_MU, 3))
-    robots = [RobotRounds(i, lay, key, eta_G, columns=cols) for i in range(3)]
-    plain = RobotRounds(1, lay, key, eta_G)  # no columns: every result half-decrypted
+    inv = _inverses(key, cols)
+    robots = [RobotRounds(i, lay, key, eta_G, inverses=inv) for i in range(3)]
+    plain = RobotRounds(1, lay, key, eta_G)  # no inverses: every result half-decrypted
     assert robots[1].trackers and not plain.trackers
     for step in range(3):
         s = [rng.uniform(-1, 1, 3) for _ in robots]
@@ -175,7 +203,7 @@ def test_robot_rounds_track_per_step_and_decode(rig):
 
 def test_a_blind_first_decryption_still_checks_the_guard_bits(rig):
     key, lay, _, cols, amap = rig
-    r = RobotRounds(1, lay, key, np.zeros((N_MU, 3)), columns=cols)
+    r = RobotRounds(1, lay, key, np.zeros((N_MU, 3)), inverses=_inverses(key, cols))
     garbage = key.encrypt(int(key.p) - 12345)  # a plaintext far outside every slot's range
     with pytest.raises(SlotOverflowError):
         r.decrypt_block(1, garbage, lay.quantize_y(np.zeros(N_MU)), step=0)
@@ -183,6 +211,6 @@ def test_a_blind_first_decryption_still_checks_the_guard_bits(rig):
 
 def test_missing_columns_are_a_clear_error(rig):
     key, lay, _, cols, _ = rig
-    partial = {k: v for k, v in cols.items() if k != (1, lay.blocks[1].cols[0])}
-    with pytest.raises(ValueError, match="no column ciphertext for block 1"):
-        RobotRounds(1, lay, key, np.zeros((N_MU, 3)), columns=partial)
+    partial = {k: v for k, v in _inverses(key, cols).items() if k != (1, lay.blocks[1].cols[0])}
+    with pytest.raises(ValueError, match="no column randomness for block 1"):
+        RobotRounds(1, lay, key, np.zeros((N_MU, 3)), inverses=partial)

@@ -14,7 +14,8 @@ of the order-``(p-1)`` subgroup), and the coordinator's result for block
 ``C_j`` the block's static column ciphertexts), so its randomness is
 ``R(k) = T_B prod_j T_j^(k_j)``. The robot knows the private key, so it can
 strip each ``T_j`` off the column ciphertexts once (``T_j = C_j / (1 + m_j
-n)`` after one half decryption each), and it knows ``T_B`` for each step
+n)`` after one half decryption each; the fleet owner does this and a robot's
+key store carries only the inverses ``T_j^-1 mod p^2``), and it knows ``T_B`` for each step
 (see below; without pair keys it learns it from the step's first result by
 one half decryption). From then on
 
@@ -60,13 +61,14 @@ not harmless: a known ``d`` per slot moves the robot's answer from
 ``max(0, mu~)`` to ``max(0, mu~ + d)`` and so un-clips the projection (the
 README's threat model).
 
-What the robot learns: its own blocks' plaintexts, as before, and the
-randomness of their column ciphertexts, which it needs for nothing else.
-Decrypting those columns would also give it ``eta H_mu`` on its own rows,
-which couple to its neighbours' private model (their ``H^-1``); holding the
-key makes that *possible*, it does not make it *known*, and a key store
-should carry the ``T_j`` alone (issue 16, not done: today it carries the
-column ciphertexts). Nothing is sent anywhere. Only half-mode layouts (every
+What the robot holds: the inverses ``T_j^-1 mod p^2`` of its own blocks'
+column randomness, and no column ciphertext. The ciphertexts would be more:
+decrypted with the robot's key they give ``eta H_mu`` on its own rows, which
+couple to its predecessor's private model (a review rebuilt the leader's
+``H^-1`` rows and weights from them). A ``T_j`` mod ``p^2`` is a random
+element of the order-``(p-1)`` subgroup and carries no plaintext. What the
+robot learns while tracking are its own blocks' results, as with any
+decryption. Nothing is sent anywhere. Only half-mode layouts (every
 block's plaintext below ``p``) are tracked; full-mode layouts keep CRT
 decryption.
 """
@@ -82,7 +84,7 @@ from pmpc.crypto.fixed_base import FixedBaseTable, digit_positions, signed_digit
 from pmpc.crypto.paillier_raw import RawPrivateKey
 from pmpc.wire.packed import CiphertextError
 
-__all__ = ["BlockTracker", "TrackingError", "column_randomness", "DEFAULT_WINDOW"]
+__all__ = ["BlockTracker", "TrackingError", "column_inverse", "column_randomness", "DEFAULT_WINDOW"]
 
 #: Table window bits. 8: ~5 multiplications for a 34-bit exponent change
 #: (6 at 6 bits), tables of 7 x 257 entries of 256 bytes per column (2048-bit
@@ -101,19 +103,30 @@ def column_randomness(key: RawPrivateKey, c: int) -> mpz:
     return cp * gmpy2.invert((1 + m * key.n) % key.p2, key.p2) % key.p2
 
 
+def column_inverse(key: RawPrivateKey, c: int) -> mpz:
+    """``T^-1 mod p^2`` for ciphertext ``c``: what a tracker's tables are built from.
+
+    The fleet owner computes it for each column of a robot's own blocks and
+    writes it into that robot's key store instead of the ciphertext, which
+    would decrypt to ``eta H_mu`` on the robot's rows (issue 16).
+    """
+    return gmpy2.invert(column_randomness(key, c), key.p2)
+
+
 class BlockTracker:
     """Tracks ``R(k)^-1 mod p^2`` for one block's results (see module docstring).
 
     Args:
         key: the robot's key.
-        columns: ``j -> C_j`` for every column ``j`` of the block (the same
-            ciphertexts the coordinator holds).
+        inverses: ``j -> T_j^-1 mod p^2`` for every column ``j`` of the block
+            (what the key store carries: the fleet owner computed them with
+            :func:`column_inverse`; no ciphertext is needed here).
         window: table window bits (memory: ``2^w + 1`` entries of ``key_bits/8``
             bytes per digit position and column; see :data:`DEFAULT_WINDOW`).
         exponent_bits: bound on ``|k_j|`` (the layout's ``exponent_bits``).
     """
 
-    def __init__(self, key: RawPrivateKey, columns: Mapping[int, int], exponent_bits: int,
+    def __init__(self, key: RawPrivateKey, inverses: Mapping[int, int], exponent_bits: int,
                  window: int = DEFAULT_WINDOW) -> None:
         self.key = key
         self.p, self.p2 = key.p, key.p2
@@ -121,9 +134,8 @@ class BlockTracker:
         self.window = window
         positions = digit_positions(exponent_bits + 1, window)
         # Tables of T_j^-1: the tracked value is R^-1, which moves by T_j^-(k_j - k'_j).
-        self.tables = {j: FixedBaseTable(gmpy2.invert(column_randomness(key, c), self.p2), self.p2,
-                                         window, positions).rows
-                       for j, c in sorted(columns.items())}
+        self.tables = {j: FixedBaseTable(self._unit(j, t), self.p2, window, positions).rows
+                       for j, t in sorted(inverses.items())}
         self.columns = sorted(self.tables)
         self._rows = [self.tables[j] for j in self.columns]
         self._zero = [0] * len(self.columns)
@@ -139,6 +151,20 @@ class BlockTracker:
         self.full = 0
         self.tracked = 0
         self.first_tracked = 0
+
+    @classmethod
+    def from_columns(cls, key: RawPrivateKey, columns: Mapping[int, int], exponent_bits: int,
+                     window: int = DEFAULT_WINDOW) -> "BlockTracker":
+        """A tracker from the block's column ciphertexts ``j -> C_j`` (whoever holds them:
+        the fleet owner, the in-process engine, tests); a robot gets the inverses instead."""
+        return cls(key, {j: column_inverse(key, c) for j, c in columns.items()}, exponent_bits, window)
+
+    def _unit(self, j: int, t: int) -> mpz:
+        """``T_j^-1`` checked to be a unit below ``p^2`` (a store's value, parsed elsewhere)."""
+        t = mpz(t)
+        if not 0 < t < self.p2 or t % self.p == 0:
+            raise ValueError(f"column {j}: T_j^-1 is not a unit below p^2")
+        return t
 
     @property
     def synced(self) -> bool:
