@@ -355,3 +355,37 @@ def test_yaml12_floats_are_numbers(tmp_path: Path) -> None:
     path = tmp_path / "r.yaml"
     path.write_text(text)
     assert all(math.isclose(s.noise_m, 0.005) for s in load_robot(path).range_sensors.values())
+
+
+def _with_robot_params(section: str) -> str:
+    return fleet_text() + "\nrobot_params:\n" + section
+
+
+def test_robot_params_override_the_controller_defaults_for_that_robot_only(tmp_path: Path) -> None:
+    path = tmp_path / "f.yaml"
+    path.write_text(_with_robot_params("  r1: {q: 14, v_cap: 0.69}\n  r3: {q: 9, v_set: 0.75, d_safe_m: 0.55, "
+                                       "r: 2, headway_s: 0.2, follow_margin_mps: 0.05, fallback_v_mps: 0.6}\n"))
+    f = load_fleet(path)
+    p = [f.params_of(i) for i in range(4)]
+    assert (p[0].q, p[0].v_cap, p[0].v_set) == (14, 0.69, 0.65)
+    assert (p[2].q, p[2].r, p[2].v_set, p[2].d_safe_m, p[2].headway_s, p[2].follow_margin_mps,
+            p[2].fallback_v_mps) == (9, 2, 0.75, 0.55, 0.2, 0.05, 0.6)
+    assert p[1] == p[3].__class__(**{**p[3].__dict__, "index": 1})  # r2 and r4 keep the defaults
+    assert (p[1].q, p[1].v_set, p[1].d_safe_m, p[1].fallback_v_mps) == (11, 0.78625, 0.5, 0.65)
+
+
+@pytest.mark.parametrize("section, key, fragment", [
+    ("  r9: {q: 3}\n", "robot_params.r9", "unknown robot (this fleet's robots: r1, r2, r3, r4)"),
+    ("  r2: {mass_kg: 3}\n", "robot_params.r2.mass_kg", "unknown key"),
+    ("  r2: {v_cap: 0.6}\n", "robot_params.r2.v_cap", "only the leader has v_cap (r2 is a follower)"),
+    ("  r1: {headway_s: 0.2}\n", "robot_params.r1.headway_s", "only a follower has headway_s (r1 is the leader)"),
+    ("  r2: {q: -1}\n", "robot_params.r2.q", "must be > 0"),
+    ("  r2: {v_set: 0.68}\n", "robot_params.r2.v_set", "must be > the leader's speed cap (0.7)"),
+    ("  r2: {fallback_v_mps: 0.8}\n", "robot_params.r2.fallback_v_mps", "must be <= its set-point (0.78625)"),
+    ("  r2: {d_safe_m: 0.7}\n", "start_gaps_m[0]", "must be > robot_params.r2.d_safe_m (0.7 m)"),
+    ("  r2: {v_set: 1.5}\n", "robot_params.r2.v_set", "exceeds the robot's max_speed_mps"),
+    ("  r2: [1, 2]\n", "robot_params.r2", "expected a mapping"),
+])
+def test_robot_params_mistakes_give_one_issue(tmp_path: Path, section: str, key: str, fragment: str) -> None:
+    got_key, reason = one_issue(tmp_path, _with_robot_params(section))
+    assert got_key == key and fragment in reason

@@ -22,6 +22,16 @@ controller:
   headway_s: 0.1           # a follower keeps d_safe + headway_s * v (constant time gap, Ploeg et al.)
   follow_margin_mps: 0.1   # a follower's set-point: min(v_follow, its own speed + margin)
 
+# Per-robot parameters (issue 16): the controller values above are the defaults; an
+# optional section overrides them for one robot, and each robot's key store gets only
+# its own values. Keys: q, r (weights), v_set (set-point, m/s), d_safe_m (a follower's
+# coupling constraint; the leader's: its supervisor's margins only), v_cap (the
+# leader's speed cap), headway_s, follow_margin_mps, fallback_v_mps (a follower's
+# AUTOTRAC fallback speed at d_safe; default v_lead). The model is a double integrator:
+# no mass or time constant. Unknown robots and keys are errors. Example:
+# robot_params:
+#   r3: {q: 9, v_set: 0.75, d_safe_m: 0.55}
+
 # Thesis start: leader at 0, follower i at -(13 + 15 (i-2)) m full scale, everyone at its set-point.
 start_gaps_m: [0.65, 0.75, 0.75]   # gap i: robot i-1 to robot i (m)
 start_speeds_mps: [0.65, 0.78625, 0.78625, 0.78625] # m/s, leader first

@@ -65,8 +65,8 @@ def stop_tail_s(fleet) -> float:
     followers to stand too."""
     from onboard.runtime import MISSION_END_DECEL_MPS2
 
-    ctl = fleet.controller
-    v = max(ctl.v_lead, ctl.v_follow, ctl.v_platoon)
+    ctl, own = fleet.controller, [fleet.params_of(i) for i in range(fleet.vehicles)]
+    v = max(ctl.v_lead, ctl.v_follow, ctl.v_platoon, own[0].v_cap, *(p.v_set for p in own))
     return round(v / MISSION_END_DECEL_MPS2 + 2.0, 1)
 
 
