@@ -11,9 +11,10 @@ client certificate per robot, and writes::
                        facts in the manifest (fleet id, robot name -> index,
                        solver, period), tls/{ca,server}.pem, tls/server.key
     OUT/robots/<name>/ robot key store: private key, model slice
-                       (model.json), pair keys (pairkeys.json: the AEAD keys it
-                       shares with its neighbours for sealed contribution
-                       randomness, :mod:`pmpc.crypto.sealed`), tls/{cert,key,ca}.pem
+                       (model.json, version 2: see below), pair keys
+                       (pairkeys.json: the AEAD keys it shares with its
+                       neighbours for sealed contribution randomness,
+                       :mod:`pmpc.crypto.sealed`), tls/{cert,key,ca}.pem
     OUT/ca/            ca.pem and ca.key (0600): never copied elsewhere
 
 The coordinator bundle holds nothing plaintext-private: no ``H_mu``, no
@@ -22,8 +23,21 @@ folded into the encrypted columns and the robots' contributions, so the
 coordinator does not need it). ``columns.bin`` is a sequence of
 fixed-size packed ciphertext records (header + value) and nothing else.
 
+A robot's model slice holds its own things only (issue 16): its slice of
+the QP (``G``, ``H_inv``, ``E_cols``, ``F_vel``, set-point, the leader's cap),
+the loop parameters its onboard stack reads (:data:`OWN_KEYS`: horizon,
+``dt``, ``delta``, its ``d_safe``, follow margin and fallback speed), the
+fleet-wide ``eta`` and ``mu_max``, the public layout and robot names, and
+in half mode ``T_j^-1 mod p^2`` for every column of its own blocks
+(:func:`tracking_inverses`). No ciphertext (decrypted with the robot's key,
+the columns gave ``eta H_mu`` on its rows and from them its predecessor's
+``H^-1`` and weights) and no other robot's parameter
+(``tests/test_keystore_minimal.py`` searches every store for both). What a
+robot can still *infer* from the protocol's public values is the README's
+threat model.
+
 The robot's side of the model file is parsed back by :func:`robot_model`
-(one definition for writer and reader).
+(one definition for writer and reader); a version-1 slice is refused.
 """
 
 from __future__ import annotations
