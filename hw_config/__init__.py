@@ -6,6 +6,7 @@ problem in a file is reported at once as a :class:`ConfigError`.
 
 from hw_config.loader import (
     KINDS,
+    ROBOT_PARAM_KEYS,
     AnyConfig,
     ConfigError,
     ConfigIssue,
@@ -14,6 +15,7 @@ from hw_config.loader import (
     LeaderProfile,
     RangeSensorConfig,
     RobotConfig,
+    RobotParams,
     ScenarioConfig,
     TramSegment,
     bundled,
@@ -27,7 +29,7 @@ from hw_config.loader import (
 )
 
 __all__ = [
-    "KINDS", "AnyConfig", "ConfigError", "ConfigIssue", "ControllerConfig", "FleetConfig", "LeaderProfile",
+    "KINDS", "ROBOT_PARAM_KEYS", "RobotParams", "AnyConfig", "ConfigError", "ConfigIssue", "ControllerConfig", "FleetConfig", "LeaderProfile",
     "RangeSensorConfig", "RobotConfig", "ScenarioConfig", "TramSegment", "bundled", "from_dict", "load_any",
     "load_fleet", "load_robot", "load_scenario", "resolve", "start_state",
 ]

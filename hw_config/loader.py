@@ -39,12 +39,14 @@ from hw_config.models import (
     LeaderProfile,
     RangeSensorConfig,
     RobotConfig,
+    RobotParams,
     ScenarioConfig,
     TramSegment,
 )
 
 __all__ = [
-    "ConfigError", "ConfigIssue", "RangeSensorConfig", "RobotConfig", "ControllerConfig", "FleetConfig",
+    "ConfigError", "ConfigIssue", "RangeSensorConfig", "RobotConfig", "RobotParams", "ROBOT_PARAM_KEYS",
+    "ControllerConfig", "FleetConfig",
     "TramSegment", "LeaderProfile", "ScenarioConfig", "AnyConfig", "KINDS", "SERIAL_BAUDS", "RATE_TOPICS",
     "SENSOR_NAMES", "FIRMWARES", "load_robot", "load_fleet", "load_scenario", "load_any", "from_dict", "bundled",
     "start_state",

@@ -358,3 +358,12 @@ def test_a_version_1_store_is_refused_with_one_line(fleet):
         robot_model(doc)
     text = str(info.value)
     assert "\n" not in text and "re-provision" in text and "version 1" in text
+
+
+def test_tracking_for_other_columns_than_the_robots_own_is_refused(fleet):
+    _, _, result = fleet
+    doc = load_robot_store(result.robot_dirs["r2"], PASS).model
+    other = next(b for b in range(len(doc["layout"]["blocks"])) if doc["layout"]["blocks"][b]["owner"] != 1)
+    for tracking in (doc["tracking"][1:], doc["tracking"] + [dict(doc["tracking"][0], block=other)]):
+        with pytest.raises(UserError, match="tracking holds other columns"):
+            robot_model(dict(doc, tracking=tracking))
