@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import base64
 import binascii
+import dataclasses
 import json
 import math
 import re
@@ -150,6 +151,7 @@ def store_contents(directory: Path, store=None) -> Contents:
     store = store if store is not None else load_robot_store(directory, PASS)
     c = Contents()
     c.add_json(store.model, "model")
+    c.add_blob(json.dumps(store.model).encode(), "model (decrypted JSON text)")
     c.add_json(private_jwk(store.private_key, "kid"), "paillier.jwk")
     for pair, k in store.pair_keys.items():
         c.add_blob(k, f"pairkeys{pair}")
@@ -285,6 +287,24 @@ def test_positive_control_a_planted_other_robots_value_is_found(fleet, form):
     assert found and (want is None or any(h.startswith(want) for h in found)), found
 
 
+def _columns(result, layout, n: int) -> list[int]:
+    """The values of the coordinator's column ciphertexts (its ``columns.bin``)."""
+    data = (result.coordinator_dir / "columns.bin").read_bytes()
+    width = len(data) // sum(len(b.cols) for b in layout.blocks)
+    return [PackedCiphertext.from_bytes(data[k:k + width], n, layout, KIND_COLUMN).value
+            for k in range(0, len(data), width)]
+
+
+def _column_hits(c: Contents, result, layout, n: int) -> list[int]:
+    """Indices of the column ciphertexts whose bytes (first or last 16) are anywhere in ``c``."""
+    hits = []
+    for k, v in enumerate(_columns(result, layout, n)):
+        raw = v.to_bytes((v.bit_length() + 7) // 8, "big")
+        if raw[:16] in c.windows or raw[-16:] in c.windows or v in {x for _, x in c.ints}:
+            hits.append(k)
+    return hits
+
+
 def _ciphertext_like(c: Contents, key: RawPrivateKey) -> dict[int, str]:
     n, n2 = int(key.n), int(key.n) ** 2
     return {v: where for where, v in c.ints
@@ -304,34 +324,34 @@ def test_no_ciphertext_in_a_store_only_the_tracking_inverses_below_p2(fleet, i):
                                                        for b in model.layout.blocks_of(i))
         for t in inverses:
             assert 0 < t < int(key.p2) and key.decrypt_half(t) == 0  # no plaintext in T_j^-1
-        suspects = _ciphertext_like(store_contents(directory, store), key)
+        contents = store_contents(directory, store)
+        suspects = _ciphertext_like(contents, key)
         assert set(suspects) - inverses == set(), {v.bit_length(): w for v, w in suspects.items()}
         # The coordinator's column ciphertexts are nowhere in the store, in any byte form.
-        columns = (result.coordinator_dir / "columns.bin").read_bytes()
-        width = len(columns) // sum(len(b.cols) for b in model.layout.blocks)
-        raw = b"".join(p.read_bytes() for p in directory.rglob("*") if p.is_file())
-        model_text = json.dumps(store.model).encode()
-        for k in range(0, len(columns), width):
-            ct = PackedCiphertext.from_bytes(columns[k:k + width], int(key.n), model.layout, KIND_COLUMN)
-            value = ct.value.to_bytes((ct.value.bit_length() + 7) // 8, "big")
-            assert value[:32] not in raw and value[:32] not in model_text
-            assert int_to_b64(ct.value).encode()[:40] not in model_text
+        assert _column_hits(contents, result, model.layout, int(key.n)) == []
     finally:
         key.close()
 
 
 def test_positive_control_a_planted_column_ciphertext_is_found(fleet):
+    """Planted as a tracking value, or as version 1 held them (base64 wire records), it is found."""
     _, _, result = fleet
     directory = result.robot_dirs["r2"]
     store = load_robot_store(directory, PASS)
     model = robot_model(store.model)
-    columns = (result.coordinator_dir / "columns.bin").read_bytes()
-    width = len(columns) // sum(len(b.cols) for b in model.layout.blocks)
-    ct = PackedCiphertext.from_bytes(columns[:width], int(store.public_key.n), model.layout, KIND_COLUMN)
-    store.model["tracking"].append({"block": 0, "column": 0, "t_inv": int_to_b64(ct.value)})
+    n = int(store.public_key.n)
+    value = _columns(result, model.layout, n)[3]
     key = RawPrivateKey(store.public_key, store.private_key)
     try:
-        assert ct.value in _ciphertext_like(store_contents(directory, store), key)
+        planted = dict(store.model, tracking=store.model["tracking"] + [{"block": 0, "column": 0,
+                                                                         "t_inv": int_to_b64(value)}])
+        c = store_contents(directory, dataclasses.replace(store, model=planted))
+        assert value in _ciphertext_like(c, key) and _column_hits(c, result, model.layout, n) == [3]
+        record = (result.coordinator_dir / "columns.bin").read_bytes()
+        width = len(record) // len(_columns(result, model.layout, n))
+        old = dict(store.model, columns=[base64.b64encode(record[3 * width:4 * width]).decode()])
+        c = store_contents(directory, dataclasses.replace(store, model=old))
+        assert _column_hits(c, result, model.layout, n) == [3]
     finally:
         key.close()
 
