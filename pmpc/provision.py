@@ -333,9 +333,10 @@ def provision(fleet_path: Path | str, out: Path | str, *, key_bits: int = 2048,
     try:
         layout = plan_qp_layout(qp, int(pk.n), key.key_bits)
         columns = encrypt_columns(qp, key, layout, workers)
-    except BaseException:
+        # Each robot's T_j^-1 of its own blocks, under the blocks' owner's key (one fleet key, today).
+        inverses = [tracking_inverses(key, layout, own_records(layout, i, columns)) for i in range(fleet.vehicles)]
+    finally:
         key.close()
-        raise
     pem, robot_tls = _pki(fleet, server_names, server_ips)
     accelerated, carry = SOLVER_FLAGS[solver]
     info = {"robots": {name: i for i, name in enumerate(fleet.robots)}, "vehicles": fleet.vehicles,
@@ -352,16 +353,11 @@ def provision(fleet_path: Path | str, out: Path | str, *, key_bits: int = 2048,
     # One fresh random key per (sender, owner) pair; each robot's store gets the pairs it is in.
     # Held here only in memory: never in the bundle, never in another robot's store.
     pair_keys = new_pair_keys(layout)
-    try:
-        for i, name in enumerate(fleet.robots):
-            robot_dirs[name] = out / "robots" / name
-            # Robot i's blocks are under its owner's key: ``key`` (one fleet key, today).
-            inverses = tracking_inverses(key, layout, own_records(layout, i, columns))
-            write_robot_store(robot_dirs[name], sk, robot=name, fleet_id=fleet.name,
-                              model=_model_doc(qp, i, fleet, solver, layout, inverses), passphrase=passphrase,
-                              tls=robot_tls[name], pair_keys={pair: k for pair, k in pair_keys.items() if i in pair})
-    finally:
-        key.close()
+    for i, name in enumerate(fleet.robots):
+        robot_dirs[name] = out / "robots" / name
+        write_robot_store(robot_dirs[name], sk, robot=name, fleet_id=fleet.name,
+                          model=_model_doc(qp, i, fleet, solver, layout, inverses[i]), passphrase=passphrase,
+                          tls=robot_tls[name], pair_keys={pair: k for pair, k in pair_keys.items() if i in pair})
     (out / "ca").mkdir(parents=True, exist_ok=True, mode=0o700)
     atomic_write(out / "ca" / "ca.pem", pem["ca"], mode=0o644)
     atomic_write(out / "ca" / "ca.key", pem["ca_key"], mode=0o600)
