@@ -48,7 +48,7 @@ from typing import Any
 import numpy as np
 
 from onboard.peer_keys import PeerKeys
-from onboard.rounds import RobotRounds, own_columns
+from onboard.rounds import RobotRounds, own_inverses
 from onboard.service import StepOutcome
 from onboard.supervisor import LinkStatus
 from pmpc.crypto.paillier_raw import RawPrivateKey, release_gil_in_this_thread
@@ -132,7 +132,7 @@ class PmpcClient:
             pool.fill()
         self.width = self.peer_keys.width
         self.rounds = RobotRounds(m.index, m.layout, self.key, m.eta * m.slice.G, self.pool,
-                                  columns=own_columns(m, store.public_key), sealer=self.peer_keys.sealer(),
+                                  inverses=own_inverses(m), sealer=self.peer_keys.sealer(),
                                   peers=self.peer_keys.peers)
         self.tol = m.eta * m.delta
         self.connects = 0

@@ -45,6 +45,7 @@ from onboard.rounds import RobotRounds
 from pmpc.crypto.paillier_raw import RawPrivateKey, RawPublicKey, release_gil_in_this_thread
 from pmpc.crypto.pool import ObfuscatorPool
 from pmpc.crypto.sealed import Sealer, new_pair_keys
+from pmpc.crypto.tracked import column_inverse
 from pmpc.crypto.validate import receive
 from pmpc.packing import encrypt_columns, plan_qp_layout
 from pmpc.wire.messages import ciphertext_width
@@ -160,12 +161,14 @@ class Engine:
             pool.fill()
             if background:
                 pool.start()
-        own = {(b, j): columns[(b, j)] for b in lay.blocks_of(i) for j in lay.blocks[b].cols}
+        # The owner's T_j^-1 of each own column, as a key store carries them (no ciphertexts).
+        own = {(b, j): column_inverse(key, columns[(b, j)])
+               for b in lay.blocks_of(i) for j in lay.blocks[b].cols} if track else None
         width = ciphertext_width(int(key.n))
         sealer = Sealer(ENGINE_FLEET_ID, i, pair_keys, width, key.n2) if pair_keys is not None else None
         self._pools += pools
         return RobotRounds(i, lay, key, self.qp.eta * np.asarray(G), pools[0],
-                           columns=own if track else None, sealer=sealer, peers=peers)
+                           inverses=own, sealer=sealer, peers=peers)
 
     def close(self) -> None:
         """Stop worker and refill threads."""

@@ -140,7 +140,7 @@ def test_sealed_store_with_wrong_or_missing_passphrase(fleets, tmp_path, monkeyp
     assert proc.returncode == 2 and "wrong passphrase" in proc.stderr and "Traceback" not in proc.stderr
 
 
-@pytest.mark.parametrize("name", ["manifest.json", "public_key.jwk", "columns.bin", "layout.json", "tls/server.key"])
+@pytest.mark.parametrize("name", ["manifest.json", "keys.json", "columns.bin", "layout.json", "tls/server.key"])
 @pytest.mark.parametrize("damage", ["truncate", "remove", "garbage_rehashed"])
 def test_damaged_coordinator_bundle_is_refused_by_loader_and_cli(fleets, tmp_path, name, damage):
     plain, _, _ = fleets

@@ -22,6 +22,16 @@ MODEL = {"G": [[1.5, -2.0], [0.25, 3.0]], "controller": {"kp": 0.7}}
 KDF_N = 2**12  # fast in tests; the default is 2**15
 
 
+def signed_bundle(d, **kw):
+    """A bundle with one robot's key statement signed by a fresh fleet CA."""
+    from pmpc.crypto.key_statement import sign_statement
+    from pmpc.crypto.tls import cert_pem, create_ca
+
+    ca = create_ca("platoon4")
+    st = sign_statement(ca.key, fleet_id="platoon4", robot="r1", index=0, n=PUB.n, x25519=bytes(32), serial=0)
+    return write_bundle(d, (st,), fleet_id="platoon4", ca_pem=cert_pem(ca.cert), key_bits=PUB.n.bit_length(), **kw)
+
+
 def store(tmp_path, **kw):
     d = tmp_path / "robots" / "r1"
     write_robot_store(d, PRIV, robot="r1", fleet_id="platoon4", model=MODEL, kdf_n=KDF_N, **kw)
@@ -146,13 +156,12 @@ def test_tls_material_is_stored_and_listed(tmp_path) -> None:
 
 def test_bundle_round_trip_extension_and_tamper(tmp_path) -> None:
     d = tmp_path / "coordinator"
-    bundle = write_bundle(d, PUB, fleet_id="platoon4", files={"layout.json": b'{"slots": [10, 9]}'},
-                          info={"eta": 0.01})
-    assert bundle.public_key.n == PUB.n and bundle.read("layout.json") == b'{"slots": [10, 9]}'
+    bundle = signed_bundle(d, files={"layout.json": b'{"slots": [10, 9]}'}, info={"eta": 0.01})
+    assert bundle.public_keys[0].n == PUB.n and bundle.read("layout.json") == b'{"slots": [10, 9]}'
     text = "".join(p.read_text() for p in d.rglob("*") if p.is_file())
     assert int_to_b64(PRIV.p) not in text and int_to_b64(PRIV.q) not in text
     bundle = add_bundle_files(d, {"matrices/H.bin": b"\x01\x02"}, info={"slots_per_ct": 30})
-    assert set(bundle.files) == {"public_key.jwk", "layout.json", "matrices/H.bin"}
+    assert set(bundle.files) == {"keys.json", "tls/ca.pem", "layout.json", "matrices/H.bin"}
     assert bundle.info == {"eta": 0.01, "slots_per_ct": 30}
     (d / "matrices" / "H.bin").write_bytes(b"\x01\x03")
     with pytest.raises(KeyStoreError, match="SHA-256"):
@@ -191,10 +200,11 @@ def test_keys_check_passphrase_sources_and_exit_codes(tmp_path, capsys, monkeypa
 
 def test_keys_show_and_check_a_bundle(tmp_path, capsys) -> None:
     d = tmp_path / "coordinator"
-    write_bundle(d, PUB, fleet_id="platoon4")
+    signed_bundle(d)
     assert main(["keys", "check", str(d)]) == 0
-    assert "digests ok" in capsys.readouterr().out
-    (d / "public_key.jwk").write_text("{}")
+    out = capsys.readouterr().out
+    assert "digests ok" in out and "one key per robot" in out and "r1" in out
+    (d / "keys.json").write_text("{}")
     assert main(["keys", "show", str(d)]) == 2
 
 
@@ -206,46 +216,46 @@ def test_read_store_info_rejects_non_store(tmp_path) -> None:
         read_store_info(tmp_path)
 
 
-PAIRS = {(0, 1): bytes(range(32)), (1, 2): bytes(range(100, 132))}
+X25519 = bytes(range(32))
+STATEMENTS = (b"statement of r1", b"statement of r2")
 
 
 @pytest.mark.parametrize("passphrase", [None, "correct horse"])
-def test_pair_keys_round_trip_with_the_key_s_protection(tmp_path, passphrase) -> None:
-    d = store(tmp_path, passphrase=passphrase, pair_keys=PAIRS)
-    name = "pairkeys.json" + (".sealed" if passphrase else "")
+def test_x25519_key_round_trips_with_the_key_s_protection(tmp_path, passphrase) -> None:
+    d = store(tmp_path, passphrase=passphrase, x25519_private=X25519, statements=STATEMENTS)
+    name = "x25519.json" + (".sealed" if passphrase else "")
     assert stat.S_IMODE(os.stat(d / name).st_mode) == 0o600 and d / name in read_store_info(d).secret_files()
-    assert load_robot_store(d, passphrase).pair_keys == PAIRS
+    loaded = load_robot_store(d, passphrase)
+    assert loaded.x25519_private == X25519 and loaded.statements == STATEMENTS
     if passphrase:  # sealed like the private key: no key in any form on disk
         raw = (d / name).read_bytes()
-        assert not (d / "pairkeys.json").exists()
-        for k in PAIRS.values():
-            assert k not in raw and k.hex().encode() not in raw and base64.b64encode(k) not in raw
+        assert not (d / "x25519.json").exists()
+        assert X25519 not in raw and X25519.hex().encode() not in raw and base64.b64encode(X25519) not in raw
     os.chmod(d / name, 0o644)
     with pytest.raises(KeyStoreError, match="chmod 600"):
         load_robot_store(d, passphrase)
 
 
-def test_a_store_made_before_pair_keys_loads_without_them(tmp_path) -> None:
-    assert load_robot_store(store(tmp_path)).pair_keys == {}
+def test_a_store_without_x25519_key_loads_and_says_so(tmp_path) -> None:
+    loaded = load_robot_store(store(tmp_path))
+    assert loaded.x25519_private is None and loaded.statements == ()
 
 
-@pytest.mark.parametrize("pairs", [{"0-1": "AAAA"}, {"0-0": base64.b64encode(bytes(32)).decode()},
-                                   {"a-1": base64.b64encode(bytes(32)).decode()}, {"0-1": "not base64!"},
-                                   ["0-1"]])
-def test_malformed_pair_keys_are_one_clear_error(tmp_path, pairs) -> None:
-    d = store(tmp_path, pair_keys=PAIRS)
-    doc = json.loads((d / "pairkeys.json").read_text())
-    doc["pairs"] = pairs
-    (d / "pairkeys.json").write_text(json.dumps(doc))
+@pytest.mark.parametrize("field, value", [("x25519", "AAAA"), ("x25519", "not base64!"), ("x25519", None),
+                                          ("robot", "r2")])
+def test_malformed_x25519_key_is_one_clear_error(tmp_path, field, value) -> None:
+    d = store(tmp_path, x25519_private=X25519)
+    doc = json.loads((d / "x25519.json").read_text())
+    doc[field] = value
+    (d / "x25519.json").write_text(json.dumps(doc))
     meta = json.loads((d / "meta.json").read_text())
-    meta["files"]["pairkeys.json"] = hashlib.sha256((d / "pairkeys.json").read_bytes()).hexdigest()
+    meta["files"]["x25519.json"] = hashlib.sha256((d / "x25519.json").read_bytes()).hexdigest()
     (d / "meta.json").write_text(json.dumps(meta))
     with pytest.raises(KeyStoreError) as info:
         load_robot_store(d)
-    assert "pairkeys.json" in str(info.value) and "\n" not in str(info.value)
+    assert "x25519.json" in str(info.value) and "\n" not in str(info.value)
 
 
-def test_bad_pair_keys_are_not_written(tmp_path) -> None:
-    for bad in ({(0, 1): b"short"}, {(1, 1): bytes(32)}):
-        with pytest.raises(KeyStoreError, match="pair key"):
-            store(tmp_path, pair_keys=bad)
+def test_bad_x25519_key_is_not_written(tmp_path) -> None:
+    with pytest.raises(KeyStoreError, match="X25519"):
+        store(tmp_path, x25519_private=b"short")

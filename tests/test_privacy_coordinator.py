@@ -475,11 +475,16 @@ def _key_forms(k: bytes) -> list[bytes]:
 
 
 def _pair_key_secrets(robot_dirs) -> dict[str, bytes]:
+    """Every robot's X25519 private key, and every pair key and AEAD key derived from them."""
     from pmpc.crypto.sealed import _aead_key
+    from pmpc.provision import robot_model
+    from tests.test_provision import _pair_keys
 
     out = {}
     for d in robot_dirs.values():
-        for pair, k in load_robot_store(d).pair_keys.items():
+        store = load_robot_store(d)
+        out[f"X25519 key of {store.info.robot}"] = store.x25519_private
+        for pair, k in _pair_keys(store, robot_model(store.model).layout).items():
             out[f"pair key {pair}"] = k
             out[f"AEAD key of pair {pair}"] = _aead_key(k)
     return out
