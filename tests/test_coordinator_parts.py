@@ -63,8 +63,8 @@ def test_worker_processes_give_the_exact_results_and_survive_a_killed_worker():
 def test_reusing_the_previous_products_is_exact_and_cheaper_for_small_moves():
     rng = np.random.default_rng(5)
     key, lay, M, cols = _setup([list(range(0, 6)), list(range(6, 11))], rng)
-    part = ColumnPart(key.n2, len(lay.blocks), cols, 6, digit_positions(lay.exponent_bits + 1, 6))
-    fresh = ColumnPart(key.n2, len(lay.blocks), cols, 6, digit_positions(lay.exponent_bits + 1, 6))
+    part = ColumnPart([key.n2] * len(lay.blocks), cols, 6, digit_positions(lay.exponent_bits + 1, 6))
+    fresh = ColumnPart([key.n2] * len(lay.blocks), cols, 6, digit_positions(lay.exponent_bits + 1, 6))
     y = rng.uniform(-20, 20, 11)
     part.partials(lay.quantize_y(y))
     first = part.last_multiplications
@@ -72,7 +72,7 @@ def test_reusing_the_previous_products_is_exact_and_cheaper_for_small_moves():
     k2 = lay.quantize_y(y2)
     got = part.partials(k2)
     assert part.last_multiplications < first / 2
-    expect = ColumnPart(key.n2, len(lay.blocks), cols, 6, digit_positions(lay.exponent_bits + 1, 6)).partials(k2)
+    expect = ColumnPart([key.n2] * len(lay.blocks), cols, 6, digit_positions(lay.exponent_bits + 1, 6)).partials(k2)
     assert got == expect
     # back to zero: starting afresh (nothing) is cheaper than undoing every exponent
     assert part.partials([0] * 11) == fresh.partials([0] * 11) == [1] * len(lay.blocks)
@@ -90,8 +90,9 @@ def test_window_fits_the_memory_budget():
 # --- the pipe codec ---------------------------------------------------------------
 def test_codec_round_trips():
     cols = {(0, 3): 12345, (1, 0): (1 << 2000) + 7}
-    init = decode_init(encode_init(6, 9, (1 << 1023) + 1, 2, cols))
-    assert (init.window, init.positions, init.n, init.n_blocks, init.columns) == (6, 9, (1 << 1023) + 1, 2, cols)
+    moduli = ((1 << 1023) + 1, (1 << 1023) + 3)  # one per block: each under its owner's key
+    init = decode_init(encode_init(6, 9, moduli, cols))
+    assert (init.window, init.positions, init.moduli, init.columns) == (6, 9, moduli, cols)
     k = [0, -1, 1 << 47, -(1 << 62), 5]
     assert decode_exponents(encode_exponents(k)) == k
     assert decode_partials(encode_partials([1, 2 ** 2000], 256), 256, 2) == [1, 2 ** 2000]
@@ -137,7 +138,7 @@ def test_serve_answers_errors_instead_of_dying():
     """In-process run of the worker loop: a bad exponent frame gets an ``E`` answer, then it goes on."""
     rng = np.random.default_rng(2)
     key, lay, M, cols = _setup([list(range(0, 4)), list(range(4, 8))], rng)
-    frames = [encode_init(4, digit_positions(lay.exponent_bits + 1, 4), int(key.n), 2, cols),
+    frames = [encode_init(4, digit_positions(lay.exponent_bits + 1, 4), [int(key.n)] * 2, cols),
               b"K\x00\x01" + bytes(3), encode_exponents([3] * 8), b"Q"]
     out = io.BytesIO()
     assert serve(io.BytesIO(b"".join(map(encode_frame, frames))), out) == 0
@@ -145,5 +146,5 @@ def test_serve_answers_errors_instead_of_dying():
     assert read_frame(out) == b"R"
     assert read_frame(out)[:1] == b"E"
     got = decode_partials(read_frame(out), 2 * ((int(key.n).bit_length() + 7) // 8), 2)
-    ref = ColumnPart(key.n2, 2, cols, 4, digit_positions(lay.exponent_bits + 1, 4)).partials([3] * 8)
+    ref = ColumnPart([key.n2] * 2, cols, 4, digit_positions(lay.exponent_bits + 1, 4)).partials([3] * 8)
     assert got == [int(v) for v in ref]

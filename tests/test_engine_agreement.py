@@ -12,7 +12,7 @@ from pmpc.packing import default_int_bits
 from pmpc_app.engine import Engine
 from pmpc.crypto.tracked import TrackingError
 from pmpc.wire.packed import SlotOverflowError
-from tests.test_packed_crypto import fixed_key
+from tests.test_packed_crypto import fixed_key, fixed_keys
 
 
 def _compare(qp, engine, solver, steps, scale=1.0):
@@ -24,8 +24,7 @@ def _compare(qp, engine, solver, steps, scale=1.0):
 @pytest.mark.parametrize("V, solver, mode", [(2, FISTA, "full"), (3, PGS, "full"), (3, FISTA, "auto")])
 def test_engine_matches_plaintext_closed_loop(V, solver, mode):
     qp = build_qp(PlatoonParams(V))
-    pk, sk = fixed_key(1024)
-    eng = Engine(qp, pk, sk, mode=mode, coord_workers=2 if V == 3 else 1, pool_size=4,
+    eng = Engine(qp, fixed_keys(1024, V), mode=mode, coord_workers=2 if V == 3 else 1, pool_size=4,
                  robot_workers=2 if mode == "auto" else 1)
     try:
         assert eng.layout.mode == ("half" if mode == "auto" else mode)
@@ -50,8 +49,7 @@ def test_engine_matches_plaintext_closed_loop(V, solver, mode):
 def test_engine_robot_scale_and_2048_bit_half_decryption():
     params = PlatoonParams(2).scaled(1 / 20)
     qp = build_qp(params)
-    pk, sk = fixed_key(2048)
-    eng = Engine(qp, pk, sk, coord_workers=1, pool_size=4, background=True)
+    eng = Engine(qp, fixed_keys(2048, 2), coord_workers=1, pool_size=4, background=True)
     try:
         # 2048 bits: every robot's group is one block decrypted modulo p^2 alone
         assert eng.layout.mode == "half" and len(eng.layout.blocks) == 2
@@ -64,12 +62,11 @@ def test_engine_robot_scale_and_2048_bit_half_decryption():
         eng.close()
 
 
-def test_engine_without_pair_keys_half_decrypts_the_followers_first_rounds():
-    """``seal=False`` is a fleet provisioned before pair keys: same results, the follower's
-    first result of each step half-decrypted (the leader's block has only its own share)."""
+def test_engine_with_one_shared_key_and_without_pair_keys():
+    """One key for the fleet (the thesis's set-up) and ``seal=False``: same results, the
+    follower's first result of each step half-decrypted (the leader's block has only its own share)."""
     qp = build_qp(PlatoonParams(2).scaled(1 / 20))
-    pk, sk = fixed_key(2048)
-    eng = Engine(qp, pk, sk, coord_workers=1, pool_size=4, seal=False)
+    eng = Engine(qp, [fixed_key(2048)], coord_workers=1, pool_size=4, seal=False)
     try:
         ref, enc = _compare(qp, eng, FISTA, steps=6, scale=1 / 20)
         np.testing.assert_array_equal(enc.iterations, ref.iterations)
@@ -81,8 +78,7 @@ def test_engine_without_pair_keys_half_decrypts_the_followers_first_rounds():
 
 def test_tampered_result_raises_instead_of_steering():
     qp = build_qp(PlatoonParams(2))
-    pk, sk = fixed_key(1024)
-    eng = Engine(qp, pk, sk, coord_workers=1, pool_size=2)
+    eng = Engine(qp, fixed_keys(1024, 2), coord_workers=1, pool_size=2)
     real_apply = eng.coordinator.apply
     eng.coordinator.apply = lambda y: [c ^ (1 << 700) for c in real_apply(y)]
     states = qp.local_states(np.array([13.0]), qp.params.setpoints)
@@ -96,8 +92,7 @@ def test_tampered_result_raises_instead_of_steering():
 
 def test_solve_step_returns_solver_solution():
     qp = build_qp(PlatoonParams(2))
-    pk, sk = fixed_key(1024)
-    eng = Engine(qp, pk, sk, coord_workers=1, pool_size=2)
+    eng = Engine(qp, fixed_keys(1024, 2), coord_workers=1, pool_size=2)
     try:
         states = qp.local_states(np.array([13.0]), qp.params.setpoints)
         mu0 = np.zeros(qp.n_mu)

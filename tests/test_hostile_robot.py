@@ -67,7 +67,8 @@ class Mitm:
 
     def __init__(self, bundle_dir, upstream: str, robot_store) -> None:
         fb = load_fleet_bundle(bundle_dir)
-        self.n = int(fb.bundle.public_key.n)
+        self.n = int(robot_store.private_key.public_key.n)  # the robot's own key: its blocks are under it
+        self.p = int(robot_store.private_key.p)
         self.value_bits = fb.layout.value_bits
         self.server_ctx = fb.ssl_context()
         t = robot_store.tls_paths
@@ -146,7 +147,7 @@ class Mitm:
 
     def tamper(self, mode: str, c: int) -> int:
         n, n2 = self.n, self.n * self.n
-        p = int(fixed_key(KEY_BITS)[1].p)
+        p = self.p
         return {"zero": lambda: 0, "n_squared": lambda: n2, "non_unit": lambda: c * p % n2,
                 "bit_flip": lambda: c ^ (1 << 1400),
                 "slot_overflow": lambda: c * pow(1 + n, 1 << self.value_bits, n2) % n2,

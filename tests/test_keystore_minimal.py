@@ -44,7 +44,7 @@ from pmpc.errors import UserError
 from pmpc.provision import _params, provision, robot_model
 from pmpc.wire.packed import KIND_COLUMN, PackedCiphertext
 from tests.conftest import int_byte_forms
-from tests.test_packed_crypto import fixed_key
+from tests.test_packed_crypto import fixed_key, fixed_keys
 
 PASS = "correct horse"
 ROBOTS = ("r1", "r2", "r3", "r4")
@@ -77,7 +77,7 @@ def fleet(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("minimal")
     path = _fleet_yaml(tmp)
     cfg = load_fleet(path)
-    result = provision(path, tmp / "out", keypair=fixed_key(1024), passphrase=PASS)
+    result = provision(path, tmp / "out", keypairs=fixed_keys(1024, 4), passphrase=PASS)
     assert result.mode == "half"  # the tracking inverses are only written in half mode
     return cfg, build_qp(_params(cfg)), result
 
@@ -290,11 +290,19 @@ def test_positive_control_a_planted_other_robots_value_is_found(fleet, form):
 
 
 def _columns(result, layout, n: int) -> list[int]:
-    """The values of the coordinator's column ciphertexts (its ``columns.bin``)."""
+    """The values of the coordinator's column ciphertexts (its ``columns.bin``), each block
+    under its owner's key (``n``: unused, the moduli come from the fleet's fixed keys)."""
     data = (result.coordinator_dir / "columns.bin").read_bytes()
     width = len(data) // sum(len(b.cols) for b in layout.blocks)
-    return [PackedCiphertext.from_bytes(data[k:k + width], n, layout, KIND_COLUMN).value
+    moduli = tuple(int(pk.n) for pk, _ in fixed_keys(1024, len(ROBOTS)))
+    return [PackedCiphertext.from_bytes(data[k:k + width], moduli, layout, KIND_COLUMN).value
             for k in range(0, len(data), width)]
+
+
+def _first_column_of(layout, robot: int) -> int:
+    """Position in ``columns.bin`` of the first column of ``robot``'s own blocks (under its key)."""
+    jobs = [b for b, blk in enumerate(layout.blocks) for _ in blk.cols]
+    return next(k for k, b in enumerate(jobs) if layout.blocks[b].owner == robot)
 
 
 def _column_hits(c: Contents, result, layout, n: int) -> list[int]:
@@ -342,18 +350,19 @@ def test_positive_control_a_planted_column_ciphertext_is_found(fleet):
     store = load_robot_store(directory, PASS)
     model = robot_model(store.model)
     n = int(store.public_key.n)
-    value = _columns(result, model.layout, n)[3]
+    k = _first_column_of(model.layout, 1)  # one under r2's own key
+    value = _columns(result, model.layout, n)[k]
     key = RawPrivateKey(store.public_key, store.private_key)
     try:
         planted = dict(store.model, tracking=store.model["tracking"] + [{"block": 0, "column": 0,
                                                                          "t_inv": int_to_b64(value)}])
         c = store_contents(directory, dataclasses.replace(store, model=planted))
-        assert value in _ciphertext_like(c, key) and _column_hits(c, result, model.layout, n) == [3]
+        assert value in _ciphertext_like(c, key) and _column_hits(c, result, model.layout, n) == [k]
         record = (result.coordinator_dir / "columns.bin").read_bytes()
         width = len(record) // len(_columns(result, model.layout, n))
-        old = dict(store.model, columns=[base64.b64encode(record[3 * width:4 * width]).decode()])
+        old = dict(store.model, columns=[base64.b64encode(record[k * width:(k + 1) * width]).decode()])
         c = store_contents(directory, dataclasses.replace(store, model=old))
-        assert _column_hits(c, result, model.layout, n) == [3]
+        assert _column_hits(c, result, model.layout, n) == [k]
     finally:
         key.close()
 

@@ -235,7 +235,7 @@ def test_blobs_bind_fleet_step_block_sender_and_owner(rig):
     s2 = _sealer(key, lay, keys, 2)
     value = int(key.obfuscator() % key.p2)
     blob = s1.seal(7, 2, 2, value)
-    assert len(blob) == sealed_size(ciphertext_width(int(key.n))) == SEALED_OVERHEAD + 128
+    assert len(blob) == sealed_size(ciphertext_width(int(key.n))) == SEALED_OVERHEAD + 256
     assert s2.open(7, 2, 1, blob) == value
     for step, block, sender in ((8, 2, 1), (7, 1, 1), (7, 2, 0)):
         with pytest.raises(SealError):
@@ -247,8 +247,9 @@ def test_blobs_bind_fleet_step_block_sender_and_owner(rig):
     other = {pair: bytes(32) for pair in keys}  # another fleet's (or a guessed) key
     with pytest.raises(SealError):
         Sealer(FLEET, 2, other, ciphertext_width(int(key.n)), key.n2).open(7, 2, 1, blob)
-    with pytest.raises(ValueError):
-        s1.seal(7, 2, 2, int(key.p2))  # out of range: never sealed
+    for bad in (0, 1 << (8 * s1.payload)):  # out of range (a value mod the owner's n^2): never sealed
+        with pytest.raises(ValueError):
+            s1.seal(7, 2, 2, bad)
 
 
 def test_blobs_are_fresh_and_look_uniform(rig):

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from pmpc.wire import ros_msgs as rm
 from pmpc.wire import rosserial as rs
-from pmpc.wire.messages import (Bye, Contribution, CoordinatorSide, Error, Join, RobotSide, RoundAnswer,
+from pmpc.wire.messages import (Bye, Contribution, CoordinatorSide, Error, Join, KeyUpdate, RobotSide, RoundAnswer,
                                 RoundRequest, StepResult, Welcome, encode_message, sealed_blob_size)
 from pmpc.wire.framing import encode_frame
 
@@ -84,11 +84,11 @@ def _conversation(width: int, slots: tuple[int, ...]) -> tuple[list[bytes], list
     r2c(Join(fleet_id=fleet, robot="r2", key_fingerprint=bytes(rng.getrandbits(8) for _ in range(32))))
     c2r(Welcome(fleet_id=fleet, robot_index=1, slot_counts=slots, ciphertext_width=width,
                 ciphertexts_per_contribution=2, step_period_ms=100, step_budget_ms=80, max_iter_per_step=8,
-                next_step=0))
+                next_step=0, keys=(b"PMKS" + bytes(900),) * 3, key_epoch=0))
     for k in range(2):
         # robot 1 owns block 1 and contributes to it and to robot 2's block (sealed for robot 2)
         r2c(Contribution(fleet_id=fleet, step=k, width=width, ciphertexts=(ct(), ct()),
-                         mode=("pmpc", "fallback")[k % 2], sealed=(b"", blob())))
+                         mode=("pmpc", "fallback")[k % 2], sealed=(b"", blob()), key_epoch=k))
         for r in (1, 2):
             c2r(RoundRequest(fleet_id=fleet, step=k, round=r, width=width, ciphertexts=(ct(),),
                              y=tuple(rng.uniform(-0.1, 3.0) for _ in range(sum(slots))), deadline_ms=70,
@@ -97,6 +97,8 @@ def _conversation(width: int, slots: tuple[int, ...]) -> tuple[list[bytes], list
                             s=rng.uniform(-1, 1), converged=r == 2))
         c2r(StepResult(fleet_id=fleet, step=k, mu=tuple(rng.uniform(0, 3) for _ in range(sum(slots))), rounds=2,
                        status="ok", modes=("pmpc", ("pmpc", "fallback")[k % 2]) + ("absent",) * (len(slots) - 2)))
+        if k == 0:  # robot 2 was re-keyed: its new signed statement, the fleet's key epoch 1
+            c2r(KeyUpdate(fleet_id=fleet, keys=(b"PMKS" + bytes(900),) * 3, key_epoch=1))
     r2c(Bye(reason="robot shutting down"))
     down.append(encode_frame(encode_message(Error(code="bad_ciphertext", message="round 3: slot 0: guard bits set"))))
     return up, down
