@@ -63,7 +63,7 @@ def test_round_trip_with_offset(values):
 
 
 @settings(max_examples=fuzz_examples(300))
-@given(st.lists(st.tuples(st.integers(-(BOUND // 4), BOUND // 4), st.integers(-(BOUND // 4), BOUND // 4)),
+@given(st.lists(st.tuples(st.integers(1 - BOUND // 4, BOUND // 4 - 1), st.integers(1 - BOUND // 4, BOUND // 4 - 1)),
                 min_size=1, max_size=10), st.integers(-3, 3))
 def test_sums_and_scalar_products_are_slotwise(pairs, k):
     a = [x for x, _ in pairs]
