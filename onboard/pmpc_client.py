@@ -100,6 +100,10 @@ class _Conn:
     lost: bool = False
     mu_plus: np.ndarray | None = None        # our previous iterate in the current step
     robot_s: float = 0.0                     # crypto + update time spent in the current step
+    #: (round, CPU seconds) of every round this robot answered in the current step: see
+    #: :meth:`PmpcClient._answer` for what is counted and why on this thread only.
+    round_cpu: list[tuple[int, float]] = field(default_factory=list)
+    event_cpu_s: float = 0.0                 # CPU of parsing the last event read (its frames)
 
     def notify(self) -> None:
         self.changed.set()
@@ -286,21 +290,28 @@ class PmpcClient:
                 or w.ciphertexts_per_contribution != len(self.rounds.contrib_blocks):
             raise _Refuse("Welcome does not match this robot's model slice")
 
-    async def _next_event(self, reader: asyncio.StreamReader, side: RobotSide):
+    async def _next_event(self, reader: asyncio.StreamReader, side: RobotSide, conn: _Conn | None = None):
+        cpu = 0.0  # parsing this event's frames (not the waits between them): part of its round
         while True:
+            c0 = time.thread_time()
             ev = side.next_event()
+            cpu += time.thread_time() - c0
             if ev is not NEED_DATA:
+                if conn is not None:
+                    conn.event_cpu_s = cpu
                 return ev
             try:
                 data = await reader.read(1 << 16)
             except (OSError, ssl.SSLError):
                 data = b""
+            c0 = time.thread_time()
             side.receive_data(data)
+            cpu += time.thread_time() - c0
 
     async def _read_loop(self, reader: asyncio.StreamReader, conn: _Conn) -> None:
         while True:
             try:
-                ev = await self._next_event(reader, conn.side)
+                ev = await self._next_event(reader, conn.side, conn)
             except ProtocolError as exc:
                 conn.writer.write(error_frame(exc))
                 raise
@@ -346,7 +357,9 @@ class PmpcClient:
             raise _Refuse(f"round {req.round}: {exc}") from None
         # Stretch by the CPU time the crypto took on this thread, not wall time:
         # on a shared machine wall time already includes waiting for a core.
-        await self._stretch(time.thread_time() - cpu0)
+        crypto_cpu = time.thread_time() - cpu0
+        await self._stretch(crypto_cpu)
+        cpu1 = time.thread_time()
         y = np.asarray(req.y)[self.rounds.own_rows]
         mu_prev = y if req.round == 1 or conn.mu_plus is None else conn.mu_plus
         upd = robot_update(mu_tilde, y, mu_prev, self.tol, self.model.mu_max)
@@ -363,6 +376,12 @@ class PmpcClient:
             return
         conn.writer.write(data)
         conn.robot_s += time.perf_counter() - t
+        # The round's CPU on this (the loop) thread: parsing the request, validation,
+        # decryption, decoding, projection, encoding and TLS-writing the answer. Thread
+        # time, not process time: the pool's refill thread and the control loop run in
+        # this process meanwhile, and their work is not the round's. The emulated
+        # slowdown's sleep is not CPU; the stretch's wait is left out.
+        conn.round_cpu.append((req.round, conn.event_cpu_s + crypto_cpu + time.thread_time() - cpu1))
 
     async def _wait(self, conn: _Conn, ready, deadline_s: float) -> bool:
         while not ready():
@@ -397,7 +416,7 @@ class PmpcClient:
             cts = self.rounds.encrypt_share(self.model.eta * share, k)
             timings["encrypt_s"] = time.perf_counter() - te
             await self._stretch(time.thread_time() - cpu0)
-            conn.mu_plus, conn.robot_s = None, 0.0
+            conn.mu_plus, conn.robot_s, conn.round_cpu = None, 0.0, []
             try:
                 data = conn.side.send(Contribution(fleet_id=conn.welcome.fleet_id, step=k, width=self.width,
                                                    ciphertexts=tuple(int(c.value) for c in cts), mode=mode,
@@ -411,7 +430,8 @@ class PmpcClient:
             return StepOutcome(LinkStatus.UNREACHABLE if conn.lost else LinkStatus.LATE,
                                latency_s=time.monotonic() - t0)
         res = conn.results[k]
-        timings.update(robot_s=conn.robot_s, status=res.status, reason=res.reason, pool_misses=self.pool.misses)
+        timings.update(robot_s=conn.robot_s, status=res.status, reason=res.reason, pool_misses=self.pool.misses,
+                       round_cpu_s=list(conn.round_cpu))
         return StepOutcome(_link_status(res), np.asarray(res.mu), res.rounds, res.status == "cut",
                            time.monotonic() - t0, timings, modes=res.modes)
 

@@ -40,7 +40,7 @@ from onboard.fallback import AutotracController
 from onboard.fusion import Fusion
 from onboard.supervisor import AHEAD_UNKNOWN, LinkStatus, Mode, Supervisor
 
-__all__ = ["StepOutcome", "StepClient", "ServiceConfig", "OnboardService", "TickRecord"]
+__all__ = ["StepOutcome", "StepClient", "ServiceConfig", "OnboardService", "TickRecord", "round_cpu_ms"]
 
 log = logging.getLogger("pmpc.onboard")
 
@@ -112,6 +112,10 @@ class TickRecord:
     v_cap: float | None = None  # the supervisor's speed cap this period
     v_set: float | None = None  # the speed set-point of this robot's cost this period
     cap_preview: list[float] | None = None  # the leader's previewed speed cap over the horizon (its cap rows)
+    #: This robot's CPU time (ms) for round 1 of the step, and for each later round, as the
+    #: PMPC client measured it on its own thread (:func:`round_cpu_ms`); None: no such round.
+    cpu_first_ms: float | None = None
+    cpu_later_ms: list[float] | None = None
 
 
 #: The PMPC stack's fallback closes a gap error at this rate: (gap - d_platoon) / this, in m/s.
@@ -123,6 +127,19 @@ def _lower(a: float | None, b: float | None) -> float | None:
     if a is None:
         return b
     return a if b is None else min(a, b)
+
+
+def round_cpu_ms(timings: dict) -> tuple[float | None, list[float] | None]:
+    """(round 1's CPU, the later rounds' CPU) in ms from a step's ``round_cpu_s`` timing.
+
+    Kept apart because they cost differently: round 1 opens the sealed
+    randomness and carries the trackers to the step's contributions, later
+    rounds only track (issue 14's targets compare the two).
+    """
+    rounds = timings.get("round_cpu_s") or []
+    first = [1e3 * s for r, s in rounds if r == 1]
+    later = [round(1e3 * s, 4) for r, s in rounds if r != 1]
+    return (round(first[0], 4) if first else None), (later or None)
 
 
 def preview_cap(cap: Callable[[float], float], t: float, dt: float, horizon: int) -> np.ndarray:
@@ -382,7 +399,7 @@ class OnboardService:
         self.last_v_cmd = v_cmd
         rec = TickRecord(self.k, t, mode.value, outcome.status.value, est.gap, est.std_gap, est.v, accel,
                          v_cmd, outcome.rounds, outcome.latency_s * 1e3, outcome.cut, ahead, cap, v_set,
-                         self._cap_preview)
+                         self._cap_preview, *round_cpu_ms(outcome.timings))
         if self.on_tick is not None:
             self.on_tick(rec)
         self.periods += 1

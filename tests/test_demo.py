@@ -333,3 +333,18 @@ def test_report_plots_a_bare_sim_trace(join_run, tmp_path):
     proc = _pmpc("report", str(out / "sim-trace.jsonl"), "--out", str(png))
     assert proc.returncode == 0, proc.stderr
     assert png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_join_traces_and_metrics_carry_robot_cpu_per_round(join_run):
+    """Issue 14, item 2: every robot's trace has its CPU per round, and the metrics and the
+    summary give median and p99 per robot, first rounds and later apart."""
+    out, proc = join_run
+    m = json.loads((out / "metrics.json").read_text())
+    cpu = m["robot_round_cpu_ms"]
+    assert set(cpu) == {"r1", "r2", "r3", "r4"}
+    for name, q in cpu.items():
+        assert q["first"]["count"] > 0 and q["later"]["count"] > 0, name
+        assert 0 < q["first"]["median"] <= q["first"]["p99"] < 1000
+    rows = [json.loads(line) for line in (out / "onboard-r2.jsonl").read_text().splitlines()]
+    assert any(r.get("cpu_first_ms") for r in rows) and any(r.get("cpu_later_ms") for r in rows)
+    assert "robot CPU per round" in proc.stdout + proc.stderr

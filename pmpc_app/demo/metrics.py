@@ -18,7 +18,7 @@ import numpy as np
 from pmpc_app.demo.plan_limits import clipped_inputs
 from pmpc_app.demo.string_stability import steady_window, trace_string_stability
 
-__all__ = ["load_onboard_trace", "compute_metrics", "WINDOWS", "MOVING_MPS"]
+__all__ = ["load_onboard_trace", "compute_metrics", "round_cpu", "WINDOWS", "MOVING_MPS"]
 
 #: A follower slower than this is standing, and its time gap is not defined.
 MOVING_MPS = 0.05
@@ -48,6 +48,9 @@ WINDOWS = {
     "standing_at_end": f"every robot slower than {STANDING_MPS} m/s at the last simulator sample "
                        "(the mission ends at the scenario's duration and the platoon stops before the run does)",
     "worst_step": "the coordinator's slowest step (wall clock); its parts add up to wall_ms",
+    "robot_round_cpu_ms": "whole run, per robot, the rounds it answered: its PMPC client's CPU time on its "
+                          "own thread per round (parse, validate, decrypt, decode, project, answer), a step's "
+                          "first round and its later rounds apart; not stretched by --robot-cpu-factor",
 }
 
 
@@ -90,6 +93,29 @@ def _latency(onboard: dict[str, list[dict]]) -> dict:
             "steps": int(lat.size)}
 
 
+def _quantiles(values: list[float]) -> dict | None:
+    if not values:
+        return None
+    a = np.asarray(values, dtype=float)
+    return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)), "count": int(a.size)}
+
+
+def round_cpu(onboard: dict[str, list[dict]]) -> dict:
+    """Per robot: median and p99 of its CPU time per round (ms), first rounds and later apart.
+
+    From the traces' ``cpu_first_ms`` / ``cpu_later_ms`` (see
+    :class:`onboard.service.TickRecord`); a robot whose trace has neither
+    (the baseline, or a trace from before they existed) is left out.
+    """
+    out = {}
+    for name, rows in onboard.items():
+        first = [float(r["cpu_first_ms"]) for r in rows if r.get("cpu_first_ms") is not None]
+        later = [float(v) for r in rows for v in (r.get("cpu_later_ms") or ())]
+        if first or later:
+            out[name] = {"first": _quantiles(first), "later": _quantiles(later)}
+    return out
+
+
 def compute_metrics(trace, onboard: dict[str, list[dict]], *, scenario: str, controller: str,
                     key_bits: int | None, wall_s: float, d_safe: float, dt: float,
                     ramp_mps2: float = 1.5, mission_end_s: float | None = None) -> dict:
@@ -130,6 +156,7 @@ def compute_metrics(trace, onboard: dict[str, list[dict]], *, scenario: str, con
         "iterations_total": int(sum(iterations)),
         "iterations_max": int(max(iterations)) if iterations else 0,
         "step_latency_ms": _latency(onboard),
+        "robot_round_cpu_ms": round_cpu(onboard),
         "simulated_s": float(trace.t[-1]) if trace.t.size else 0.0,
         "standing_at_end": bool(trace.v.size and np.all(np.abs(trace.v[-1]) < STANDING_MPS)),
         "wall_s": round(wall_s, 2),

@@ -262,6 +262,18 @@ def _steps_text(m: dict) -> str:
             f"{m['deadline_misses']} deadline misses; {lat_s}")
 
 
+def round_cpu_text(m: dict) -> str:
+    """One line per robot: its CPU per round, median / p99 (ms), first of a step and later."""
+    def q(x: dict | None) -> str:
+        return "-" if not x else f"{x['median']:.3f} / {x['p99']:.3f} ({x['count']})"
+
+    rows = m.get("robot_round_cpu_ms") or {}
+    if not rows:
+        return ""
+    lines = [f"    {name}: first {q(v['first'])}, later {q(v['later'])}" for name, v in rows.items()]
+    return "\n".join(["  robot CPU per round, ms median / p99 (rounds):", *lines])
+
+
 def _lockstep_note(m: dict) -> str:
     """Why a lockstep run has no misses next to a latency above the period."""
     if m["controller"] != "pmpc" or m.get("realtime", True):
@@ -285,6 +297,7 @@ def summary_text(m: dict) -> str:
         f"min gap {m['min_gap_m']:.3f} m (d_safe {m['d_safe_m']:.3f} m)",
         f"  time gap medians: {tg}",
         _steps_text(m) + _lockstep_note(m),
+        *([round_cpu_text(m)] if round_cpu_text(m) else []),
         f"  {_modes_text(m)}; {m['simulated_s']:.1f} s simulated in {m['wall_s']:.1f} s wall" + worst,
         *([ss] if ss else []),
     ])
