@@ -103,7 +103,7 @@ class Engine:
             fleet provisioned before pair keys (first results half-decrypted).
     """
 
-    def __init__(self, qp, public_key, private_key, *, h_frac_bits: int = 46, y_frac_bits: int = 34,
+    def __init__(self, qp, public_key, private_key, *, h_frac_bits: int = 46, y_frac_bits: int | None = None,
                  int_bits: int | None = None, guard_bits: int = 8, mode: str = "auto",
                  window: int | None = None, coord_workers: int | None = 1, pool_size: int = 8,
                  background: bool = False, robot_workers: int = 1,
