@@ -138,11 +138,14 @@ def part_log(folder: Path) -> dict:
     status: dict[str, int] = {}
     for r in rows:
         status[r[1]] = status.get(r[1], 0) + 1
-    text = (folder / "coordinator.log").read_text()
     m = json.loads((folder / "metrics.json").read_text())
+    cap = int(m.get("max_iter_per_step") or 0)
     lat = m.get("step_latency_ms", {})
-    return {"steps": len(rows), "status": status,
-            "cut_by_deadline": text.count("would end past the step's deadline"),
+    # A step cut with fewer rounds than the cap was cut by round admission (the deadline):
+    # what a longer budget (lever 10) could have given more rounds, and how many.
+    short = [cap - int(r[2]) for r in rows if r[1] in ("cut", "late") and cap and int(r[2]) < cap]
+    return {"steps": len(rows), "status": status, "cap": cap,
+            "cut_before_cap": len(short), "rounds_lost_to_deadline": int(sum(short)),
             "contrib_spread_ms": _q(contrib), "compute_per_round_ms": _q(per_round),
             "step_latency_ms": {k: lat.get(k) for k in ("median", "p99", "max")},
             "late_robot_steps": m.get("deadline_misses"), "robot_steps": m.get("robot_steps"),
