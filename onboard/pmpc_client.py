@@ -100,9 +100,9 @@ class _Conn:
     lost: bool = False
     mu_plus: np.ndarray | None = None        # our previous iterate in the current step
     robot_s: float = 0.0                     # crypto + update time spent in the current step
-    #: (round, CPU seconds) of every round this robot answered in the current step: see
-    #: :meth:`PmpcClient._answer` for what is counted and why on this thread only.
-    round_cpu: list[tuple[int, float]] = field(default_factory=list)
+    #: (step, round, CPU seconds) of every round this robot answered since it last contributed:
+    #: see :meth:`PmpcClient._answer` for what is counted and why on this thread only.
+    round_cpu: list[tuple[int, int, float]] = field(default_factory=list)
     event_cpu_s: float = 0.0                 # CPU of parsing the last event read (its frames)
 
     def notify(self) -> None:
@@ -381,7 +381,7 @@ class PmpcClient:
         # time, not process time: the pool's refill thread and the control loop run in
         # this process meanwhile, and their work is not the round's. The emulated
         # slowdown's sleep is not CPU; the stretch's wait is left out.
-        conn.round_cpu.append((req.round, conn.event_cpu_s + crypto_cpu + time.thread_time() - cpu1))
+        conn.round_cpu.append((req.step, req.round, conn.event_cpu_s + crypto_cpu + time.thread_time() - cpu1))
 
     async def _wait(self, conn: _Conn, ready, deadline_s: float) -> bool:
         while not ready():
@@ -431,7 +431,7 @@ class PmpcClient:
                                latency_s=time.monotonic() - t0)
         res = conn.results[k]
         timings.update(robot_s=conn.robot_s, status=res.status, reason=res.reason, pool_misses=self.pool.misses,
-                       round_cpu_s=list(conn.round_cpu))
+                       round_cpu_s=[(r, cpu) for st, r, cpu in conn.round_cpu if st == k])
         return StepOutcome(_link_status(res), np.asarray(res.mu), res.rounds, res.status == "cut",
                            time.monotonic() - t0, timings, modes=res.modes)
 
