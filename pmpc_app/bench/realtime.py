@@ -84,7 +84,8 @@ def _score(case: Case, m: dict) -> dict:
     return {"late": late, "robot_steps": robot_steps, "late_pct": late_pct, "fallback_s": fallback,
             "min_gap_m": m["min_gap_m"], "min_gap_at": m.get("min_gap_at"), "p99_ms": p99,
             "median_ms": m["step_latency_ms"]["median"], "collisions": m["collisions"]["count"],
-            "simulated_s": run_s, "wall_s": m["wall_s"], "checks": checks, "met": all(checks.values())}
+            "simulated_s": run_s, "wall_s": m["wall_s"], "checks": checks, "met": all(checks.values()),
+            "robot_round_cpu_ms": m.get("robot_round_cpu_ms")}  # per robot, first / later rounds
 
 
 def run_case(case: Case, *, key_bits: int = 2048, out: Path | None = None) -> dict:
