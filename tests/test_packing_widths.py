@@ -9,7 +9,6 @@ import pytest
 from pmpc.control.qp import PlatoonParams, build_qp
 from pmpc.packing import default_y_frac_bits, plan_qp_layout
 
-N_FAKE = (1 << 2047) + 1  # only its fingerprint enters the layout
 
 
 def test_y_resolution_follows_delta():

@@ -63,9 +63,9 @@ def test_a_real_run_records_every_rounds_cpu(tmp_path):
     from pmpc.crypto.keystore import load_robot_store
     from pmpc.provision import provision
     from tests.test_coordinator_service import ServiceThread
-    from tests.test_packed_crypto import fixed_key
+    from tests.test_packed_crypto import fixed_keys
 
-    result = provision(bundled("fleets/platoon2-robot.yaml"), tmp_path / "f", keypair=fixed_key(1024))
+    result = provision(bundled("fleets/platoon2-robot.yaml"), tmp_path / "f", keypairs=fixed_keys(1024, 2))
     svc = ServiceThread([result.coordinator_dir], step_budget_ms=5000)
     clients = [PmpcClient(load_robot_store(result.robot_dirs[n]), svc.address) for n in ("r1", "r2")]
     try:
