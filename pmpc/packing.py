@@ -88,16 +88,17 @@ def plan_qp_layout(qp, key_bits: int, *, h_frac_bits: int = 46, y_frac_bits: int
 
 
 def encrypt_columns(qp, keys: RawPrivateKey | Sequence[RawPrivateKey], layout: PackedLayout,
-                    workers: int = 2) -> list[bytes]:
+                    workers: int = 2, owner: int | None = None) -> list[bytes]:
     """Fleet owner: every (block, column) of ``eta H_mu`` as packed wire bytes.
 
     Block ``b`` is encrypted under its owner's key (``keys[owner]``; one key
     for every block when a single key is given). CRT encryption (the fleet
     owner holds the keys); columns structurally zero for a block are not
-    encrypted. The bytes are what the coordinator receives.
+    encrypted. The bytes are what the coordinator receives. ``owner``: only
+    that robot's blocks (re-keying one robot), in layout order.
     """
     eta_H = qp.eta * np.asarray(qp.H_mu)
-    jobs = [(b, j) for b, blk in enumerate(layout.blocks) for j in blk.cols]
+    jobs = [(b, j) for b, blk in enumerate(layout.blocks) for j in blk.cols if owner in (None, blk.owner)]
 
     def one(job: tuple[int, int]) -> bytes:
         b, j = job

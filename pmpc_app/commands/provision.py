@@ -5,6 +5,12 @@ Writes ``OUT/coordinator`` (public bundle for the untrusted coordinator),
 TLS client identity) and ``OUT/ca`` (fleet CA; its key stays with the
 owner). The passphrase that seals the robots' stores comes from
 ``--passphrase-file``, never from a command-line value.
+
+Every robot gets its own Paillier key. ``--rekey ROBOT`` gives one robot of
+a fleet provisioned in ``--out`` a new key (its store lost or stolen): it
+writes the robot's new key store and updates ``OUT/coordinator``; copy that
+folder over the running coordinator's and send it SIGHUP, and the other
+robots carry on with the new key without being touched.
 """
 
 from __future__ import annotations
@@ -35,6 +41,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--solver", default=DEFAULT_SOLVER, choices=SOLVER_NAMES,
                         help=f"dual solver the coordinator runs (default {DEFAULT_SOLVER}, as pmpc demo)")
     parser.add_argument("--force", action="store_true", help="overwrite a non-empty output directory")
+    parser.add_argument("--rekey", metavar="ROBOT",
+                        help="give ROBOT of the fleet provisioned in --out a new key (new store, bundle update; "
+                             "needs --out's ca/ and coordinator/)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -51,6 +60,14 @@ def run(args: argparse.Namespace) -> int:
             raise UserError(f"{args.passphrase_file}: cannot read passphrase file: {exc}") from None
         if not passphrase:
             raise UserError(f"{args.passphrase_file}: passphrase file is empty")
+    if args.rekey is not None:
+        from pmpc.rekey import rekey
+
+        if not (args.out / "coordinator").is_dir():
+            raise UserError(f"{args.out}: no coordinator/ bundle here: --rekey needs the folder of the first "
+                            f"provisioning (pmpc provision --out {args.out})")
+        print(rekey(fleet, args.out, args.rekey, passphrase=passphrase).summary())
+        return 0
     result = provision(fleet, args.out, key_bits=args.key_bits, passphrase=passphrase,
                        server_names=args.server_name, server_ips=args.server_ip, solver=args.solver,
                        force=args.force)
