@@ -12,7 +12,10 @@ is refused: an untrusted coordinator can relay keys but not choose them.
 
 Obfuscators for a neighbour's key cost a full exponentiation (no CRT
 without its factors), so each owner gets its own pool, filled in idle time
-by the client's refill thread.
+by the client's refill threads. ``short_exponent=True`` fills them with
+DJN's short-exponent randomness instead (:mod:`pmpc.crypto.short_exp`,
+~10x cheaper, a stronger assumption: opt-in, ``pmpc onboard
+--neighbour-randomness short-exponent``).
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from pmpc.crypto.key_statement import KeySet, StatementError, ca_public_key, ver
 from pmpc.crypto.paillier_raw import RawPrivateKey, RawPublicKey
 from pmpc.crypto.pool import ObfuscatorPool
 from pmpc.crypto.sealed import Sealer, derive_pair_keys
+from pmpc.crypto.short_exp import ShortExponentRandomness
 from pmpc.errors import UserError
 from pmpc.wire.messages import ciphertext_width
 from pmpc.wire.packed import key_fingerprint
@@ -34,10 +38,12 @@ __all__ = ["PeerKeys"]
 class PeerKeys:
     """Robot ``model.index``'s view of the fleet's keys (see the module docstring)."""
 
-    def __init__(self, store, model, key: RawPrivateKey, pool: ObfuscatorPool, pool_size: int = 16) -> None:
+    def __init__(self, store, model, key: RawPrivateKey, pool: ObfuscatorPool, pool_size: int = 16,
+                 short_exponent: bool = False) -> None:
         self.index, self.layout = model.index, model.layout
         self.fleet_id = store.info.fleet_id
         self.key, self.pool, self.pool_size = key, pool, pool_size
+        self.short_exponent = short_exponent
         self.x25519 = store.x25519_private
         ca_path = store.tls_paths.get("ca")
         if ca_path is None or not store.statements or self.x25519 is None:
@@ -71,7 +77,8 @@ class PeerKeys:
             if old is not None and int(old[0].n) == self.keys[o].n:
                 continue
             pub = RawPublicKey(self.keys[o].public_key())
-            self.peers[o] = (pub, ObfuscatorPool(pub, self.pool_size))
+            source = ShortExponentRandomness(pub.n) if self.short_exponent else pub
+            self.peers[o] = (pub, ObfuscatorPool(source, self.pool_size))
 
     def pools(self) -> list[ObfuscatorPool]:
         """Every pool the refill thread keeps full: own first."""

@@ -67,6 +67,12 @@ __all__ = ["PmpcClient", "parse_address", "main"]
 
 log = logging.getLogger("pmpc.onboard.client")
 
+#: Threads refilling the obfuscator pools. Two: with one key per robot a neighbour's
+#: obfuscator is a full exponentiation (~9 ms here, ~10x on the Tinker Board's cores),
+#: which one thread at 10 Hz cannot keep up with on the robot; the board has four cores.
+REFILL_THREADS = 2
+NEIGHBOUR_RANDOMNESS = ("full", "short-exponent")
+
 _STATUS = {"ok": LinkStatus.OK, "cut": LinkStatus.OK, "late": LinkStatus.LATE, "degraded": LinkStatus.DEGRADED}
 
 
@@ -115,7 +121,7 @@ class PmpcClient:
 
     def __init__(self, store, coordinator: str, *, server_name: str | None = None,
                  robot_cpu_factor: float = 1.0, connect_timeout_s: float = 5.0, pool_size: int = 16,
-                 backoff_s: tuple[float, float] = (0.1, 0.5)) -> None:
+                 backoff_s: tuple[float, float] = (0.1, 0.5), neighbour_randomness: str = "full") -> None:
         if robot_cpu_factor < 1.0:
             raise ValueError("robot_cpu_factor must be >= 1")
         self.store = store
@@ -131,7 +137,8 @@ class PmpcClient:
         self.pool = ObfuscatorPool(self.key, pool_size)
         m = self.model
         # Our neighbours' keys (signed by the fleet owner) and a pool for each: issue 16.
-        self.peer_keys = PeerKeys(store, m, self.key, self.pool, pool_size)
+        self.peer_keys = PeerKeys(store, m, self.key, self.pool, pool_size,
+                                  short_exponent=neighbour_randomness == "short-exponent")
         for pool in self.peer_keys.pools():
             pool.fill()
         self.width = self.peer_keys.width
@@ -147,8 +154,10 @@ class PmpcClient:
         self._loop = asyncio.new_event_loop()
         self._thread = threading.Thread(target=self._loop_main, name="pmpc-client", daemon=True)
         self._thread.start()
-        self._refiller = threading.Thread(target=self._refill_main, name="pmpc-refill", daemon=True)
-        self._refiller.start()
+        self._refillers = [threading.Thread(target=self._refill_main, name=f"pmpc-refill-{i}", daemon=True)
+                           for i in range(REFILL_THREADS)]
+        for t in self._refillers:
+            t.start()
 
     # --- public API -------------------------------------------------------------
     @property
@@ -194,7 +203,8 @@ class PmpcClient:
             pass
         self._loop.call_soon_threadsafe(self._loop.stop)
         self._thread.join(timeout=5)
-        self._refiller.join(timeout=5)
+        for t in self._refillers:
+            t.join(timeout=5)
         self.key.close()
 
     # --- refill (off the critical path) -----------------------------------------------
@@ -225,7 +235,10 @@ class PmpcClient:
                     self._refill_cv.wait(0.05)
                 if self._closing:
                     return
+            cpu0 = time.thread_time()
             pool.fill(1)
+            if self.cpu_factor > 1.0:  # the robot's slower CPU makes refills slower too
+                time.sleep((self.cpu_factor - 1.0) * (time.thread_time() - cpu0))
 
     # --- the loop thread ------------------------------------------------------------------
     def _loop_main(self) -> None:

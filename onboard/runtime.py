@@ -191,7 +191,8 @@ def build_runtime(args, robot, store, scenario) -> Runtime:
         from onboard.pmpc_client import PmpcClient
 
         client = PmpcClient(store, args.coordinator, server_name=args.server_name,
-                            robot_cpu_factor=args.robot_cpu_factor)
+                            robot_cpu_factor=args.robot_cpu_factor,
+                            neighbour_randomness=args.neighbour_randomness)
     speed_cap = None
     v_set = float(model.slice.v_set)
     if leader and scenario is not None:

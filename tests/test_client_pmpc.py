@@ -120,15 +120,17 @@ def test_store_without_its_x25519_key_is_refused_in_one_line(tmp_path):
         PmpcClient(load_robot_store(result.robot_dirs["r2"]), "127.0.0.1:1")
 
 
-def test_per_robot_keys_track_every_round(tmp_path):
+@pytest.mark.parametrize("randomness", ["full", "short-exponent"])
+def test_per_robot_keys_track_every_round(tmp_path, randomness):
     """2048 bits (half mode), each robot its own key: r1 encrypts its share of r2's block
     under r2's key and seals its randomness for r2; every round of both robots is tracked,
-    the first of each step included."""
+    the first of each step included. With DJN's short-exponent randomness for the share
+    under r2's key too (the opt-in)."""
     result = provision(bundled("fleets/platoon2-robot.yaml"), tmp_path / "f", keypairs=fixed_keys(2048, 2))
     svc = ServiceThread([result.coordinator_dir], step_budget_ms=5000)
     stores = [load_robot_store(result.robot_dirs[n]) for n in ("r1", "r2")]
     assert stores[0].private_key.public_key.n != stores[1].private_key.public_key.n
-    clients = [PmpcClient(s, svc.address) for s in stores]
+    clients = [PmpcClient(s, svc.address, neighbour_randomness=randomness) for s in stores]
     try:
         assert all(c.wait_connected(10) for c in clients)
         steps = 3
@@ -146,6 +148,8 @@ def test_per_robot_keys_track_every_round(tmp_path):
             assert [o.status for o in outs] == [LinkStatus.OK] * 2, outs
         r1, r2 = (c.rounds.trackers[i] for i, c in enumerate(clients))
         assert (r1.full, r1.first_tracked) == (0, steps) and (r2.full, r2.first_tracked) == (0, steps)
+        pool = clients[0].rounds.peers[1][1]  # r1's pool for r2's key
+        assert type(pool.key).__name__ == ("ShortExponentRandomness" if randomness != "full" else "RawPublicKey")
     finally:
         for c in clients:
             c.close()

@@ -65,6 +65,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="realtime: how long a step may wait for the coordinator (default 80)")
     parser.add_argument("--robot-cpu-factor", type=float, default=1.0,
                         help="stretch this robot's cryptographic work by F (emulate a slower CPU)")
+    parser.add_argument("--neighbour-randomness", choices=("full", "short-exponent"), default="full",
+                        help="pmpc: randomness of the shares encrypted under the robot ahead's or behind's key "
+                             "(full: uniform r^n, DCR; short-exponent: DJN's h^a, ~10x cheaper, rests on a "
+                             "stronger assumption; default full)")
     parser.add_argument("--periods", type=int, help="stop after this many control periods")
     parser.add_argument("--mission-end-s", type=float, metavar="S",
                         help="leader only: the mission ends at S seconds; its set-point (and the platoon "
