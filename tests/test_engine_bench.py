@@ -46,3 +46,21 @@ def test_bench_user_errors(capsys):
     assert main(["bench", "--key-bits", "100"]) == 2
     err = capsys.readouterr().err
     assert err.count("pmpc bench: error:") == 3 and "Traceback" not in err
+
+
+def test_bench_keys_sets_one_key_per_robot_beside_one_for_the_fleet(capsys, tmp_path):
+    out = tmp_path / "keys.json"
+    assert main(["bench", "--keys", "--vehicles", "2", "--key-bits", "1024", "--iters", "4",
+                 "--json", str(out)]) == 0
+    row = json.loads(out.read_text())["results"]["2"]
+    for key in ("keygen_one_s", "keygen_per_robot_s", "provision_shared_key_s", "provision_per_robot_s",
+                "offline_shared_s", "offline_per_robot_s", "iteration_shared_ms", "iteration_per_robot_ms",
+                "obfuscator_own_crt_ms", "obfuscator_neighbour_full_ms", "obfuscator_neighbour_short_exp_ms"):
+        assert row[key] > 0, key
+    # sizes are exact, not timings: the version-5 blob holds a value below n^2, version 4's below n
+    width = 256  # 1024-bit keys: n^2 in 256 bytes
+    assert (row["sealed_blob_bytes"], row["sealed_blob_v4_bytes"]) == (28 + width, 28 + width // 2)
+    # + the blob's other half, the epoch field, and one more msgpack length byte (bin16, not bin8)
+    assert row["contribution_frame_bytes"] - row["contribution_frame_v4_bytes"] == width // 2 + 2
+    assert row["welcome_frame_bytes"] > row["welcome_frame_v4_bytes"] + 2 * row["key_statement_bytes"]
+    assert "one key per robot vs one for the fleet" in capsys.readouterr().out

@@ -54,6 +54,7 @@ One flag picks another bench instead:
   --fusion    the onboard sensor fusion against the simulator's truth
   --sim       the simulator's speed, robots in lockstep, against real time
   --network   the encrypted rounds over loopback TLS, all processes here
+  --keys      one key per robot vs one for the fleet (cost of per-robot keys)
 
 Examples:
   pmpc bench --vehicles 4 --key-bits 2048
@@ -100,6 +101,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                             "(--seconds overrides the 60 s)")
     which.add_argument("--decrypt", action="store_true",
                         help="only the robot-side decryption time: half vs CRT vs phe")
+    which.add_argument("--keys", action="store_true",
+                       help="one key per robot vs one for the fleet, same run: keygen, provisioning, engine "
+                            "set-up and iteration, the robot's randomness, message sizes (first of --vehicles)")
 
 
 def _parse_vehicles(text: str) -> list[int]:
@@ -455,8 +459,22 @@ def bench_realtime(args, keys) -> dict:  # noqa: ARG001 (each case provisions it
 
 
 #: Named benches; each takes (args, keys) and returns a JSON-able dict.
+def bench_keys(args, keys) -> dict:  # noqa: ARG001 (it makes its own keys: timing them is part of it)
+    """One key per robot vs one for the fleet, same run (:mod:`pmpc_app.bench.keys`)."""
+    from pmpc_app.bench.keys import format_report, run_keys_bench
+
+    V = _parse_vehicles(args.vehicles)[0]
+    try:
+        row = run_keys_bench(V, args.key_bits, iters=args.iters)
+    except ValueError as exc:
+        raise UserError(f"--keys: {exc}") from None
+    print(format_report(V, row))
+    return {str(V): row}
+
+
 BENCHES: dict[str, Callable] = {"packed": bench_packed, "decrypt": bench_decrypt, "fusion": bench_fusion,
-                                "sim": bench_sim, "network": bench_network, "realtime": bench_realtime}
+                                "sim": bench_sim, "network": bench_network, "realtime": bench_realtime,
+                                "keys": bench_keys}
 #: Benches that need a Paillier key pair generated up front.
 NEEDS_KEYS = {"packed", "decrypt"}
 
@@ -484,7 +502,8 @@ def run(args: argparse.Namespace) -> int:
     env = _environment()
     for k in ("cpu", "cores", "gmpy2", "load_avg_1m"):
         print(f"{k}: {env[k]}")
-    name = next((n for n in ("decrypt", "fusion", "sim", "network", "realtime") if getattr(args, n)), "packed")
+    name = next((n for n in ("decrypt", "fusion", "sim", "network", "realtime", "keys") if getattr(args, n)),
+                "packed")
     keys, keygen = None, 0.0
     if name in NEEDS_KEYS:
         t0 = time.perf_counter()
