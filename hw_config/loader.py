@@ -106,6 +106,7 @@ _CONTROLLER_NUMBERS: dict[str, dict[str, float]] = {
 _CONTROLLER_OPTIONAL: dict[str, dict[str, float]] = {
     "headway_s": {"ge": 0, "le": 10},
     "follow_margin_mps": {"gt": 0, "le": _MAX_SPEED},
+    "fallback_v_mps": {"gt": 0, "le": _MAX_SPEED},
 }
 #: Bounds of the ``robot_params.<name>`` values (the roles are in ROBOT_PARAM_KEYS).
 _ROBOT_PARAM_NUMBERS: dict[str, dict[str, float]] = {

@@ -89,6 +89,10 @@ class ControllerConfig:
     #: A follower's speed set-point is its own speed plus this margin,
     #: ``min(v_follow, v + follow_margin_mps)``; ``None``: the fixed ``v_follow`` (thesis).
     follow_margin_mps: float | None = None
+    #: The followers' AUTOTRAC fallback speed at ``d_safe`` (each may override it in
+    #: ``robot_params``). ``None``: ``v_lead``, which then sits in every follower's key
+    #: store as its own fallback speed; the bundled fleets set it explicitly.
+    fallback_v_mps: float | None = None
 
 
 #: Keys of a fleet file's ``robot_params.<name>`` section, and who may set them:
@@ -163,7 +167,8 @@ class FleetConfig:
             v_cap=float(o.get("v_cap", c.v_platoon)) if leader else None,
             headway_s=0.0 if leader else float(o.get("headway_s", c.headway_s)),
             follow_margin_mps=None if leader else o.get("follow_margin_mps", c.follow_margin_mps),
-            fallback_v_mps=None if leader else float(o.get("fallback_v_mps", c.v_lead)),
+            fallback_v_mps=None if leader else float(o.get("fallback_v_mps", c.fallback_v_mps
+                                                           if c.fallback_v_mps is not None else c.v_lead)),
         )
 
 

@@ -374,6 +374,18 @@ def test_robot_params_override_the_controller_defaults_for_that_robot_only(tmp_p
     assert (p[1].q, p[1].v_set, p[1].d_safe_m, p[1].fallback_v_mps) == (11, 0.78625, 0.5, 0.65)
 
 
+def test_followers_fallback_speed_is_the_controllers_not_the_leaders_set_point(tmp_path: Path) -> None:
+    """controller.fallback_v_mps is the followers' own value; absent, it falls back to v_lead."""
+    path = tmp_path / "f.yaml"
+    path.write_text(fleet_text().replace("fallback_v_mps: 0.65", "fallback_v_mps: 0.6").replace(
+        "v_lead: 0.65", "v_lead: 0.62"))
+    f = load_fleet(path)
+    assert [f.params_of(i).fallback_v_mps for i in range(4)] == [None, 0.6, 0.6, 0.6]
+    text = "\n".join(line for line in fleet_text().splitlines() if not line.strip().startswith("fallback_v_mps"))
+    path.write_text(text.replace("v_lead: 0.65", "v_lead: 0.62"))
+    assert load_fleet(path).params_of(2).fallback_v_mps == 0.62
+
+
 @pytest.mark.parametrize("section, key, fragment", [
     ("  r9: {q: 3}\n", "robot_params.r9", "unknown robot (this fleet's robots: r1, r2, r3, r4)"),
     ("  r2: {mass_kg: 3}\n", "robot_params.r2.mass_kg", "unknown key"),

@@ -21,6 +21,7 @@ controller:
   # String stability (issue 15; not in the thesis, whose full-scale fleets leave both out):
   headway_s: 0.1           # a follower keeps d_safe + headway_s * v (constant time gap, Ploeg et al.)
   follow_margin_mps: 0.1   # a follower's set-point: min(v_follow, its own speed + margin)
+  fallback_v_mps: 0.65     # the followers' AUTOTRAC fallback speed at d_safe (their own value, not v_lead)
 
 # Thesis start: leader at 0, follower i at -(13 + 15 (i-2)) m full scale, everyone at its set-point.
 start_gaps_m: [0.65]               # gap i: robot i-1 to robot i (m)

@@ -21,6 +21,7 @@ controller:
   # String stability (issue 15; not in the thesis, whose full-scale fleets leave both out):
   headway_s: 0.1           # a follower keeps d_safe + headway_s * v (constant time gap, Ploeg et al.)
   follow_margin_mps: 0.1   # a follower's set-point: min(v_follow, its own speed + margin)
+  fallback_v_mps: 0.65     # the followers' AUTOTRAC fallback speed at d_safe (their own value, not v_lead)
 
 # Per-robot parameters (issue 16): the controller values above are the defaults; an
 # optional section overrides them for one robot, and each robot's key store gets only
