@@ -74,14 +74,20 @@ class Run:
 
 
 def _last_t(path: Path) -> float:
+    """``t`` of the last whole line of a trace (read from its tail: a line is ~0.5 KB)."""
     try:
         with open(path, "rb") as fh:
             fh.seek(0, 2)
-            fh.seek(max(0, fh.tell() - 400))
-            line = fh.read().decode(errors="replace").strip().splitlines()[-1]
-        return float(json.loads(line)["t"])
-    except (OSError, IndexError, ValueError, KeyError):
+            fh.seek(max(0, fh.tell() - 4096))
+            lines = fh.read().decode(errors="replace").splitlines()
+    except OSError:
         return -1.0
+    for line in reversed(lines):  # the last may be half written, the first cut by the seek
+        try:
+            return float(json.loads(line)["t"])
+        except (ValueError, KeyError, TypeError):
+            continue
+    return -1.0
 
 
 def _sim_time(out: Path) -> float:
