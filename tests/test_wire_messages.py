@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from pmpc.wire.framing import MAX_FRAME, FrameDecoder, encode_frame
 from pmpc.wire.messages import (
     CONNECTION_CLOSED, NEED_DATA, PROTOCOL_VERSION, TRANSITIONS, Bye, Contribution,
-    CoordinatorSide, Error, Join, Late, LocalProtocolError, Message, ProtocolError,
+    CoordinatorSide, Error, Join, KeyUpdate, Late, LocalProtocolError, MAX_KEY_STATEMENT, Message, ProtocolError,
     RemoteProtocolError, RobotSide, RoundAnswer, RoundRequest, State, StepResult, Welcome,
     SEALED_OVERHEAD, ciphertext_width, decode_message, encode_message, error_frame, sealed_blob_size,
 )
@@ -555,6 +555,101 @@ def test_error_message_closes_and_error_frame_is_decodable() -> None:
 
 def test_transition_table_has_no_exit_from_error_or_closed() -> None:
     assert not [k for k in TRANSITIONS if k[1] in (State.ERROR, State.CLOSED)]
+
+
+# --------------------------------------------------------------------------- key updates (version 5)
+
+def key_update(epoch: int, fleet_id: str = FLEET, keys: tuple = (b"statement-2",)) -> KeyUpdate:
+    return KeyUpdate(fleet_id=fleet_id, keys=keys, key_epoch=epoch)
+
+
+def test_key_update_round_trips_and_has_the_documented_body() -> None:
+    msg = key_update(3, keys=(b"a", bytes(MAX_KEY_STATEMENT)))
+    assert decode_message(encode_message(msg)) == msg
+    assert encode_message(key_update(7, keys=[b"a", b"bc"])) == msgpack.packb(
+        [5, 9, FLEET, [b"a", b"bc"], 7], use_bin_type=True)
+    assert key_update(1, keys=[b"a"]).keys == (b"a",)
+
+
+def test_key_update_is_allowed_from_the_coordinator_in_ready_in_step_and_in_round() -> None:
+    pair = Pair().joined()
+    assert pair.c2r(key_update(1)) == key_update(1)                  # READY
+    assert pair.robot.state is State.READY is pair.coord.state
+    pair.r2c(contribution(0))
+    assert pair.c2r(key_update(2)) == key_update(2)                  # IN_STEP
+    assert pair.robot.state is State.IN_STEP is pair.coord.state
+    pair.c2r(request(0, 1))
+    assert pair.c2r(key_update(5)) == key_update(5)                  # IN_ROUND: epochs may skip
+    assert pair.robot.state is State.IN_ROUND is pair.coord.state
+    assert pair.r2c(answer(0, 1)) == answer(0, 1)                    # the step goes on
+    assert pair.c2r(result(0)) == result(0)
+
+
+def test_key_update_before_welcome_is_refused() -> None:
+    rejected(RobotSide(), frame(key_update(1)), "unexpected")        # IDLE
+    robot = RobotSide()
+    robot.send(Join(fleet_id=FLEET, robot="r1", key_fingerprint=FP))
+    rejected(robot, frame(key_update(1)), "unexpected")              # JOINING
+    coord = CoordinatorSide()
+    coord.receive_data(frame(Join(fleet_id=FLEET, robot="r1", key_fingerprint=FP)))
+    coord.next_event()
+    with pytest.raises(LocalProtocolError) as info:
+        coord.send(key_update(1))
+    assert info.value.error_code == "unexpected" and coord.state is State.ERROR
+
+
+def test_key_update_from_a_robot_is_refused() -> None:
+    pair = Pair().joined()
+    rejected(pair.coord, frame(key_update(1)), "unexpected")
+    pair = Pair().joined()
+    with pytest.raises(LocalProtocolError) as info:
+        pair.robot.send(key_update(1))
+    assert info.value.error_code == "unexpected" and pair.robot.state is State.ERROR
+
+
+def test_key_update_epoch_must_grow() -> None:
+    pair = Pair().joined()                                           # Welcome's key_epoch is 0
+    rejected(pair.robot, frame(key_update(0)), "replay")
+    pair = Pair().joined()
+    pair.c2r(key_update(3))
+    rejected(pair.robot, frame(key_update(3)), "replay")             # the same epoch again
+    pair = Pair().joined()
+    pair.c2r(key_update(3))
+    rejected(pair.robot, frame(key_update(2)), "replay")             # an older one
+    pair = Pair()
+    pair.r2c(Join(fleet_id=FLEET, robot="r1", key_fingerprint=FP))
+    pair.c2r(Welcome(**{f: getattr(welcome(), f) for f in Welcome.__dataclass_fields__} | {"key_epoch": 4}))
+    rejected(pair.robot, frame(key_update(4)), "replay")             # not after the Welcome's epoch
+    pair = Pair().joined()
+    with pytest.raises(LocalProtocolError) as info:
+        pair.coord.send(key_update(0))                               # nor may the coordinator send one
+    assert info.value.error_code == "replay"
+
+
+def test_key_update_for_another_fleet_is_refused() -> None:
+    pair = Pair().joined()
+    rejected(pair.robot, frame(key_update(1, fleet_id="other")), "bad_fleet")
+
+
+@pytest.mark.parametrize("bad", [
+    dict(keys=()), dict(keys=[]), dict(keys=(bytes(MAX_KEY_STATEMENT + 1),)), dict(keys=(b"",)),
+    dict(keys=("statement",)), dict(keys=(bytearray(b"s"),)), dict(keys=(None,)), dict(keys=b"statement"),
+    dict(keys=(b"s",) * 257), dict(key_epoch=-1), dict(key_epoch=2**31), dict(key_epoch=True),
+    dict(fleet_id="bad fleet"),
+])
+def test_key_update_fields_are_validated(bad: dict) -> None:
+    fields = dict(fleet_id=FLEET, keys=(b"s",), key_epoch=1) | bad
+    with pytest.raises(LocalProtocolError) as info:
+        KeyUpdate(**fields)
+    assert info.value.error_code == "invalid_field"
+
+
+@pytest.mark.parametrize("keys", [[], [bytes(MAX_KEY_STATEMENT + 1)], ["statement"], [b""], [1]])
+def test_key_update_with_bad_keys_on_the_wire_is_invalid_field(keys: list) -> None:
+    body = msgpack.packb([V, 9, FLEET, keys, 1], use_bin_type=True)
+    with pytest.raises(RemoteProtocolError) as info:
+        decode_message(body)
+    assert info.value.error_code == "invalid_field"
 
 
 # --------------------------------------------------------------------------- fuzz
