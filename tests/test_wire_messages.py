@@ -128,6 +128,9 @@ messages = st.one_of(
               status=st.sampled_from(["ok", "cut", "late", "degraded"]), reason=texts),
     st.builds(Error, code=st.from_regex(r"[a-z][a-z0-9_]{0,31}", fullmatch=True), message=texts),
     st.builds(Bye, reason=texts),
+    st.builds(KeyUpdate, fleet_id=idents, keys=st.lists(st.binary(min_size=1, max_size=64), min_size=1,
+                                                        max_size=4).map(tuple),
+              key_epoch=st.integers(0, 2**31 - 1)),
 )
 
 
