@@ -23,8 +23,11 @@ from pmpc.provision import provision, robot_model
 from tests.test_packed_crypto import fixed_key, fixed_keys
 
 V = 4
-ME, AHEAD, BEHIND = 1, 0, 2          # r2; r1 seals for r2; r2 seals for r3
+ME, AHEAD, BEHIND = 1, 0, 2          # r2; r1 (ahead) seals for r2; r2 seals for r3 (behind), whose block it shares
 NAMES = ("r1", "r2", "r3", "r4")
+FLEET_ID = "platoon4-robot"
+NEW_KEY = fixed_key(1024, 11)        # not one of the fleet's keys
+NEW_N = int(NEW_KEY[0].n)
 
 
 @pytest.fixture(scope="module")
@@ -42,14 +45,9 @@ def peer_keys(fleet: Path, index: int = ME) -> PeerKeys:
 
 def statement(fleet: Path, index: int, n: int, x25519: bytes, serial: int, fleet_id: str | None = None,
               ca_key=None) -> bytes:
-    """A statement signed with the fleet's CA key (ca/ca.key), as ``provision --rekey`` makes one."""
+    """A statement signed with the fleet's CA key (ca/ca.key), as a re-key of the fleet owner makes one."""
     return sign_statement(ca_key or load_key(fleet / "ca" / "ca.key"), fleet_id=fleet_id or FLEET_ID,
                           robot=NAMES[index], index=index, n=n, x25519=x25519, serial=serial)
-
-
-FLEET_ID = "platoon4-robot"
-NEW_KEY = fixed_key(1024, 11)        # not one of the fleet's keys
-NEW_N = int(NEW_KEY[0].n)
 
 
 def rekeyed(fleet: Path, index: int, serial: int = 1) -> tuple[bytes, bytes]:
@@ -73,7 +71,7 @@ def test_the_fleet_is_as_this_file_assumes(fleet: Path) -> None:
     assert pk.sealer().can_seal_to(BEHIND) and pk.sealer().can_open_from(AHEAD)
 
 
-def test_a_newer_statement_for_the_owner_ahead_replaces_its_key_pool_and_pair_key(fleet: Path) -> None:
+def test_a_newer_statement_for_the_block_owner_replaces_its_key_pool_and_pair_key(fleet: Path) -> None:
     pk = peer_keys(fleet)
     old_pub, old_pool = pk.peers[BEHIND]
     old_sealer, own_pool = pk.sealer(), pk.pool
@@ -92,7 +90,7 @@ def test_a_newer_statement_for_the_owner_ahead_replaces_its_key_pool_and_pair_ke
         r3.open(7, 4, ME, old_sealer.seal(7, 4, BEHIND, value))
 
 
-def test_a_newer_statement_for_the_sender_behind_changes_only_the_pair_key(fleet: Path) -> None:
+def test_a_newer_statement_for_the_sender_changes_only_the_pair_key(fleet: Path) -> None:
     pk = peer_keys(fleet)
     peers_before = dict(pk.peers)
     blob, x_private = rekeyed(fleet, AHEAD)
