@@ -95,12 +95,16 @@ class PeerKeys:
         Raises :class:`StatementError` for a statement that does not verify,
         is older than one known, or would change this robot's own key.
         """
+        # All or nothing: every statement is checked against a copy before any is used, so a
+        # bad one behind a good one cannot leave the keys changed and the pools not.
+        trial = KeySet(self.fleet_id, self.keys.statements.values())
         changed = False
         for blob in blobs:
             st = verify_statement(blob, self.ca, self.fleet_id)
             if st.index == self.index and st.fingerprint != key_fingerprint(self.key.n):
                 raise StatementError("the coordinator relays another key for this robot (not this store's)")
-            changed |= self.keys.update(st)
+            changed |= trial.update(st)
+        self.keys = trial
         self.epoch = max(self.epoch, int(epoch))
         if changed:
             self._build_peers()

@@ -146,8 +146,6 @@ def test_a_signed_body_that_is_not_a_statement_is_refused(body: bytes) -> None:
         verify(blob)
 
 
-@pytest.mark.xfail(strict=True, reason="bug: verify_statement lets OverflowError (int(Infinity)) and "
-                   "RecursionError (deeply nested JSON) of a CA-signed body escape instead of StatementError")
 @pytest.mark.parametrize("body", [
     json.dumps(doc_of(), sort_keys=True).replace('"index": 1', '"index": Infinity').encode(),
     b"[" * 1900 + b"]" * 1900,

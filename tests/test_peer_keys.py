@@ -136,9 +136,9 @@ def test_an_unsigned_or_foreign_statement_is_refused(fleet: Path) -> None:
     x_public = new_x25519()[1]
     forged = statement(fleet, BEHIND, NEW_N, x_public, 1, ca_key=create_ca(FLEET_ID).key)
     refused(pk, [forged], "not signed by this fleet's CA")
-    refused(pk, [b"PMKS\x01junk"], "")
+    refused(pk, [b"PMKS\x01junk"], "not a version-1 key statement")
     good = statement(fleet, BEHIND, NEW_N, x_public, 1)
-    refused(pk, [good[:-3] + bytes(3)], "")                                   # signature damaged
+    refused(pk, [good[:-3] + bytes(3)], "not signed by this fleet's CA")      # signature damaged
     refused(pk, [statement(fleet, BEHIND, NEW_N, x_public, 1, fleet_id="platoon2-robot")], "for fleet")
 
 
@@ -147,9 +147,6 @@ def test_a_statement_changing_this_robots_own_key_is_refused(fleet: Path) -> Non
     refused(pk, [statement(fleet, ME, NEW_N, new_x25519()[1], 1)], "another key for this robot")
 
 
-@pytest.mark.xfail(strict=True, reason="bug: PeerKeys.accept applies the statements before a refused one to "
-               "its KeySet but rebuilds no peer, so keys and peers disagree and the same statement "
-               "later (the next Welcome) returns False: the robot keeps encrypting under the retired key")
 def test_a_refused_batch_leaves_keys_and_peers_consistent(fleet: Path) -> None:
     pk = peer_keys(fleet)
     good, _ = rekeyed(fleet, BEHIND)

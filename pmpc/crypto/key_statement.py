@@ -42,6 +42,8 @@ FORMAT = "pmpc-key-statement"
 X25519_BYTES = 32
 _HEAD = struct.Struct(">4sBH")
 _MAX_BLOB = 4096
+#: A serial is a key epoch on the wire (``pmpc.wire.messages.MAX_KEY_EPOCH``).
+MAX_SERIAL = 2**31 - 1
 _MIN_BITS, _MAX_BITS = 256, 8192  # sanity bounds: provisioning itself asks for 1024..8192
 
 
@@ -91,8 +93,8 @@ def _body(fleet_id: str, robot: str, index: int, n: int, x25519: bytes, serial: 
 def sign_statement(ca_key: ec.EllipticCurvePrivateKey, *, fleet_id: str, robot: str, index: int, n: int,
                    x25519: bytes, serial: int) -> bytes:
     """The signed statement blob (fleet owner, at provisioning and re-keying)."""
-    if len(x25519) != X25519_BYTES or not 0 <= index < 65536 or serial < 0:
-        raise ValueError("x25519 key must be 32 bytes, index 0..65535, serial >= 0")
+    if len(x25519) != X25519_BYTES or not 0 <= index < 65536 or not 0 <= serial <= MAX_SERIAL:
+        raise ValueError(f"x25519 key must be 32 bytes, index 0..65535, serial 0..{MAX_SERIAL}")
     body = _body(fleet_id, robot, index, n, x25519, serial)
     signature = ca_key.sign(body, ec.ECDSA(hashes.SHA256()))
     return _HEAD.pack(MAGIC, VERSION, len(body)) + body + signature
@@ -101,7 +103,7 @@ def sign_statement(ca_key: ec.EllipticCurvePrivateKey, *, fleet_id: str, robot: 
 def _parse_body(body: bytes) -> dict[str, Any]:
     try:
         doc = json.loads(body.decode())
-    except (UnicodeDecodeError, ValueError):
+    except (UnicodeDecodeError, ValueError, RecursionError):
         raise StatementError("key statement body is not JSON") from None
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         raise StatementError("not a pmpc key statement")
@@ -126,12 +128,12 @@ def verify_statement(blob: bytes, ca_public_key: ec.EllipticCurvePublicKey, flee
         x = base64.b64decode(doc["x25519"], validate=True)
         st = KeyStatement(str(doc["fleet_id"]), str(doc["robot"]), int(doc["index"]), n, x,
                           int(doc["serial"]), blob)
-    except (KeyError, TypeError, ValueError, binascii.Error):
+    except (KeyError, TypeError, ValueError, OverflowError, binascii.Error):
         raise StatementError("key statement fields are missing or malformed") from None
     if st.fleet_id != fleet_id:
         raise StatementError(f"key statement is for fleet {st.fleet_id!r}, not {fleet_id!r}")
     if not _MIN_BITS <= n.bit_length() <= _MAX_BITS or n % 2 == 0 or len(x) != X25519_BYTES \
-            or st.serial < 0 or st.index < 0:
+            or not 0 <= st.serial <= MAX_SERIAL or not 0 <= st.index < 65536:
         raise StatementError("key statement holds an impossible key, index or serial")
     return st
 
