@@ -11,6 +11,8 @@ Each test backs one row of the table in README "Threat model" (named there):
   :class:`onboard.peer_keys.PeerKeys`, and through a real
   :class:`onboard.pmpc_client.PmpcClient`), and the robot keeps encrypting
   to the CA-signed key;
+- a network attacker's server certificate from another CA, for the fleet's
+  server name, is refused by the robot's TLS context;
 - a passphrase-sealed store holds neither the Paillier key nor the X25519
   key in any encoding (the same search finds both in an unsealed store),
   and what it does hold in the clear: the TLS client key;
@@ -290,6 +292,66 @@ def test_a_real_client_drops_a_coordinator_relaying_a_forged_key(fleet):
                                                                     for b in client.rounds.contrib_blocks)]
     finally:
         client.key.close()
+
+
+# --------------------------------------------------------------------------- a network attacker
+
+def _handshake(server_ctx, client_ctx, server_name):
+    """One TLS handshake on loopback; the client's outcome (its error, or None)."""
+    import socket
+    import ssl
+    import threading
+
+    listener = socket.create_server(("127.0.0.1", 0))
+    port = listener.getsockname()[1]
+
+    def serve():
+        conn, _ = listener.accept()
+        conn.settimeout(30)
+        try:
+            with server_ctx.wrap_socket(conn, server_side=True) as tls:
+                tls.sendall(b"welcome")
+        except (ssl.SSLError, OSError):
+            pass
+
+    thread = threading.Thread(target=serve)
+    thread.start()
+    try:
+        with socket.create_connection(("127.0.0.1", port), timeout=30) as raw:
+            with client_ctx.wrap_socket(raw, server_hostname=server_name) as tls:
+                return tls.recv(7)
+    except (ssl.SSLError, OSError) as exc:
+        return exc
+    finally:
+        thread.join()
+        listener.close()
+
+
+def test_a_robot_refuses_a_coordinator_impersonated_with_another_ca(fleet, tmp_path):
+    """A network attacker with a server certificate for the fleet's server name from its own CA:
+    the robot's TLS context (from its store) refuses it; the real coordinator certificate is the
+    control. (Clients without a fleet certificate: tests/test_tls.py.)"""
+    import ssl
+
+    from pmpc.crypto.tls import client_context, issue_server_cert, server_context, write_cert, write_key
+    from pmpc.provision import fleet_server_name
+
+    out, fb, robots = fleet
+    store = robots[1].store
+    t = store.tls_paths
+    client = client_context(t["ca"], t["cert"], t["key"])
+    sni = fleet_server_name(store.info.fleet_id)
+    rogue_ca = create_ca(store.info.fleet_id)
+    rogue = issue_server_cert(rogue_ca, store.info.fleet_id, names=[sni])
+    write_cert(tmp_path / "rogue.pem", rogue.cert)
+    write_key(tmp_path / "rogue.key", rogue.key)
+    write_cert(tmp_path / "rogue-ca.pem", rogue_ca.cert)
+    c = out / "coordinator" / "tls"
+    honest = server_context(c / "ca.pem", c / "server.pem", c / "server.key")
+    assert _handshake(honest, client, sni) == b"welcome"  # control
+    result = _handshake(server_context(tmp_path / "rogue-ca.pem", tmp_path / "rogue.pem", tmp_path / "rogue.key"),
+                        client, sni)
+    assert isinstance(result, ssl.SSLCertVerificationError), result
 
 
 # --------------------------------------------------------------------------- a stolen robot
