@@ -449,3 +449,71 @@ def test_a_public_shift_passes_the_tracker_and_unclips_the_answer(fleet):
         assert hidden > 0  # there were negative mu~ to un-clip
     finally:
         amap.close()
+
+
+# --------------------------------------------------------------------------- what a robot can infer
+
+def test_a_follower_learns_its_predecessors_weights_speed_and_set_point_from_its_own_rows():
+    """The "can infer" row of each robot (not a "cannot"): r2's store holds no ciphertext of
+    ``eta H_mu``, yet from its own decrypted ``mu~`` (exact, before ``max(0, .)``), the public
+    ``y`` of every round and its own slice it learns the leader's term of its rows of ``H_mu``
+    along every direction ``y`` moved within a step, fits the leader's weights to it, and reads
+    the leader's share of ``c_mu`` (at a round with ``y = 0`` on the leader's columns), hence
+    its speed and set-point. Plaintext arithmetic (the decrypted ``mu~`` is the same up to the
+    layout's fixed-point scale), the first 20 steps of the reference run."""
+    from dataclasses import replace
+
+    from scipy.optimize import least_squares
+
+    from hw_config import load_fleet
+    from pmpc.control.closed_loop import run_closed_loop
+    from pmpc.control.dual import FISTA_CARRY
+    from pmpc.control.qp import build_qp
+    from pmpc.provision import _params
+
+    qp = build_qp(_params(load_fleet(FLEET4)))
+    eta, i = qp.eta, 1
+    rows = qp.groups[i]
+    log, step, momentum = [], [0], FISTA_CARRY.new_momentum()
+
+    def step_fn(q, states, mu0, max_iter):
+        c = q.c_mu(states)
+
+        def affine(y):  # the coordinator's map; r2 sees y (whole) and mu~ of its rows
+            mt = y + eta * (q.H_mu @ y + c)
+            log.append((step[0], y.copy(), mt[rows].copy(), states[i].copy(), states[0].copy()))
+            return mt
+        step[0] += 1
+        return FISTA_CARRY.solve(q.H_mu, c, eta, q.params.delta, q.groups, mu0, max_iter, affine=affine,
+                                 momentum=momentum, mu_max=q.params.mu_max)
+
+    run_closed_loop(qp, step_fn, steps=20, length_scale=0.05)
+    sl = qp.robot_slice(i)  # what r2's store holds
+    own = -(sl.E_cols[rows] @ sl.H_inv @ sl.E_cols.T)  # its own term of its rows of H_mu
+    # rest = (mu~ - y)/eta - own term y - own share = (leader's term) y + leader's share
+    rest = np.array([(mt - y[rows]) / eta - own @ y - (sl.G @ s)[rows] for _, y, mt, s, _ in log])
+    Y, S = np.array([e[1] for e in log]), np.array([e[0] for e in log])
+    pairs = [(a, a + 1) for a in range(len(S) - 1) if S[a] == S[a + 1]]  # the shares cancel within a step
+    dY = np.array([Y[b] - Y[a] for a, b in pairs])[:, :19]  # the leader's term: columns 0-18 only
+    dR = np.array([rest[b] - rest[a] for a, b in pairs])
+    proj = np.linalg.pinv(dY) @ dY
+    known = [c for c in range(10) if np.allclose(proj[:, c], np.eye(19)[:, c], atol=1e-9)]  # cap columns
+    learned = (np.linalg.pinv(dY) @ dR).T[:, known]
+    truth = qp.H_mu[rows] - own
+    assert len(known) >= 5
+    np.testing.assert_allclose(learned, truth[:, known], atol=1e-9)
+
+    def leader_term(theta):  # candidate leader weights: only the leader's H^-1 enters the term
+        q, r = np.exp(theta)
+        cand = build_qp(replace(qp.params, q_each=(q,) + qp.params.q_each[1:], r_each=(r,) + qp.params.r_each[1:]))
+        cs = cand.robot_slice(i)
+        return cand, cand.H_mu[rows] + cs.E_cols[rows] @ cs.H_inv @ cs.E_cols.T
+
+    fit = least_squares(lambda th: (leader_term(th)[1][:, known] - learned).ravel(), x0=np.log([5.0, 3.0]))
+    np.testing.assert_allclose(np.exp(fit.x), [qp.params.qs[0], qp.params.rs[0]], rtol=1e-5)
+    cand, _ = leader_term(fit.x)
+    lead = cand.robot_slice(0)
+    assert not Y[0].any()  # round 1 of step 0 (cold start): rest is the leader's share alone
+    A = np.column_stack([cand.G[0][rows, 0], lead.setpoint_column[rows]])  # share = g_v v + g_1 + dv/dv_set
+    v, dv = np.linalg.lstsq(A, rest[0] - cand.G[0][rows, 1], rcond=None)[0]
+    assert abs(v - log[0][4][0]) < 1e-6 and abs(lead.v_set + dv - qp.params.setpoints[0]) < 1e-6
