@@ -500,7 +500,7 @@ def test_a_follower_learns_its_predecessors_weights_speed_and_set_point_from_its
     known = [c for c in range(10) if np.allclose(proj[:, c], np.eye(19)[:, c], atol=1e-9)]  # cap columns
     learned = (np.linalg.pinv(dY) @ dR).T[:, known]
     truth = qp.H_mu[rows] - own
-    assert len(known) >= 5
+    assert len(known) == 7  # cap columns 0-6 after 20 steps (the README quotes it)
     np.testing.assert_allclose(learned, truth[:, known], atol=1e-9)
 
     def leader_term(theta):  # candidate leader weights: only the leader's H^-1 enters the term
