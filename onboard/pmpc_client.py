@@ -132,7 +132,7 @@ class PmpcClient:
         self.connect_timeout_s = connect_timeout_s
         self.backoff_s = backoff_s
         tls = store.tls_paths
-        self._ctx = client_context(tls["ca"], tls["cert"], tls["key"])
+        self._ctx = client_context(tls["ca"], tls["cert"], tls["key"], store.tls_password)
         self.key = RawPrivateKey(store.public_key, store.private_key)
         self.pool = ObfuscatorPool(self.key, pool_size)
         m = self.model

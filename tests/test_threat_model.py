@@ -47,6 +47,7 @@ from pmpc.crypto.sealed import SealError, new_x25519
 from pmpc.crypto.tls import create_ca
 from pmpc.crypto.tracked import TrackingError
 from pmpc.dualstep import robot_update
+from pmpc.errors import UserError
 from pmpc.provision import provision, robot_model
 from pmpc.wire.packed import KIND_RESULT, CiphertextError, PackedCiphertext, key_fingerprint, pack_signed
 from tests.conftest import int_byte_forms
@@ -399,17 +400,31 @@ def test_a_stolen_sealed_store_without_the_passphrase_holds_neither_key(stolen, 
     assert _holders(plain, x25519_plain) == {"x25519.json"}
 
 
-def test_a_stolen_sealed_store_still_gives_the_robot_tls_identity(stolen):
-    """The limit the README states: the TLS client key is not sealed, so a thief without the
-    passphrase can still connect to the coordinator as the robot (not decrypt or seal)."""
+def test_a_stolen_sealed_store_does_not_give_the_robot_tls_identity(stolen):
+    """A sealed store's TLS client key is PKCS#8-encrypted with the passphrase: without it a thief
+    cannot even connect as the robot; with it (positive control) the key matches the certificate."""
+    import ssl
+
+    from pmpc.crypto.tls import client_context
+
     d = stolen / "sealed" / "robots" / "r2"
-    key = serialization.load_pem_private_key((d / "tls" / "key.pem").read_bytes(), None)
+    pem = (d / "tls" / "key.pem").read_bytes()
+    assert b"ENCRYPTED PRIVATE KEY" in pem
+    with pytest.raises(TypeError):  # "Password was not given but private key is encrypted"
+        serialization.load_pem_private_key(pem, None)
+    with pytest.raises(ValueError):
+        serialization.load_pem_private_key(pem, b"wrong")
+    with pytest.raises((UserError, ssl.SSLError)):
+        client_context(d / "tls" / "ca.pem", d / "tls" / "cert.pem", d / "tls" / "key.pem", b"wrong")
+    store = load_robot_store(d, "correct horse")
+    key = serialization.load_pem_private_key(pem, store.tls_password)
     from cryptography import x509
 
     cert = x509.load_pem_x509_certificate((d / "tls" / "cert.pem").read_bytes())
     pub = serialization.PublicFormat.SubjectPublicKeyInfo
     assert key.public_key().public_bytes(serialization.Encoding.DER, pub) == \
         cert.public_key().public_bytes(serialization.Encoding.DER, pub)
+    client_context(store.tls_paths["ca"], store.tls_paths["cert"], store.tls_paths["key"], store.tls_password)
 
 
 # --------------------------------------------------------------------------- the public shift

@@ -19,7 +19,9 @@ A **robot key store** is a directory (0700) of 0600 files::
                      keys at provisioning (:mod:`pmpc.crypto.key_statement`):
                      public, and the floor below which the robot accepts no
                      key statement from the coordinator
-    tls/...          optional client certificate, key and fleet CA (PEM)
+    tls/...          optional client certificate, key and fleet CA (PEM); in a
+                     sealed store the key is PKCS#8 encrypted with the
+                     passphrase, so a stolen store cannot connect as its robot
 
 Sealed files use scrypt (parameters in ``meta.json``) and AES-256-GCM with
 the file name and fingerprint as associated data, so a sealed file moved
@@ -249,6 +251,10 @@ def _verify_manifest(directory: Path, files: Any, owner: str) -> dict[str, Path]
 
 # --------------------------------------------------------------------------- sealing
 
+def _passphrase_bytes(passphrase: str | bytes) -> bytes:
+    return passphrase.encode() if isinstance(passphrase, str) else bytes(passphrase)
+
+
 def _derive(passphrase: str | bytes, kdf: Mapping[str, Any]) -> bytes:
     from cryptography.hazmat.primitives.kdf.scrypt import Scrypt
 
@@ -350,6 +356,8 @@ class RobotKeyStore:
     x25519_private: bytes | None = None
     #: Signed key statements of the fleet's robots at provisioning (blobs).
     statements: tuple[bytes, ...] = ()
+    #: The password of ``tls/key.pem`` (a sealed store's passphrase; in memory only).
+    tls_password: bytes | None = None
 
     @property
     def public_key(self) -> PaillierPublicKey:
@@ -407,6 +415,10 @@ def write_robot_store(directory: Path | str, private_key: PaillierPrivateKey, *,
             if role in tls:
                 tls_names[role] = f"tls/{role}.pem"
                 files[tls_names[role]] = bytes(tls[role])
+        if "key" in tls and passphrase is not None:
+            from pmpc.crypto.tls import encrypt_key_pem
+
+            files["tls/key.pem"] = encrypt_key_pem(tls["key"], _passphrase_bytes(passphrase))
     for name, data in files.items():
         atomic_write(directory / name, data)
     meta = {"format": STORE_FORMAT, "version": FORMAT_VERSION, "fingerprint": fps,
@@ -469,7 +481,8 @@ def load_robot_store(directory: Path | str, passphrase: str | bytes | None = Non
     missing = [str(p) for p in tls_paths.values() if p not in paths.values()]
     if missing:
         raise KeyStoreError(f"{missing[0]}: TLS file is not in the manifest")
-    return RobotKeyStore(info, private_key, model, tls_paths, x25519, statements)
+    password = _passphrase_bytes(passphrase) if info.encrypted and passphrase is not None else None
+    return RobotKeyStore(info, private_key, model, tls_paths, x25519, statements, password)
 
 
 def _parse_key(data: bytes, info: StoreInfo) -> PaillierPrivateKey:

@@ -147,20 +147,29 @@ def load_cert(path: Path | str) -> x509.Certificate:
     return x509.load_pem_x509_certificate(Path(path).read_bytes())
 
 
-def load_key(path: Path | str) -> ec.EllipticCurvePrivateKey:
-    key = serialization.load_pem_private_key(Path(path).read_bytes(), password=None)
+def load_key(path: Path | str, password: bytes | None = None) -> ec.EllipticCurvePrivateKey:
+    key = serialization.load_pem_private_key(Path(path).read_bytes(), password=password)
     if not isinstance(key, ec.EllipticCurvePrivateKey):
         raise ValueError(f"{path}: not an EC private key")
     return key
 
 
-def _tls13(ctx: ssl.SSLContext, ca: Path | str, cert: Path | str, key: Path | str) -> ssl.SSLContext:
+def encrypt_key_pem(pem: bytes, password: bytes) -> bytes:
+    """The same private key as PKCS#8 PEM encrypted with ``password`` (a sealed robot store's
+    TLS key: without the passphrase a stolen store cannot even connect as its robot)."""
+    key = serialization.load_pem_private_key(bytes(pem), password=None)
+    return key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+                             serialization.BestAvailableEncryption(bytes(password)))
+
+
+def _tls13(ctx: ssl.SSLContext, ca: Path | str, cert: Path | str, key: Path | str,
+           password: bytes | None = None) -> ssl.SSLContext:
     ctx.minimum_version = ssl.TLSVersion.TLSv1_3
     ctx.maximum_version = ssl.TLSVersion.TLSv1_3
     ctx.verify_mode = ssl.CERT_REQUIRED
     try:  # a damaged or mismatched PEM is the operator's problem to fix: one clear line, no traceback
         ctx.load_verify_locations(cafile=str(ca))
-        ctx.load_cert_chain(certfile=str(cert), keyfile=str(key))
+        ctx.load_cert_chain(certfile=str(cert), keyfile=str(key), password=password)
     except (ssl.SSLError, OSError) as exc:
         from pmpc.errors import UserError
 
@@ -174,11 +183,13 @@ def server_context(ca: Path | str, cert: Path | str, key: Path | str) -> ssl.SSL
     return _tls13(ssl.SSLContext(ssl.PROTOCOL_TLS_SERVER), ca, cert, key)
 
 
-def client_context(ca: Path | str, cert: Path | str, key: Path | str) -> ssl.SSLContext:
-    """Robot side: TLS 1.3 only, server verified against the fleet CA (hostname checked)."""
+def client_context(ca: Path | str, cert: Path | str, key: Path | str,
+                   password: bytes | None = None) -> ssl.SSLContext:
+    """Robot side: TLS 1.3 only, server verified against the fleet CA (hostname checked).
+    ``password``: the key store's passphrase, when its TLS key is sealed with it."""
     ctx = ssl.SSLContext(ssl.PROTOCOL_TLS_CLIENT)
     ctx.check_hostname = True
-    return _tls13(ctx, ca, cert, key)
+    return _tls13(ctx, ca, cert, key, password)
 
 
 def peer_identity(ssl_object: ssl.SSLObject | ssl.SSLSocket, fleet_id: str | None = None) -> str:

@@ -120,7 +120,7 @@ def _coordinator_check(addr: str, store) -> Check:
         sock.close()
         return Check("coordinator", "WARN", f"{addr} reachable; no TLS identity to test the handshake")
     try:
-        ctx = client_context(store.tls_paths["ca"], store.tls_paths["cert"], store.tls_paths["key"])
+        ctx = client_context(store.tls_paths["ca"], store.tls_paths["cert"], store.tls_paths["key"], store.tls_password)
         with ctx.wrap_socket(sock, server_hostname=host) as tls:
             version = tls.version()
     except OSError as exc:

@@ -97,7 +97,7 @@ def _check(directory: Path, passphrase: str | None) -> int:
 
     store = load_robot_store(directory, passphrase)
     if "cert" in store.tls_paths and "key" in store.tls_paths:
-        problem = _tls_problem(store.tls_paths["cert"], store.tls_paths["key"], store.info.robot)
+        problem = _tls_problem(store.tls_paths["cert"], store.tls_paths["key"], store.info.robot, store.tls_password)
         if problem:
             raise KeyStoreError(problem)
     print(f"ok: {store.info.directory}: robot {store.info.robot} of fleet {store.info.fleet_id}, "
@@ -105,13 +105,13 @@ def _check(directory: Path, passphrase: str | None) -> int:
     return 0
 
 
-def _tls_problem(cert_path: Path, key_path: Path, robot: str) -> str | None:
+def _tls_problem(cert_path: Path, key_path: Path, robot: str, password: bytes | None = None) -> str | None:
     from cryptography.hazmat.primitives import serialization
 
     from pmpc.crypto.tls import load_cert, load_key
 
     try:
-        cert, key = load_cert(cert_path), load_key(key_path)
+        cert, key = load_cert(cert_path), load_key(key_path, password)
     except ValueError as exc:
         return f"{cert_path}: cannot parse TLS certificate or key: {exc}"
     fmt = (serialization.Encoding.DER, serialization.PublicFormat.SubjectPublicKeyInfo)
