@@ -350,13 +350,17 @@ def test_no_secret_appears_anywhere_the_coordinator_can_look(world, capture):
     # (0.5 as a float), or a short number in program text ('0.05' in a help string
     # matching 0.05000000000000001, the headway's dt-product): never a long
     # encoding, which would be a leak through the bundle.
+    # Or a byte pattern with at most two non-zero bytes (0.75 at 2^34 is 00 00 00 03 00 00 00 00):
+    # such a pattern is in any heap of small ints and carries no secret's bits.
     def short(x: float, how: str) -> bool:
         if how.startswith("text "):
             return len(how) - len("text b''") <= 4
+        if how.startswith("bytes "):
+            return sum(b != 0 for b in bytes.fromhex(how.split()[1])) <= 2
         return len(repr(x)) <= 4
 
     values = {x for x, _ in masked}
-    assert len(values) <= 8 and all(short(x, how) for x, how in masked), sorted(masked)
+    assert len(values) <= 16 and all(short(x, how) for x, how in masked), repr(sorted(masked))[:3000]
     print(f"searched {sum(len(v) for v in secrets.values())} secret values in {len(stacks)} haystacks; "
           f"masked as start-up constants: {sorted(masked)}")
 
@@ -395,15 +399,18 @@ def test_search_flags_the_robot_key_store_that_does_hold_the_model(world, captur
     sl = qp.robot_slice(2)
     flagged = [x for x in _searchable(sl.G.ravel()) if store.hits(float(x), sc)]
     assert len(flagged) == len(_searchable(sl.G.ravel())) > 20
-    assert store.hits(qp.params.d_safe, sc) and store.hits(qp.params.v_platoon, sc)
+    assert store.hits(qp.params.d_safe, sc)  # its own coupling constraint
+    # the leader's speed cap is the leader's alone (issue 16): in r1's store, not in r3's
+    assert not store.hits(qp.params.v_platoon, sc) and _bundle(capture.robot_dirs["r1"]).hits(qp.params.v_platoon, sc)
 
 
 def test_capture_holds_what_the_coordinator_holds(world, capture):
     """Positive control on the capture: public things the coordinator must hold are in it."""
     _, fb, sc, stacks, per_robot = world
     for heap in stacks[:2]:
-        n = int(fb.bundle.public_key.n)
-        assert n.to_bytes((n.bit_length() + 7) // 8, "big") in heap.binary, heap.name
+        for pk in fb.bundle.public_keys:  # every robot's own key
+            n = int(pk.n)
+            assert n.to_bytes((n.bit_length() + 7) // 8, "big") in heap.binary, heap.name
         col = next(iter(fb.columns.values()))
         assert int(col).to_bytes((int(col).bit_length() + 7) // 8, "big") in heap.binary, heap.name
         assert fb.fleet_id.encode() in heap.text
@@ -420,7 +427,7 @@ def test_capture_holds_what_the_coordinator_holds(world, capture):
 def test_contributions_are_fresh_encryptions(world, capture):
     """Same state, new ciphertext (fresh randomness); no ciphertext ever repeats, within or across robots."""
     _, fb, _, _, per_robot = world
-    key = RawPrivateKey(*fixed_key(KEY_BITS))
+    keys = [RawPrivateKey(*fixed_key(KEY_BITS, i)) for i in range(4)]
     seen: dict[int, tuple[str, int]] = {}
     for robot, msgs in per_robot.items():
         contribs = [m for m in msgs if isinstance(m, Contribution)]
@@ -430,14 +437,20 @@ def test_contributions_are_fresh_encryptions(world, capture):
                 assert c not in seen, f"{robot} step {m.step} repeats {seen[c]}"
                 seen[c] = (robot, m.step)
         frozen = contribs[STEPS:]
-        plain = {tuple(int(key.decrypt_crt(c)) for c in m.ciphertexts) for m in frozen}
+        owners = [keys[fb.layout.blocks[b].owner] for b in fb.contribution_blocks(fb.robots[robot])]
+
+        def plaintexts(m) -> tuple[int, ...]:  # each ciphertext under its block owner's key
+            return tuple(int(k.decrypt_crt(c)) for k, c in zip(owners, m.ciphertexts))
+
+        plain = {plaintexts(m) for m in frozen}
         assert len(plain) == 1, robot  # control: the plaintexts really are the same ...
         assert len({m.ciphertexts for m in frozen}) == FROZEN  # ... and every ciphertext differs
-        moving = [tuple(int(key.decrypt_crt(c)) for c in m.ciphertexts) for m in contribs[:STEPS]]
+        moving = [plaintexts(m) for m in contribs[:STEPS]]
         assert len(set(moving)) >= 2, robot  # the moving steps carried changing shares (and any
         # repeated plaintext among them was still a new ciphertext: ``seen`` above)
     assert not set(seen) & {int(c) for c in fb.columns.values()}
-    key.close()
+    for k in keys:
+        k.close()
 
 
 # --------------------------------------------------------------------------- sealed randomness (issue 14)
@@ -447,21 +460,26 @@ def _contributions(per_robot) -> list[tuple[str, Contribution]]:
 
 
 def _randomness_secrets(fb, per_robot) -> dict[str, list[int]]:
-    """Per contribution: ``r^n mod n^2``, its randomness ``T`` mod ``p^2`` and ``T^-1`` (what is sealed)."""
+    """Per contribution, under its block owner's key: ``r^n mod n^2``, its inverse (the sealed
+    payload), and the randomness ``T`` mod ``p^2`` with its inverse (what the owner tracks with)."""
     import gmpy2
 
-    key = RawPrivateKey(*fixed_key(KEY_BITS))
-    out: dict[str, list[int]] = {"obfuscator r^n mod n^2": [], "randomness mod p^2": [],
-                                 "inverse randomness mod p^2 (sealed payload)": []}
-    for _, m in _contributions(per_robot):
-        for c in m.ciphertexts:
+    keys = [RawPrivateKey(*fixed_key(KEY_BITS, i)) for i in range(4)]
+    out: dict[str, list[int]] = {"obfuscator r^n mod n^2": [], "inverse obfuscator mod n^2 (sealed payload)": [],
+                                 "randomness mod p^2": [], "inverse randomness mod p^2": []}
+    for robot, m in _contributions(per_robot):
+        blocks = fb.contribution_blocks(fb.robots[robot])
+        for b, c in zip(blocks, m.ciphertexts):
+            key = keys[fb.layout.blocks[b].owner]
             g_m = key.plain(key.decrypt_crt(c))
             obf = int(c) * int(gmpy2.invert(g_m, key.n2)) % int(key.n2)
             t = obf % int(key.p2)
             out["obfuscator r^n mod n^2"].append(obf)
+            out["inverse obfuscator mod n^2 (sealed payload)"].append(int(gmpy2.invert(obf, key.n2)))
             out["randomness mod p^2"].append(t)
-            out["inverse randomness mod p^2 (sealed payload)"].append(int(gmpy2.invert(t, key.p2)))
-    key.close()
+            out["inverse randomness mod p^2"].append(int(gmpy2.invert(t, key.p2)))
+    for k in keys:
+        k.close()
     return out
 
 
@@ -501,7 +519,7 @@ def _big_int_forms(v: int, width: int) -> list[bytes]:
 def test_no_obfuscator_randomness_or_pair_key_reaches_the_coordinator(world, capture):
     """The sealed field's contents and keys are nowhere in the coordinator's heap, logs, bundle or frames."""
     _, fb, _, stacks, per_robot = world
-    width = (int(fb.bundle.public_key.n).bit_length() + 7) // 8
+    width = (int(fb.bundle.public_keys[0].n).bit_length() + 7) // 8
     needles: dict[bytes, str] = {}
     for what, values in _randomness_secrets(fb, per_robot).items():
         assert len(values) == sum(len(m.ciphertexts) for _, m in _contributions(per_robot)) > 200
@@ -509,7 +527,7 @@ def test_no_obfuscator_randomness_or_pair_key_reaches_the_coordinator(world, cap
             for form in _big_int_forms(v, width):
                 needles[form] = what
     keys = _pair_key_secrets(capture.robot_dirs)
-    assert len(keys) == 6  # three pairs (each robot seals for the one behind it), key and AEAD key each
+    assert len(keys) == 10  # four X25519 keys; three pairs (each robot seals for the one behind), key and AEAD key
     for what, k in keys.items():
         for form in _key_forms(k):
             needles[form] = what
@@ -519,12 +537,12 @@ def test_no_obfuscator_randomness_or_pair_key_reaches_the_coordinator(world, cap
         leaks += [f"{what} in {hay.name}" for form, what in needles.items() if form in data]
     assert not leaks, leaks[:20]
     # Positive controls: the same forms find what is there. A contribution ciphertext (as
-    # big a number, public) is in the frames received, and r2's store holds its pair keys.
+    # big a number, public) is in the frames received, and r2's store holds its X25519 key.
     c = _contributions(per_robot)[-1][1].ciphertexts[-1]
     assert all(form in stacks[-1].binary for form in _big_int_forms(int(c), 2 * width)[:2])
     store = _bundle(capture.robot_dirs["r2"])
     held = sorted(what for what, k in keys.items() if any(form in store.binary for form in _key_forms(k)))
-    assert held == ["pair key (0, 1)", "pair key (1, 2)"]  # its two pairs, and no derived key on disk
+    assert held == ["X25519 key of r2"]  # its own key, and no pair or AEAD key on disk at all
 
 
 def test_sealed_blobs_are_fresh_per_step_and_look_uniform(world):
@@ -542,7 +560,7 @@ def test_sealed_blobs_are_fresh_per_step_and_look_uniform(world):
     _, fb, _, _, per_robot = world
     lay = fb.layout
     assert lay.mode == "half"
-    size = sealed_blob_size(ciphertext_width(int(fb.bundle.public_key.n)))
+    size = sealed_blob_size(ciphertext_width(int(fb.bundle.public_keys[0].n)))
     index = {name: i for name, i in fb.robots.items()}
     blobs = []
     for robot, m in _contributions(per_robot):
