@@ -57,10 +57,13 @@ def _provision(fleet_file: Path, keypairs: list, work: Path) -> dict:
     from pmpc.provision import provision
 
     shared = [keypairs[0]] * len(keypairs)
-    _, t_shared = _timed(lambda: provision(fleet_file, work / "shared", keypairs=shared))
-    result, t_per = _timed(lambda: provision(fleet_file, work / "per", keypairs=keypairs))
-    return {"provision_shared_key_s": t_shared, "provision_per_robot_s": t_per,
-            "provision_ratio": t_per / t_shared, "_result": result}
+    t_shared, t_per, result = [], [], None
+    for k in range(3):  # alternating, best of three each: the first run also pays imports
+        t_shared.append(_timed(lambda: provision(fleet_file, work / f"shared{k}", keypairs=shared))[1])
+        result, t = _timed(lambda: provision(fleet_file, work / f"per{k}", keypairs=keypairs))
+        t_per.append(t)
+    return {"provision_shared_key_s": min(t_shared), "provision_per_robot_s": min(t_per),
+            "provision_ratio": min(t_per) / min(t_shared), "_result": result}
 
 
 def _iterations(V: int, keypairs: list, iters: int) -> dict:
