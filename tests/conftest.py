@@ -69,3 +69,24 @@ def pty_pair():
     os.close(slave)
     yield master, path
     os.close(master)
+
+
+def step_clients(clients, k: int, gap: float = 0.65, deadline_s: float = 10.0) -> list:
+    """Step ``k`` of real PMPC clients, all at once on threads (the leader first, every
+    follower at ``gap`` and its own set-point): each client's outcome, in order."""
+    import threading
+    import time
+
+    outs: list = [None] * len(clients)
+
+    def go(i: int) -> None:
+        m = clients[i].model
+        s = m.local_state(None if i == 0 else gap, m.slice.v_set)
+        outs[i] = clients[i].step(k, m.slice.contribution(s), time.monotonic() + deadline_s)
+
+    threads = [threading.Thread(target=go, args=(i,)) for i in range(len(clients))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(3 * deadline_s)
+    return outs

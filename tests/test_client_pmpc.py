@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import asyncio
 import socket
-import threading
 import time
 
 import numpy as np
@@ -18,6 +17,7 @@ from pmpc.provision import fleet_server_name, provision
 from pmpc.wire.messages import Join, Welcome
 from tests.test_coordinator_service import RawRobot, ServiceThread, _ctx
 from pmpc.errors import UserError
+from tests.conftest import step_clients
 from tests.test_packed_crypto import fixed_key, fixed_keys
 
 
@@ -135,16 +135,7 @@ def test_per_robot_keys_track_every_round(tmp_path, randomness):
         assert all(c.wait_connected(10) for c in clients)
         steps = 3
         for k in range(steps):
-            outs: list = [None, None]
-
-            def go(i: int) -> None:
-                m = clients[i].model
-                s = m.local_state(None if i == 0 else 0.65, m.slice.v_set)
-                outs[i] = clients[i].step(k, m.slice.contribution(s), time.monotonic() + 10)
-
-            ts = [threading.Thread(target=go, args=(i,)) for i in range(2)]
-            [t.start() for t in ts]
-            [t.join(30) for t in ts]
+            outs = step_clients(clients, k)
             assert [o.status for o in outs] == [LinkStatus.OK] * 2, outs
         r1, r2 = (c.rounds.trackers[i] for i, c in enumerate(clients))
         assert (r1.full, r1.first_tracked) == (0, steps) and (r2.full, r2.first_tracked) == (0, steps)

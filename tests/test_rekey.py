@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import threading
 import time
 
 import numpy as np
@@ -20,6 +19,7 @@ from pmpc.provision import provision, robot_model
 from pmpc.rekey import rekey
 from pmpc.wire.packed import HEADER, ciphertext_bytes, key_fingerprint
 from pmpc_app.cli import main as cli_main
+from tests.conftest import step_clients
 from tests.test_coordinator_service import ServiceThread
 from tests.test_packed_crypto import fixed_key, fixed_keys
 
@@ -96,20 +96,6 @@ def test_rekey_mistakes_are_one_line_errors(tmp_path, capsys):
     assert "no coordinator/ bundle" in err and "Traceback" not in err
 
 
-def _step_all(clients, k: int, gap: float) -> list:
-    outs = [None] * len(clients)
-
-    def go(i):
-        m = clients[i].model
-        s = m.local_state(None if i == 0 else gap, m.slice.v_set)
-        outs[i] = clients[i].step(k, m.slice.contribution(s), time.monotonic() + 10)
-
-    ts = [threading.Thread(target=go, args=(i,)) for i in range(len(clients))]
-    [t.start() for t in ts]
-    [t.join(30) for t in ts]
-    return outs
-
-
 def _wait(cond, timeout: float = 15.0) -> bool:
     end = time.monotonic() + timeout
     while time.monotonic() < end:
@@ -132,7 +118,7 @@ def test_rekey_against_a_running_coordinator_keeps_the_other_robot(tmp_path):
     try:
         assert r1.wait_connected(10) and old_r2.wait_connected(10)
         for k in range(3):
-            assert [o.status for o in _step_all([r1, old_r2], k, 0.65)] == [LinkStatus.OK] * 2
+            assert [o.status for o in step_clients([r1, old_r2], k, 0.65)] == [LinkStatus.OK] * 2
         rekey(FLEET2, out, "r2", keypair=fixed_key(2048, 7))
         fut = asyncio.run_coroutine_threadsafe(svc.service.rekey(load_fleet_bundle(out / "coordinator")), svc.loop)
         assert fut.result(60) == ["r2"]
@@ -143,7 +129,7 @@ def test_rekey_against_a_running_coordinator_keeps_the_other_robot(tmp_path):
         new_r2 = PmpcClient(load_robot_store(out / "robots" / "r2"), svc.address)
         assert new_r2.wait_connected(10)
         for k in range(3, 7):
-            assert [o.status for o in _step_all([r1, new_r2], k, 0.65)] == [LinkStatus.OK] * 2
+            assert [o.status for o in step_clients([r1, new_r2], k, 0.65)] == [LinkStatus.OK] * 2
         assert r1.connects == 1  # never dropped
         new_n = int(fixed_key(2048, 7)[0].n)
         assert int(r1.rounds.peers[1][0].n) == new_n  # r1 encrypts its share of r2's block under the new key

@@ -8,7 +8,6 @@ real 2-robot run through the TLS coordinator fills them for every round.
 from __future__ import annotations
 
 import dataclasses
-import threading
 import time
 
 import numpy as np
@@ -63,6 +62,7 @@ def test_a_real_run_records_every_rounds_cpu(tmp_path):
     from pmpc.crypto.keystore import load_robot_store
     from pmpc.provision import provision
     from tests.test_coordinator_service import ServiceThread
+    from tests.conftest import step_clients
     from tests.test_packed_crypto import fixed_keys
 
     result = provision(bundled("fleets/platoon2-robot.yaml"), tmp_path / "f", keypairs=fixed_keys(1024, 2))
@@ -71,16 +71,7 @@ def test_a_real_run_records_every_rounds_cpu(tmp_path):
     try:
         assert all(c.wait_connected(10) for c in clients)
         for k in range(3):
-            outs: list = [None, None]
-
-            def go(i: int) -> None:
-                m = clients[i].model
-                s = m.local_state(None if i == 0 else 0.65, m.slice.v_set)
-                outs[i] = clients[i].step(k, m.slice.contribution(s), time.monotonic() + 10)
-
-            ts = [threading.Thread(target=go, args=(i,)) for i in range(2)]
-            [t.start() for t in ts]
-            [t.join(30) for t in ts]
+            outs = step_clients(clients, k)
             for o in outs:
                 assert o.status is LinkStatus.OK and o.rounds >= 1
                 rounds = o.timings["round_cpu_s"]
