@@ -8,7 +8,6 @@ real 2-robot run through the TLS coordinator fills them for every round.
 from __future__ import annotations
 
 import dataclasses
-import time
 
 import numpy as np
 import pytest
