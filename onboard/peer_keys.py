@@ -10,6 +10,13 @@ after a re-key (Welcome, KeyUpdate). A statement that does not verify, is
 older than one already known, or names another key for this robot itself
 is refused: an untrusted coordinator can relay keys but not choose them.
 
+The newest statements a robot has seen are kept in ``seen_path`` (a
+state file outside the read-only key store, ``pmpc onboard --state-dir``):
+without it, a robot restarted after a neighbour's re-key would fall back to
+its store's floor, and a coordinator could hand it the retired key again.
+The file holds signed, public statements only; each is verified again when
+loaded, and one that does not verify or is older is ignored (logged).
+
 Obfuscators for a neighbour's key cost a full exponentiation (no CRT
 without its factors), so each owner gets its own pool, filled in idle time
 by the client's refill threads. ``short_exponent=True`` fills them with
@@ -39,7 +46,7 @@ class PeerKeys:
     """Robot ``model.index``'s view of the fleet's keys (see the module docstring)."""
 
     def __init__(self, store, model, key: RawPrivateKey, pool: ObfuscatorPool, pool_size: int = 16,
-                 short_exponent: bool = False) -> None:
+                 short_exponent: bool = False, seen_path: Path | None = None) -> None:
         self.index, self.layout = model.index, model.layout
         self.fleet_id = store.info.fleet_id
         self.key, self.pool, self.pool_size = key, pool, pool_size
@@ -57,11 +64,49 @@ class PeerKeys:
                 raise StatementError("the store's statement for this robot names another key")
         except StatementError as exc:
             raise UserError(f"{store.info.directory}: {exc}") from None
+        self.seen_path = None if seen_path is None else Path(seen_path)
+        self._load_seen()
         self.owners = sorted({self.layout.blocks[b].owner for b, blk in enumerate(self.layout.blocks)
                               if self.index in blk.contributors} - {self.index})
         self.epoch = self.keys.epoch
         self.peers: dict[int, tuple[RawPublicKey, ObfuscatorPool]] = {}
         self._build_peers()
+
+    def _load_seen(self) -> None:
+        """Raise the floor to the newest statements this robot saw before (see module doc)."""
+        import base64
+        import json
+        import logging
+
+        if self.seen_path is None or not self.seen_path.exists():
+            return
+        log = logging.getLogger("pmpc.onboard.keys")
+        try:
+            blobs = [base64.b64decode(t, validate=True) for t in json.loads(self.seen_path.read_text())["statements"]]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            log.warning("event=seen_keys_unreadable path=%s reason=%r (keeping the store's keys)", self.seen_path, exc)
+            return
+        for blob in blobs:
+            try:
+                st = verify_statement(blob, self.ca, self.fleet_id)
+                if st.index == self.index and st.fingerprint != key_fingerprint(self.key.n):
+                    raise StatementError("another key for this robot")
+                self.keys.update(st)
+            except StatementError as exc:
+                log.warning("event=seen_key_ignored path=%s reason=%r", self.seen_path, str(exc))
+
+    def _save_seen(self) -> None:
+        import base64
+        import json
+
+        from pmpc.crypto.keystore import atomic_write
+
+        if self.seen_path is None:
+            return
+        doc = {"format": "pmpc-seen-keys", "fleet_id": self.fleet_id,
+               "statements": [base64.b64encode(st.blob).decode() for _, st in sorted(self.keys.statements.items())]}
+        self.seen_path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write(self.seen_path, (json.dumps(doc, indent=1) + "\n").encode(), mode=0o600)
 
     @property
     def width(self) -> int:
@@ -108,4 +153,5 @@ class PeerKeys:
         self.epoch = max(self.epoch, int(epoch))
         if changed:
             self._build_peers()
+            self._save_seen()
         return changed

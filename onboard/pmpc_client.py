@@ -43,6 +43,7 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -121,7 +122,8 @@ class PmpcClient:
 
     def __init__(self, store, coordinator: str, *, server_name: str | None = None,
                  robot_cpu_factor: float = 1.0, connect_timeout_s: float = 5.0, pool_size: int = 16,
-                 backoff_s: tuple[float, float] = (0.1, 0.5), neighbour_randomness: str = "full") -> None:
+                 backoff_s: tuple[float, float] = (0.1, 0.5), neighbour_randomness: str = "full",
+                 state_dir: str | Path | None = None) -> None:
         if robot_cpu_factor < 1.0:
             raise ValueError("robot_cpu_factor must be >= 1")
         self.store = store
@@ -137,8 +139,9 @@ class PmpcClient:
         self.pool = ObfuscatorPool(self.key, pool_size)
         m = self.model
         # Our neighbours' keys (signed by the fleet owner) and a pool for each: issue 16.
+        seen = None if state_dir is None else Path(state_dir) / f"{store.info.fleet_id}-{store.info.robot}-keys.json"
         self.peer_keys = PeerKeys(store, m, self.key, self.pool, pool_size,
-                                  short_exponent=neighbour_randomness == "short-exponent")
+                                  short_exponent=neighbour_randomness == "short-exponent", seen_path=seen)
         for pool in self.peer_keys.pools():
             pool.fill()
         self.width = self.peer_keys.width

@@ -192,7 +192,7 @@ def build_runtime(args, robot, store, scenario) -> Runtime:
 
         client = PmpcClient(store, args.coordinator, server_name=args.server_name,
                             robot_cpu_factor=args.robot_cpu_factor,
-                            neighbour_randomness=args.neighbour_randomness)
+                            neighbour_randomness=args.neighbour_randomness, state_dir=args.state_dir)
     speed_cap = None
     v_set = float(model.slice.v_set)
     if leader and scenario is not None:

@@ -7,6 +7,10 @@ and seals for r3 (index 2), and opens what r1 (index 0) sealed for it.
 
 from __future__ import annotations
 
+import base64
+import json
+import os
+import stat
 from pathlib import Path
 
 import pytest
@@ -155,3 +159,35 @@ def test_a_refused_batch_leaves_keys_and_peers_consistent(fleet: Path) -> None:
     assert int(pk.peers[BEHIND][0].n) == pk.keys[BEHIND].n  # either both changed or neither
     pk.accept([good], 1)                                     # the reconnect's Welcome
     assert int(pk.peers[BEHIND][0].n) == NEW_N
+
+
+def _with_state(fleet: Path, seen: Path) -> PeerKeys:
+    store = load_robot_store(fleet / "robots" / NAMES[ME])
+    key = RawPrivateKey(store.public_key, store.private_key)
+    return PeerKeys(store, robot_model(store.model), key, ObfuscatorPool(key, 2), pool_size=2, seen_path=seen)
+
+
+def test_a_restarted_robot_keeps_the_newest_key_it_saw(fleet: Path, tmp_path: Path) -> None:
+    """The state file raises the floor above the store's: after a neighbour's re-key, a restarted
+    robot refuses the neighbour's retired key (the store still holds it), and encrypts to the new."""
+    seen = tmp_path / "state" / "keys.json"
+    pk = _with_state(fleet, seen)
+    retired = load_robot_store(fleet / "robots" / NAMES[ME]).statements[BEHIND]
+    newer, _ = rekeyed(fleet, BEHIND, serial=1)
+    assert pk.accept([newer], 1) and seen.exists() and stat.S_IMODE(os.stat(seen).st_mode) == 0o600
+    restarted = _with_state(fleet, seen)
+    assert int(restarted.peers[BEHIND][0].n) == NEW_N and restarted.keys[BEHIND].serial == 1
+    with pytest.raises(StatementError, match="does not supersede"):
+        restarted.accept([retired], 1)  # the coordinator replays the retired key: refused
+    without = peer_keys(fleet)  # control: without the state file the store's floor is all there is
+    assert without.accept([retired], 0) is False and int(without.peers[BEHIND][0].n) != NEW_N
+
+
+def test_a_damaged_state_file_is_ignored_not_fatal(fleet: Path, tmp_path: Path) -> None:
+    seen = tmp_path / "keys.json"
+    seen.write_text("{not json")
+    pk = _with_state(fleet, seen)  # the store's keys, a warning in the log
+    assert pk.keys[BEHIND].serial == 0
+    forged = statement(fleet, BEHIND, NEW_N, new_x25519()[1], 5, ca_key=create_ca(FLEET_ID).key)
+    seen.write_text(json.dumps({"statements": [base64.b64encode(forged).decode()]}))
+    assert _with_state(fleet, seen).keys[BEHIND].serial == 0  # not signed by the fleet CA: ignored

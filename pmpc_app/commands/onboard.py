@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import signal
 import sys
 import time
@@ -69,6 +70,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="pmpc: randomness of the shares encrypted under the robot ahead's or behind's key "
                              "(full: uniform r^n, DCR; short-exponent: DJN's h^a, ~10x cheaper, rests on a "
                              "stronger assumption; default full)")
+    parser.add_argument("--state-dir", default=os.environ.get("STATE_DIRECTORY") or None, metavar="DIR",
+                        help="pmpc: where the robot keeps the newest signed key statements it has seen, so a "
+                             "restart cannot be handed a re-keyed neighbour's retired key (default: systemd's "
+                             "$STATE_DIRECTORY; none: the key store's statements are the floor)")
     parser.add_argument("--periods", type=int, help="stop after this many control periods")
     parser.add_argument("--mission-end-s", type=float, metavar="S",
                         help="leader only: the mission ends at S seconds; its set-point (and the platoon "
