@@ -507,8 +507,9 @@ def run(args: argparse.Namespace) -> int:
     keys, keygen = None, 0.0
     if name in NEEDS_KEYS:
         t0 = time.perf_counter()
-        # One key per robot (issue 16), enough for the largest platoon asked for.
-        keys = generate_keys(max(_parse_vehicles(args.vehicles)), args.key_bits)
+        # One key per robot (issue 16): enough for the largest platoon the bench runs.
+        vs = _parse_vehicles(args.vehicles)
+        keys = generate_keys(max(vs) if name == "packed" else vs[0], args.key_bits)
         keygen = time.perf_counter() - t0
         print(f"key_bits: {args.key_bits}\nkeygen_s: {keygen:.4g} ({len(keys)} key pairs)")
     results = BENCHES[name](args, keys)
