@@ -69,7 +69,7 @@ class MemorySampler(threading.Thread):
         super().__init__(daemon=True)
         self.period_s = period_s
         self.samples: dict[str, list[tuple[float, int]]] = {}
-        self._stop = threading.Event()
+        self._halt = threading.Event()  # not _stop: that is a Thread method (called after fork)
 
     def _procs(self) -> dict[str, int]:
         found = {}
@@ -92,14 +92,14 @@ class MemorySampler(threading.Thread):
 
     def run(self) -> None:
         t0 = time.monotonic()
-        while not self._stop.wait(self.period_s):
+        while not self._halt.wait(self.period_s):
             for role, pid in self._procs().items():
                 kb = rss_kb(pid)
                 if kb:
                     self.samples.setdefault(role, []).append((time.monotonic() - t0, kb))
 
     def stop(self) -> None:
-        self._stop.set()
+        self._halt.set()
 
     def growth(self, warmup_s: float = 30.0) -> dict[str, dict]:
         out = {}
