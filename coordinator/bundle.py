@@ -55,7 +55,7 @@ class FleetBundle:
 
     def contribution_blocks(self, robot: int) -> list[int]:
         """Blocks robot ``robot`` contributes to, in the order its Contribution lists them."""
-        return [b for b, blk in enumerate(self.layout.blocks) if robot in blk.contributors]
+        return self.layout.contribution_blocks(robot)
 
 
 def _fail(bundle: CoordinatorBundle, what: str) -> KeyStoreError:

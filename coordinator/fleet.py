@@ -56,6 +56,7 @@ import numpy as np
 from coordinator.affine import EncryptedAffineMap
 from coordinator.bundle import FleetBundle
 from coordinator.round_clock import RoundClock
+from pmpc.crypto.key_statement import KeySet
 from pmpc.crypto.paillier_raw import release_gil_in_this_thread
 from pmpc.dualstep import Momentum, RobotUpdate, combine
 from pmpc.wire.messages import (Contribution, KeyUpdate, RoundAnswer, RoundRequest, StepResult, Welcome,
@@ -77,6 +78,7 @@ class Conn(Protocol):
     name: str
     index: int
     peer: str
+    key_fingerprint: bytes | None  # the robot's own key, from its Join
 
     def send(self, msg) -> bool: ...
     def drop(self, code: str, reason: str) -> None: ...
@@ -177,7 +179,7 @@ class FleetRunner:
         """Robots whose keys robot ``index`` needs: itself, the owners of the blocks it
         contributes to and the other contributors to its own blocks (sealing pairs)."""
         lay = self.fleet.layout
-        out = {index} | {lay.blocks[b].owner for b in self._contrib_blocks[index]}
+        out = {index, *lay.encrypts_to(index)}
         out |= {c for b in lay.blocks_of(index) for c in lay.blocks[b].contributors}
         return sorted(out)
 
@@ -201,14 +203,12 @@ class FleetRunner:
     def rekey(self, new: FleetBundle) -> list[int]:
         """Build the tables of a re-keyed bundle (slow: call from a worker thread) and queue
         the swap for the next step boundary. Returns the robots whose key changed."""
-        old = self.keys
         if new.layout != self.fleet.layout or new.robots != self.fleet.robots:
             raise ValueError("a re-key may change keys and columns only, not the layout or the robots")
-        changed = [i for i in range(self.fleet.vehicles) if new.bundle.keys[i].blob != old[i].blob]
-        for i in changed:  # KeySet.update refuses a lower serial (a replayed, retired key)
-            if new.bundle.keys[i].serial <= old[i].serial:
-                raise ValueError(f"robot {old[i].robot}: new key serial {new.bundle.keys[i].serial} "
-                                 f"is not above {old[i].serial}")
+        # The robots' rule, applied here too: a changed key needs a higher serial (StatementError,
+        # a ValueError, for a replayed or retired one), so the whole bundle is checked first.
+        trial = KeySet(self.keys.fleet_id, self.keys.statements.values())
+        changed = [i for i in range(self.fleet.vehicles) if trial.update(new.bundle.keys[i])]
         if not changed:
             return []
         amap = EncryptedAffineMap(new.layout, list(new.bundle.keys.moduli(new.vehicles)), new.columns,
@@ -226,7 +226,7 @@ class FleetRunner:
         self.fleet, self.keys, self.amap = new, new.bundle.keys, amap
         old_map.close()
         for i, conn in list(self.conns.items()):
-            if getattr(conn, "key_fingerprint", None) not in (None, self.keys[i].fingerprint):
+            if conn.key_fingerprint not in (None, self.keys[i].fingerprint):
                 conn.drop("rekeyed", "this robot's key was replaced; connect with the new key store")
                 continue
             conn.send(KeyUpdate(fleet_id=self.fleet.fleet_id, keys=self._statements(i), key_epoch=self.keys.epoch))

@@ -66,8 +66,7 @@ class PeerKeys:
             raise UserError(f"{store.info.directory}: {exc}") from None
         self.seen_path = None if seen_path is None else Path(seen_path)
         self._load_seen()
-        self.owners = sorted({self.layout.blocks[b].owner for b, blk in enumerate(self.layout.blocks)
-                              if self.index in blk.contributors} - {self.index})
+        self.owners = self.layout.encrypts_to(self.index)
         self.epoch = self.keys.epoch
         self.peers: dict[int, tuple[RawPublicKey, ObfuscatorPool]] = {}
         self._build_peers()
@@ -88,12 +87,16 @@ class PeerKeys:
             return
         for blob in blobs:
             try:
-                st = verify_statement(blob, self.ca, self.fleet_id)
-                if st.index == self.index and st.fingerprint != key_fingerprint(self.key.n):
-                    raise StatementError("another key for this robot")
-                self.keys.update(st)
+                self.keys.update(self._verified(blob))
             except StatementError as exc:
                 log.warning("event=seen_key_ignored path=%s reason=%r", self.seen_path, str(exc))
+
+    def _verified(self, blob: bytes):
+        """The statement in ``blob`` if the fleet CA signed it and it keeps this robot's own key."""
+        st = verify_statement(blob, self.ca, self.fleet_id)
+        if st.index == self.index and st.fingerprint != key_fingerprint(self.key.n):
+            raise StatementError("a statement names another key for this robot (not this store's)")
+        return st
 
     def _save_seen(self) -> None:
         import base64
@@ -145,10 +148,7 @@ class PeerKeys:
         trial = KeySet(self.fleet_id, self.keys.statements.values())
         changed = False
         for blob in blobs:
-            st = verify_statement(blob, self.ca, self.fleet_id)
-            if st.index == self.index and st.fingerprint != key_fingerprint(self.key.n):
-                raise StatementError("the coordinator relays another key for this robot (not this store's)")
-            changed |= trial.update(st)
+            changed |= trial.update(self._verified(blob))
         self.keys = trial
         self.epoch = max(self.epoch, int(epoch))
         if changed:

@@ -126,6 +126,8 @@ class PmpcClient:
                  state_dir: str | Path | None = None) -> None:
         if robot_cpu_factor < 1.0:
             raise ValueError("robot_cpu_factor must be >= 1")
+        if neighbour_randomness not in NEIGHBOUR_RANDOMNESS:
+            raise ValueError(f"neighbour_randomness must be one of {NEIGHBOUR_RANDOMNESS}")
         self.store = store
         self.model = robot_model(store.model)
         self.host, self.port = parse_address(coordinator)

@@ -86,7 +86,7 @@ class RobotRounds:
         self.own_blocks = layout.blocks_of(index)
         #: The duals this robot owns, in the order :meth:`decrypt` returns them.
         self.own_rows = [r for b in self.own_blocks for r in layout.blocks[b].rows]
-        self.contrib_blocks = [b for b, blk in enumerate(layout.blocks) if index in blk.contributors]
+        self.contrib_blocks = layout.contribution_blocks(index)
         if layout.mode == "half" and key.half_bits < layout.capacity_bits:
             raise ValueError("key's p is too small for the layout's half-decryption capacity")
         self.trackers: dict[int, BlockTracker] = {}

@@ -55,7 +55,7 @@ from pmpc.dualstep import DEFAULT_SOLVER
 from pmpc.errors import UserError
 
 __all__ = ["ProvisionResult", "RobotModel", "provision", "robot_model", "fleet_server_name", "own_records",
-           "tracking_inverses", "SOLVER_FLAGS", "DEFAULT_SOLVER", "COLUMNS_FILE", "LAYOUT_FILE", "MODEL_FORMAT",
+           "robot_tls", "tracking_inverses", "SOLVER_FLAGS", "DEFAULT_SOLVER", "COLUMNS_FILE", "LAYOUT_FILE", "MODEL_FORMAT",
            "MODEL_VERSION", "OWN_KEYS"]
 
 COLUMNS_FILE = "columns.bin"
@@ -290,8 +290,16 @@ def _params(fleet):
                          headway_each=tuple(p.headway_s for p in own)).soft()
 
 
+def robot_tls(ca, fleet_id: str, robot: str) -> dict[str, bytes]:
+    """A robot's TLS identity for its key store: a client certificate from the fleet CA, its key, the CA."""
+    from pmpc.crypto.tls import cert_pem, issue_client_cert, key_pem
+
+    client = issue_client_cert(ca, fleet_id, robot)
+    return {"cert": cert_pem(client.cert), "key": key_pem(client.key), "ca": cert_pem(ca.cert)}
+
+
 def _pki(fleet, server_names: Sequence[str], server_ips: Sequence[str]):
-    from pmpc.crypto.tls import cert_pem, create_ca, issue_client_cert, issue_server_cert, key_pem
+    from pmpc.crypto.tls import cert_pem, create_ca, issue_server_cert, key_pem
 
     ca = create_ca(fleet.name)
     names = [fleet_server_name(fleet.name), *server_names]
@@ -299,12 +307,9 @@ def _pki(fleet, server_names: Sequence[str], server_ips: Sequence[str]):
         server = issue_server_cert(ca, fleet.name, names=names, ips=server_ips)
     except ValueError as exc:
         raise UserError(f"--server-name/--server-ip: {exc}") from None
-    clients = {name: issue_client_cert(ca, fleet.name, name) for name in fleet.robots}
     pem = {"ca": cert_pem(ca.cert), "ca_key": key_pem(ca.key), "server": cert_pem(server.cert),
            "server_key": key_pem(server.key)}
-    robots = {name: {"cert": cert_pem(c.cert), "key": key_pem(c.key), "ca": pem["ca"]}
-              for name, c in clients.items()}
-    return pem, robots, ca
+    return pem, {name: robot_tls(ca, fleet.name, name) for name in fleet.robots}, ca
 
 
 def _keygen_one(key_bits: int):

@@ -103,11 +103,9 @@ def rekey(fleet_path: Path | str, out: Path | str, robot: str, *, passphrase: st
                                       write_robot_store)
     from pmpc.crypto.paillier_raw import RawPrivateKey
     from pmpc.crypto.sealed import new_x25519
-    from pmpc.crypto.tls import cert_pem, issue_client_cert, key_pem
     from pmpc.packing import encrypt_columns, plan_qp_layout
+    from pmpc.provision import _load_fleet, _model_doc, _params, generate_keys, robot_tls, tracking_inverses
     from pmpc.wire.packed import key_fingerprint
-    from pmpc.provision import (_load_fleet, _model_doc, _params, generate_keys, own_records,
-                                tracking_inverses)
 
     out = Path(out)
     fleet = _load_fleet(Path(fleet_path))
@@ -127,7 +125,7 @@ def rekey(fleet_path: Path | str, out: Path | str, robot: str, *, passphrase: st
             raise UserError(f"the new key has {key.key_bits} bits, the fleet's keys {bundle.key_bits}")
         fresh = encrypt_columns(qp, key, layout, workers, owner=index)  # the robot's blocks only
         records = _merge_columns(bundle, layout, fresh, index)
-        inverses = tracking_inverses(key, layout, own_records(layout, index, records))
+        inverses = tracking_inverses(key, layout, fresh)
     finally:
         key.close()
     old = bundle.keys[index]
@@ -136,8 +134,7 @@ def rekey(fleet_path: Path | str, out: Path | str, robot: str, *, passphrase: st
     statement = sign_statement(ca.key, fleet_id=bundle.fleet_id, robot=robot, index=index, n=int(pk.n),
                                x25519=x_public, serial=serial)
     statements = tuple(statement if i == index else bundle.keys[i].blob for i in range(fleet.vehicles))
-    client = issue_client_cert(ca, bundle.fleet_id, robot)
-    tls = {"cert": cert_pem(client.cert), "key": key_pem(client.key), "ca": cert_pem(ca.cert)}
+    tls = robot_tls(ca, bundle.fleet_id, robot)
     store = _replace_store(out / "robots" / robot, lambda d: write_robot_store(
         d, sk, robot=robot, fleet_id=bundle.fleet_id, passphrase=passphrase, tls=tls,
         model=_model_doc(qp, index, fleet, solver, layout, inverses), x25519_private=x_private,

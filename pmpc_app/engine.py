@@ -123,7 +123,7 @@ class Engine:
         #: Robot i's key (the same object for every robot when the fleet shares one).
         self.keys = shared * V if len(shared) == 1 else shared
         self.per_robot_keys = len(shared) > 1
-        self.public_keys = [pk for pk, _ in keypairs] * (V if len(keypairs) == 1 else 1)
+        self.public_keys = [k.phe for k in self.keys]
         self.stats = EngineStats()
         self.layout: PackedLayout = plan_qp_layout(
             qp, self.keys[0].key_bits, h_frac_bits=h_frac_bits, y_frac_bits=y_frac_bits,
@@ -152,8 +152,7 @@ class Engine:
         pools = [ObfuscatorPool(key, pool_size)]
         peers = {}
         if self.per_robot_keys:
-            owners = {lay.blocks[b].owner for b, blk in enumerate(lay.blocks) if i in blk.contributors} - {i}
-            for o in sorted(owners):
+            for o in lay.encrypts_to(i):
                 pub = RawPublicKey(self.public_keys[o])
                 peers[o] = (pub, ObfuscatorPool(pub, pool_size))
                 pools.append(peers[o][1])

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import base64
 import binascii
+import functools
 import json
 import struct
 from dataclasses import dataclass
@@ -73,10 +74,16 @@ class KeyStatement:
         return self.n.bit_length()
 
     def public_key(self):
-        """The phe public key of ``n``."""
-        from phe import PaillierPublicKey
+        """The phe public key of ``n`` (one object per modulus: the coordinator asks for it
+        for every contribution it validates)."""
+        return _public_key(self.n)
 
-        return PaillierPublicKey(self.n)
+
+@functools.lru_cache(maxsize=256)
+def _public_key(n: int):
+    from phe import PaillierPublicKey
+
+    return PaillierPublicKey(n)
 
 
 def _b64(data: bytes) -> str:

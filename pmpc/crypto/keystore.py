@@ -598,9 +598,7 @@ def write_bundle(directory: Path | str, statements: tuple[bytes, ...], *, fleet_
     directory = Path(directory)
     _make_dir(directory)
     fps = format_fingerprint(ca_fingerprint(ca_pem))
-    keys_doc = _dump({"format": BUNDLE_FORMAT, "fingerprint": fps, "fleet_id": fleet_id,
-                      "statements": [base64.b64encode(b).decode() for b in statements]})
-    all_files = {KEYS_FILE: keys_doc, BUNDLE_CA: bytes(ca_pem),
+    all_files = {KEYS_FILE: _bundle_keys_doc(fps, fleet_id, statements), BUNDLE_CA: bytes(ca_pem),
                  **{_check_name(k): bytes(v) for k, v in (files or {}).items()}}
     manifest = {"format": BUNDLE_FORMAT, "version": FORMAT_VERSION, "fingerprint": fps, "fleet_id": fleet_id,
                 "key_bits": int(key_bits), "created": created or _now(),
@@ -609,10 +607,14 @@ def write_bundle(directory: Path | str, statements: tuple[bytes, ...], *, fleet_
     return load_bundle(directory)
 
 
+def _bundle_keys_doc(fps: str, fleet_id: str, statements: tuple[bytes, ...]) -> bytes:
+    return _dump({"format": BUNDLE_FORMAT, "fingerprint": fps, "fleet_id": fleet_id,
+                  "statements": [base64.b64encode(b).decode() for b in statements]})
+
+
 def bundle_statements_doc(bundle: CoordinatorBundle, statements: tuple[bytes, ...]) -> bytes:
     """``keys.json`` of ``bundle`` with ``statements`` in place of its current ones (re-keying)."""
-    return _dump({"format": BUNDLE_FORMAT, "fingerprint": format_fingerprint(bundle.fingerprint),
-                  "fleet_id": bundle.fleet_id, "statements": [base64.b64encode(b).decode() for b in statements]})
+    return _bundle_keys_doc(format_fingerprint(bundle.fingerprint), bundle.fleet_id, statements)
 
 
 def add_bundle_files(directory: Path | str, files: Mapping[str, bytes],

@@ -277,6 +277,16 @@ class PackedLayout:
         """Indices of the blocks robot ``robot`` owns (decrypts)."""
         return [i for i, b in enumerate(self.blocks) if b.owner == robot]
 
+    def contribution_blocks(self, robot: int) -> list[int]:
+        """Indices of the blocks robot ``robot`` sends a share of ``eta c_mu`` to, in the
+        order its contribution lists them."""
+        return [i for i, b in enumerate(self.blocks) if robot in b.contributors]
+
+    def encrypts_to(self, robot: int) -> list[int]:
+        """The other robots whose keys robot ``robot`` encrypts its shares under (the owners
+        of the blocks it contributes to; one key per robot)."""
+        return sorted({self.blocks[b].owner for b in self.contribution_blocks(robot)} - {robot})
+
     # serialization (for the provisioning bundle)
     def to_dict(self) -> dict[str, Any]:
         return {"version": LAYOUT_VERSION, "key_bits": self.key_bits, "n_mu": self.n_mu,
