@@ -33,29 +33,10 @@ def _qp(V: int, variant: str):
 
 
 def _points(qp, steps: int = 60):
-    """The hardest step's points of the plaintext closed loop (as the bench replays them)."""
-    from pmpc.control.closed_loop import run_closed_loop
-    from pmpc.control.dual import FISTA
+    """The plaintext closed loop's steps, recorded as the bench replays them."""
+    from pmpc_app.commands.bench import recorded_steps
 
-    out = []
-    momentum = FISTA.new_momentum()
-    scale = qp.params.d_safe / 10.0
-
-    def step(qp_, states, mu0, max_iter):
-        c_mu = qp.c_mu(states)
-        ys: list = []
-
-        def affine(y):
-            ys.append(y.copy())
-            return y + qp.eta * (qp.H_mu @ y + c_mu)
-
-        sol = FISTA.solve(qp.H_mu, c_mu, qp.eta, qp.params.delta, qp.groups, mu0, max_iter,
-                          affine=affine, momentum=momentum, mu_max=qp.params.mu_max)
-        out.append(([np.array(s) for s in states], np.array(mu0), ys))
-        return sol
-
-    run_closed_loop(qp, step, steps=steps, length_scale=scale)
-    return out
+    return recorded_steps(qp, steps, qp.params.d_safe / 10.0)
 
 
 def measure(V: int, variant: str, keys, steps: int) -> dict:

@@ -293,14 +293,19 @@ def _trajectory(V: int, robot_scale: bool, steps: int):
     order, so a replay through the engine sees the real warm starts from one
     step to the next.
     """
-    import numpy as np
-    from pmpc.control.closed_loop import run_closed_loop
-    from pmpc.control.dual import FISTA
     from pmpc.control.qp import PlatoonParams, build_qp
 
     scale = 1 / 20 if robot_scale else 1.0
-    params = PlatoonParams(V) if not robot_scale else PlatoonParams(V).scaled(scale)
-    qp = build_qp(params)
+    qp = build_qp(PlatoonParams(V) if not robot_scale else PlatoonParams(V).scaled(scale))
+    return qp, recorded_steps(qp, steps, scale)
+
+
+def recorded_steps(qp, steps: int, length_scale: float) -> list:
+    """Per step of ``qp``'s plaintext FISTA closed loop: (states, mu0, the points ``y`` in order)."""
+    import numpy as np
+    from pmpc.control.closed_loop import run_closed_loop
+    from pmpc.control.dual import FISTA
+
     out: list = []
     momentum = FISTA.new_momentum()
 
@@ -312,13 +317,13 @@ def _trajectory(V: int, robot_scale: bool, steps: int):
             ys.append(y.copy())
             return y + qp.eta * (qp.H_mu @ y + c_mu)
 
-        sol = FISTA.solve(qp.H_mu, c_mu, qp.eta, params.delta, qp.groups, mu0, max_iter,
-                          affine=affine, momentum=momentum)
+        sol = FISTA.solve(qp.H_mu, c_mu, qp.eta, qp.params.delta, qp.groups, mu0, max_iter,
+                          affine=affine, momentum=momentum, mu_max=qp.params.mu_max)
         out.append(([np.array(s) for s in states], np.array(mu0, dtype=float), ys))
         return sol
 
-    run_closed_loop(qp, step, steps=steps, length_scale=scale)
-    return qp, out
+    run_closed_loop(qp, step, steps=steps, length_scale=length_scale)
+    return out
 
 
 def _quantiles(xs) -> dict:
