@@ -1,4 +1,4 @@
-"""Opt-in privacy audit of the coordinator's own process (for tests and reviews).
+"""Opt-in privacy audit of the coordinator's own process (for tests and audits).
 
 The coordinator is *untrusted* by design: whatever it holds, an attacker who
 owns the cloud host holds too. To check that this is nothing private, the

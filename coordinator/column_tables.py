@@ -2,8 +2,8 @@
 
 The coordinator raises each static column ciphertext ``[[col_{j,b}]]`` to
 the public exponent ``k_j = round(y_j 2**y_frac)`` every iteration, through
-fixed-base window tables (:mod:`pmpc.crypto.fixed_base`, DESIGN.md lever
-3). A :class:`ColumnPart` holds the tables of any subset of (block, column)
+fixed-base window tables (:mod:`pmpc.crypto.fixed_base`, docs/design.md,
+lever 3). A :class:`ColumnPart` holds the tables of any subset of (block, column)
 pairs and multiplies out its share of every block's product; the
 coordinator splits the columns over several parts so that they can run in
 separate processes (:mod:`coordinator.part_worker`), and the partial
@@ -68,7 +68,7 @@ class ColumnPart:
 
     def __init__(self, n2: Sequence[int], columns: Mapping[tuple[int, int], int],
                  window: int, positions: int) -> None:
-        #: ``n^2`` of each block's key (a block is under its owner's key, issue 16).
+        #: ``n^2`` of each block's key (a block is under its owner's key).
         self.n2 = [mpz(v) for v in n2]
         self.window = window
         self.n_blocks = n_blocks = len(self.n2)

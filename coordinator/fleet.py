@@ -1,4 +1,4 @@
-"""One fleet's per-step protocol at the coordinator (DESIGN.md section 4).
+"""One fleet's per-step protocol at the coordinator (docs/design.md, method).
 
 A step opens with the first contribution for a step number after the last
 closed one, and has ``step_budget_ms`` from then on:
@@ -29,7 +29,7 @@ restart share need their own previous iterate: in round 1 it is ``y``
 itself (``y = mu0``), afterwards their own previous ``mu_plus``, so the
 protocol never has to send it.
 
-Keys (issue 16): block ``b`` is under its owner's Paillier key; the runner
+Keys: block ``b`` is under its owner's Paillier key; the runner
 holds the fleet owner's signed statement of every robot's key
 (:class:`pmpc.crypto.key_statement.KeySet`). A re-keyed robot's new
 statement and columns arrive as a new bundle (:meth:`FleetRunner.rekey`);

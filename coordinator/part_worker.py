@@ -15,7 +15,7 @@ its type.
 
 - ``I`` init: ``>BBHHH`` window, table positions, modulus bytes ``L``,
   blocks, entries; then each block's modulus ``n_b`` (``L`` bytes each: a
-  block is under its owner's key, issue 16); then per entry ``>HH`` block,
+  block is under its owner's key); then per entry ``>HH`` block,
   column and the ciphertext (``2L`` bytes). Answered by ``R`` (ready).
 - ``K`` iteration: ``>H`` count and ``count`` signed 64-bit exponents.
   Answered by ``P``: ``>H`` count and ``count`` partial products (``2L``

@@ -17,7 +17,7 @@ touches thread-safe queues:
   period boundary is the last message of that period).
 - ``status`` snapshots counters and health for the supervisor and the log.
 
-Protocol facts of the stock firmware (DESIGN.md section 5) that shape it:
+Protocol facts of the stock firmware (docs/design.md, the CORE2 link) that shape it:
 topic names are matched as rosserial_python resolves them in the root
 namespace (:mod:`pmpc.wire.ros_names`), so v0.13.1's ``cmd_vel``/``config``,
 the June 2019 build's ``/pose`` next to ``velocity`` and an all-slashed build

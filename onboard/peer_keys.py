@@ -1,6 +1,6 @@
 """The keys a robot encrypts to and seals with: its neighbours', as the fleet owner signed them.
 
-Every robot has its own Paillier key (issue 16). Robot ``i`` encrypts its
+Every robot has its own Paillier key. Robot ``i`` encrypts its
 share of robot ``o``'s block under ``o``'s public key, and seals that
 share's randomness for ``o`` with a pair key derived from the two robots'
 X25519 keys (:func:`pmpc.crypto.sealed.derive_pair_keys`). Both come from

@@ -140,7 +140,7 @@ class PmpcClient:
         self.key = RawPrivateKey(store.public_key, store.private_key)
         self.pool = ObfuscatorPool(self.key, pool_size)
         m = self.model
-        # Our neighbours' keys (signed by the fleet owner) and a pool for each: issue 16.
+        # Our neighbours' keys (signed by the fleet owner) and a pool for each.
         seen = None if state_dir is None else Path(state_dir) / f"{store.info.fleet_id}-{store.info.robot}-keys.json"
         self.peer_keys = PeerKeys(store, m, self.key, self.pool, pool_size,
                                   short_exponent=neighbour_randomness == "short-exponent", seen_path=seen)

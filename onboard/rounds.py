@@ -80,7 +80,7 @@ class RobotRounds:
         self.eta_G = np.asarray(eta_G, dtype=float)
         self.pool = pool if pool is not None else ObfuscatorPool(key)
         #: owner -> (its public key, a pool of obfuscators for it): whom this robot's shares
-        #: of other robots' blocks are encrypted to (one key per robot, issue 16). Absent
+        #: of other robots' blocks are encrypted to (one key per robot). Absent
         #: owners share this robot's key (a fleet with one key, the in-process engine).
         self.peers: dict[int, tuple[RawPublicKey, ObfuscatorPool]] = dict(peers or {})
         self.own_blocks = layout.blocks_of(index)

@@ -134,7 +134,7 @@ def round_cpu_ms(timings: dict) -> tuple[float | None, list[float] | None]:
 
     Kept apart because they cost differently: round 1 opens the sealed
     randomness and carries the trackers to the step's contributions, later
-    rounds only track (issue 14's targets compare the two).
+    rounds only track (the real-time bench compares the two).
     """
     rounds = timings.get("round_cpu_s") or []
     first = [1e3 * s for r, s in rounds if r == 1]

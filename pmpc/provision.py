@@ -23,7 +23,7 @@ folded into the encrypted columns and the robots' contributions, so the
 coordinator does not need it). ``columns.bin`` is a sequence of
 fixed-size packed ciphertext records (header + value) and nothing else.
 
-A robot's model slice holds its own things only (issue 16): its slice of
+A robot's model slice holds its own things only: its slice of
 the QP (``G``, ``H_inv``, ``E_cols``, ``F_vel``, set-point, the leader's cap),
 the loop parameters its onboard stack reads (:data:`OWN_KEYS`: horizon,
 ``dt``, ``delta``, its ``d_safe``, follow margin and fallback speed), the
@@ -61,7 +61,7 @@ __all__ = ["ProvisionResult", "RobotModel", "provision", "robot_model", "fleet_s
 COLUMNS_FILE = "columns.bin"
 LAYOUT_FILE = "layout.json"
 MODEL_FORMAT = "pmpc-robot-model"
-#: Version 2 (issue 16): no column ciphertexts, no fleet-wide ``controller`` dict.
+#: Version 2: no column ciphertexts, no fleet-wide ``controller`` dict.
 MODEL_VERSION = 2
 #: The ``own`` section of a robot's model: what its own control loop reads
 #: (onboard/runtime.py: supervisor margins, fallback, follower set-point rule).
@@ -161,8 +161,8 @@ def tracking_inverses(key, layout, records: Sequence[bytes]) -> list[dict[str, A
     its results' randomness (:mod:`pmpc.crypto.tracked`), which needs only
     these inverses. The ciphertexts themselves would be more: decrypted with
     the robot's key they give ``eta H_mu`` on its rows, which couple to its
-    predecessor's private model (a review rebuilt the leader's ``H^-1`` rows
-    and weights from them), so a key store never carries them. Only
+    predecessor's private model (the leader's ``H^-1`` rows and weights
+    can be rebuilt from them), so a key store never carries them. Only
     half-mode layouts are tracked: full mode gets none.
     """
     from pmpc.crypto.keystore import int_to_b64
@@ -341,7 +341,7 @@ def provision(fleet_path: Path | str, out: Path | str, *, key_bits: int = 2048,
               keypairs: Sequence | None = None, workers: int = 2) -> ProvisionResult:
     """Provision a fleet (see the module docstring). ``keypairs`` (phe keys, one per robot) is for tests.
 
-    Every robot gets its own Paillier key (issue 16): block ``b`` is
+    Every robot gets its own Paillier key: block ``b`` is
     encrypted under its owner's key, the others' shares of it too, and the
     fleet owner signs each robot's public keys (:mod:`pmpc.crypto.key_statement`).
     """

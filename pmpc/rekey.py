@@ -1,6 +1,6 @@
 """Re-keying one robot (run by the fleet owner): ``pmpc provision --rekey ROBOT``.
 
-Why: every robot has its own Paillier key (issue 16), so a robot whose
+Why: every robot has its own Paillier key, so a robot whose
 store may be known to someone else (stolen, lost, a board sent for repair)
 can be given a new key alone. The fleet owner, holding the fleet file and
 the fleet CA of the first provisioning, makes:

@@ -13,7 +13,7 @@ It plays every party on one machine and keeps their roles apart:
   sealed for the blocks' owners with pair keys, :mod:`pmpc.crypto.sealed`;
   decrypt own block by tracking from the first round on, as the robots do).
 
-One key per robot (issue 16) or one for all (give one key pair): the same
+One key per robot or one for all (give one key pair): the same
 code either way, so a bench can set the two side by side.
 
 Every ciphertext that crosses a party boundary goes through the wire format

@@ -1,4 +1,4 @@
-"""Issue 14, item 4: what could overlap, measured (docs/overlap.md has the findings).
+"""What could overlap, measured (docs/overlap.md has the findings).
 
 Why a script and not a ``pmpc bench`` mode: these are one-off questions
 (does it pay?), answered once for the docs; the bench keeps the figures

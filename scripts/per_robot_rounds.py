@@ -1,7 +1,7 @@
 """Each robot's CPU time per round (first / later) at several platoon sizes and problem variants.
 
 Why: ``pmpc bench`` reports the *slowest* robot per round; to see what grows
-with V (issue 14, item 2) one needs every robot's figure, and the layout
+with V one needs every robot's figure, and the layout
 facts (int bits, slot width, blocks per robot) that explain it. Variants:
 ``hard`` (the bench's thesis problem, hard constraints), ``soft`` (as
 ``pmpc provision`` builds it: ``PlatoonParams.soft()``), each at full scale

@@ -10,7 +10,7 @@ period later is ``v + 0.75 (v_cmd - v)``: a first-order lag of ~0.07 s on
 the commanded speed, behind the firmware's 1.5 m/s^2 ramp). No sensor noise,
 no supervisor: a ranking tool, not a replacement for ``pmpc demo``.
 
-    python3 scripts/string_sweep.py                       # the candidates of issue 15
+    python3 scripts/string_sweep.py                       # every candidate
     python3 scripts/string_sweep.py --only base,own+0.1   # some of them
 
 ``follower_ref``: ``fixed`` (v_follow, the thesis), ``cap`` (the leader's

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Two more string-stability candidates of issue 15 on the plaintext model of
+"""Two more string-stability candidates on the plaintext model of
 scripts/string_sweep.py (its plant, the thesis's robot-scale controller):
 
 - a smoothness term ``rd * sum_k (u(k) - u(k-1))^2`` on each follower's own

@@ -165,7 +165,7 @@ def test_headway_gap_form_equals_absolute_form_and_keeps_the_time_gap(V):
 
 
 def test_per_robot_values_equal_to_the_fleet_wide_ones_give_the_same_qp_bit_for_bit():
-    """Uniform per-robot tuples must not move a single bit of any matrix (issue 16)."""
+    """Uniform per-robot tuples must not move a single bit of any matrix."""
     from dataclasses import replace
 
     base = PlatoonParams(vehicles=4, headway=0.1).scaled(1 / 20).soft()

@@ -336,7 +336,7 @@ def test_report_plots_a_bare_sim_trace(join_run, tmp_path):
 
 
 def test_join_traces_and_metrics_carry_robot_cpu_per_round(join_run):
-    """Issue 14, item 2: every robot's trace has its CPU per round, and the metrics and the
+    """Every robot's trace has its CPU per round, and the metrics and the
     summary give median and p99 per robot, first rounds and later apart."""
     out, proc = join_run
     m = json.loads((out / "metrics.json").read_text())

@@ -1,4 +1,4 @@
-"""Issue 15: the encrypted platoon is string stable on Plexe's sinusoid, hardware-in-the-loop.
+"""The encrypted platoon is string stable on Plexe's sinusoid, hardware-in-the-loop.
 
 A lockstep `pmpc demo` (1024-bit keys for CI time; the controller does not
 depend on the key size) of the first 30 s of `sinusoid`: the platoon forms in

@@ -1,4 +1,4 @@
-"""Issue 16 item 1: a robot's key store holds its own parameters and no other robot's, and no ciphertext.
+"""A robot's key store holds its own parameters and no other robot's, and no ciphertext.
 
 The rig provisions a 4-robot fleet whose robots all differ (every per-robot
 parameter of ``robot_params`` set, to values no other robot and no default

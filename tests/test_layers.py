@@ -1,4 +1,4 @@
-"""The architecture's layering (DESIGN.md sections 4 and 7), checked by importing.
+"""The architecture's layering (docs/design.md, module boundaries), checked by importing.
 
 The towers (``onboard``, ``coordinator``, ``plant_sim``, ``hw_config``) and the
 shared ``pmpc`` package never import the app layer ``pmpc_app`` (the CLI, the

@@ -1,4 +1,4 @@
-"""The fusion benchmark's targets (issue 6 part 2), measured on plant_sim truth.
+"""The fusion benchmark's targets, measured on plant_sim truth.
 
 Ratios within one run, not timings: the Kalman speed must beat the naive
 finite-difference encoder speed by 2x, the fused gap must beat one raw,

@@ -1,4 +1,4 @@
-"""A follower's speed set-point (``follow_margin_mps``, issue 15): its own speed plus the margin."""
+"""A follower's speed set-point (``follow_margin_mps``): its own speed plus the margin."""
 
 from __future__ import annotations
 

@@ -212,7 +212,7 @@ def test_a_robot_ahead_off_the_plan_hands_over_to_fallback_and_back(ahead):
 
 
 def test_a_standing_robot_above_the_hard_minimum_leaves_the_brake():
-    """Issue 15: behind a standing robot at 0.31-0.34 m a follower stayed in brake for
+    """Behind a standing robot at 0.31-0.34 m a follower stayed in brake for
     the rest of the run (the release margin wanted 0.35 m). Standing there is safe."""
     sup = Supervisor(SupervisorConfig(hard_min_gap_m=0.3, release_margin_m=0.05, ok_steps_to_return=1))
     feed(sup, [OK])

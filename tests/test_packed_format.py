@@ -40,7 +40,7 @@ def test_default_layout_numbers():
     assert LAY.mode == "half" and LAY.capacity_bits == 1023 and 10 * 102 <= 1023
     assert LAY.offset == 1 << 93
     assert LAY.exponent_bits == 47
-    assert "fingerprint" not in LAY.to_dict()  # a layout names no key: keys are per robot (issue 16)
+    assert "fingerprint" not in LAY.to_dict()  # a layout names no key: keys are per robot
 
 
 def test_each_block_is_checked_against_its_owners_key():

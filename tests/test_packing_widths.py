@@ -1,4 +1,4 @@
-"""The layout keeps every robot's duals in one half block up to V = 50 (issue 14, item 2):
+"""The layout keeps every robot's duals in one half block up to V = 50:
 the public point's resolution follows the stop tolerance, so slots do not carry bits of
 resolution the problem does not use."""
 

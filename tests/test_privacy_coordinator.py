@@ -1,6 +1,6 @@
 """Privacy: what a real coordinator process holds, logs, loads and receives reveals no robot's secrets.
 
-One encrypted run (issue 8 part 3): the coordinator (``pmpc coordinator
+One encrypted run: the coordinator (``pmpc coordinator
 serve``, with the opt-in audit ``PMPC_COORDINATOR_AUDIT``) and four robot
 client processes over mutual TLS, 30 closed-loop steps of the reference
 scenario at robot scale, then 4 steps with the world frozen (every robot's
@@ -19,7 +19,7 @@ it, the model (``G_i``, ``H_inv``, ``E_cols``, ``F_vel``, ``H_mu``,
 float32 values and bytes (both byte orders), as ``repr`` text, and as its
 fixed-point integer ``round(x * 2**frac)`` for every scale of the packed
 layout (``h_frac``, ``y_frac``, ``h_frac + y_frac``), with the result offset
-too, as Python ints and as 8/16-byte integers. Since issue 14 also the
+too, as Python ints and as 8/16-byte integers. Also the
 key material behind the sealed contribution randomness (protocol version
 4): every contribution's obfuscator ``r^n mod n^2``, its randomness modulo
 ``p^2`` and that value's inverse (the sealed payload), as big- and
@@ -400,7 +400,7 @@ def test_search_flags_the_robot_key_store_that_does_hold_the_model(world, captur
     flagged = [x for x in _searchable(sl.G.ravel()) if store.hits(float(x), sc)]
     assert len(flagged) == len(_searchable(sl.G.ravel())) > 20
     assert store.hits(qp.params.d_safe, sc)  # its own coupling constraint
-    # the leader's speed cap is the leader's alone (issue 16): in r1's store, not in r3's
+    # the leader's speed cap is the leader's alone: in r1's store, not in r3's
     assert not store.hits(qp.params.v_platoon, sc) and _bundle(capture.robot_dirs["r1"]).hits(qp.params.v_platoon, sc)
 
 
@@ -453,7 +453,7 @@ def test_contributions_are_fresh_encryptions(world, capture):
         k.close()
 
 
-# --------------------------------------------------------------------------- sealed randomness (issue 14)
+# --------------------------------------------------------------------------- sealed randomness
 
 def _contributions(per_robot) -> list[tuple[str, Contribution]]:
     return [(r, m) for r, msgs in per_robot.items() for m in msgs if isinstance(m, Contribution)]

@@ -57,7 +57,7 @@ def test_robot_stores_hold_their_slice_and_identity(fleet4):
     qp = _qp()
     for i, name in enumerate(["r1", "r2", "r3", "r4"]):
         store = load_robot_store(out / "robots" / name)
-        # its own key (issue 16), and no other robot's
+        # its own key, and no other robot's
         assert store.private_key.p == fixed_key(1024, i)[1].p and store.info.fleet_id == "platoon4-robot"
         assert all(store.private_key.public_key.n != fixed_key(1024, j)[0].n for j in range(4) if j != i)
         m = robot_model(store.model)

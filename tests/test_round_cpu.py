@@ -1,4 +1,4 @@
-"""The robot's CPU time per round in the onboard trace and the demo's metrics (issue 14, item 2).
+"""The robot's CPU time per round in the onboard trace and the demo's metrics.
 
 The trace (``TickRecord``) carries ``cpu_first_ms`` and ``cpu_later_ms``;
 the metrics give, per robot, median and p99 of first and later rounds; a

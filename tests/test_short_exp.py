@@ -1,4 +1,4 @@
-"""Short-exponent randomness (DESIGN lever 9, opt-in): real Paillier ciphertexts from the
+"""Short-exponent randomness (docs/design.md, lever 9, opt-in): real Paillier ciphertexts from the
 public modulus alone, decryptable by the key's owner, fresh every time."""
 
 from __future__ import annotations

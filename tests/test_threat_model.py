@@ -1,4 +1,4 @@
-"""Issue 16 item 3: the "cannot" rows of the README's threat model, on real provisioned fleets.
+"""The "cannot" rows of the threat model (docs/threat-model.md), on real provisioned fleets.
 
 Each test backs one row of the table in README "Threat model" (named there):
 

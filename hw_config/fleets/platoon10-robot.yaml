@@ -18,7 +18,7 @@ controller:
   v_platoon: 0.7       # leader speed cap (m/s)
   d_safe_m: 0.5        # minimum gap p_(i-1) - p_i (m)
   delta: 0.0005        # allowed constraint violation of the dual stop test
-  # String stability (issue 15; not in the thesis, whose full-scale fleets leave both out):
+  # String stability (not in the thesis, whose full-scale fleets leave both out):
   headway_s: 0.1           # a follower keeps d_safe + headway_s * v (constant time gap, Ploeg et al.)
   follow_margin_mps: 0.1   # a follower's set-point: min(v_follow, its own speed + margin)
   fallback_v_mps: 0.65     # the followers' AUTOTRAC fallback speed at d_safe (their own value, not v_lead)

@@ -1,5 +1,5 @@
 # Husarion ROSbot 2.0 (CORE2 board, stock firmware 0.13.x), SI units throughout.
-# Sources: DESIGN.md section 5 (Husarion docs and husarion/rosbot-firmware-new).
+# Sources: docs/design.md, the CORE2 link (Husarion docs and husarion/rosbot-firmware-new).
 kind: robot
 name: rosbot2
 

@@ -10,10 +10,10 @@ map computed over ciphertexts, and the iteration counts cannot drift apart.
   when ``||mu+ - mu||_inf <= eta delta``, warm start ``mu0(k+1) = mu*(k)``.
 - :data:`FISTA`: Nesterov extrapolation ``y = mu + beta (mu - mu_prev)`` with
   gradient-based adaptive restart and the stop test at the extrapolated
-  point, ``||mu+ - y||_inf <= eta delta`` (DESIGN.md section 3 item 4).
+  point, ``||mu+ - y||_inf <= eta delta`` (docs/design.md, lever 4).
 
-An optional iteration budget per step (real-time iteration, DESIGN.md lever
-11) stops after ``max_iter`` iterations with the current ``mu``; the step is
+An optional iteration budget per step (real-time iteration, docs/design.md,
+lever 11) stops after ``max_iter`` iterations with the current ``mu``; the step is
 then reported as cut and the next step warm-starts from that ``mu``.
 """
 

@@ -13,7 +13,7 @@ and its Lagrange dual has the gradient ``H_mu mu + c_mu`` with
 Two forms of ``c_mu`` are built, and they are the same numbers:
 
 - the thesis's *absolute* form, from every robot's ``[p, v]``;
-- the *gap* form (DESIGN.md "Positions only enter through gaps"): with zero
+- the *gap* form (docs/design.md, method: "positions only enter through gaps"): with zero
   position weight, positions only appear in the coupling rows, as
   ``p_i - p_{i-1} = -gap_i``. Robot ``i``'s local state ``s_i`` is
   ``[v_1, 1]`` for the leader and ``[gap_i, v_i, 1]`` for a follower, and

@@ -1,6 +1,6 @@
 """Signed key statements: the fleet owner vouches for each robot's current public keys.
 
-Why (issue 16): every robot has its own Paillier key, and a robot encrypts
+Why: every robot has its own Paillier key, and a robot encrypts
 its share of another robot's block under that robot's public key. If the
 coordinator could hand it a key of its own choosing, it would decrypt the
 share. So a robot uses only keys the fleet owner signed: a statement binds

@@ -31,7 +31,7 @@ fingerprint; PEM files are bound to it through the manifest digests.
 A **coordinator bundle** holds only public material: ``manifest.json``
 (format, fleet fingerprint = SHA-256 of the fleet CA certificate, fleet,
 key size, extra info, file digests), ``keys.json`` (every robot's signed key
-statement: one Paillier key per robot, issue 16) and ``tls/ca.pem``; other files (encrypted matrices, slot layout) are added
+statement: one Paillier key per robot) and ``tls/ca.pem``; other files (encrypted matrices, slot layout) are added
 by name with :func:`write_bundle` / :func:`add_bundle_files` and verified on
 load.
 

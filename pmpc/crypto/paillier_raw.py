@@ -64,7 +64,7 @@ class RawPublicKey:
         """A fresh random ``r^n mod n^2`` with the public key only: one full exponentiation.
 
         What a robot pays for a share of another robot's block (one key per
-        robot, issue 16): without ``p`` and ``q`` there is no CRT, so it costs
+        robot): without ``p`` and ``q`` there is no CRT, so it costs
         about 4x the key holder's :meth:`RawPrivateKey.obfuscator`; pools fill
         it in idle time. ``parallel`` is ignored (no halves).
         """

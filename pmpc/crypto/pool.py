@@ -1,7 +1,7 @@
 """A pool of precomputed obfuscators ``r^n mod n^2``, refilled off the critical path.
 
 A fresh encryption is one multiplication once ``r^n`` is known; computing
-``r^n`` is the expensive part (DESIGN.md levers 6 and 12). The robot keeps a
+``r^n`` is the expensive part (docs/design.md, levers 6 and 12). The robot keeps a
 pool and refills it in idle time, from a background thread whose gmpy2
 context releases the GIL, so the control loop only pops. Every obfuscator is
 used exactly once (a reused ``r`` would link two ciphertexts).

@@ -1,6 +1,6 @@
 """Sealed randomness: a contributor tells a block's owner its contribution's randomness.
 
-Why (DESIGN.md lever 13, issue 14): a step's first result for block ``b``
+Why (docs/design.md, lever 13): a step's first result for block ``b``
 has randomness ``R(k) = T_B prod_j T_j^(k_j) mod p^2``, where ``T_B`` is the
 product of the randomness of the contributions folded into ``b``. The owner
 drew its own contribution's obfuscator ``r^n`` (so it knows ``r^n mod p^2``);
@@ -9,7 +9,7 @@ rows) is the missing piece. With it the owner tracks the first result of a
 step too (:meth:`pmpc.crypto.tracked.BlockTracker.expect`): no round costs an
 exponentiation, and every round's result is checked.
 
-With one key per robot (issue 16) the contribution to block ``b`` is under
+With one key per robot the contribution to block ``b`` is under
 its owner's key, whose ``p`` the contributor does not know: it seals the
 inverse of its obfuscator modulo the owner's ``n^2`` (``r^-n``, inverted
 in idle time by its pool), and the owner reduces it modulo its ``p^2``.

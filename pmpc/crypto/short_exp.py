@@ -1,4 +1,4 @@
-"""Short-exponent randomness for Paillier under a public key alone (DESIGN lever 9). Opt-in.
+"""Short-exponent randomness for Paillier under a public key alone (docs/design.md, lever 9). Opt-in.
 
 Why: with a key pair per robot, a robot encrypts its contribution to the
 block of the robot behind under that *neighbour's* public key. It does not

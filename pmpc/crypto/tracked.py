@@ -25,7 +25,7 @@ one half decryption). From then on
 which costs a few dozen multiplications modulo ``p^2`` instead of an
 exponentiation, and gives exactly the same ``m``.
 
-**The first result of a step** (issue 14). Told ``T_B^-1`` before the
+**The first result of a step**. Told ``T_B^-1`` before the
 first result (:meth:`BlockTracker.expect`: the owner inverted its own
 contribution's randomness when it encrypted, and opens the other
 contributor's inverse from a sealed blob, :mod:`pmpc.crypto.sealed`), the
@@ -64,8 +64,8 @@ README's threat model).
 What the robot holds: the inverses ``T_j^-1 mod p^2`` of its own blocks'
 column randomness, and no column ciphertext. The ciphertexts would be more:
 decrypted with the robot's key they give ``eta H_mu`` on its own rows, which
-couple to its predecessor's private model (a review rebuilt the leader's
-``H^-1`` rows and weights from them). A ``T_j`` mod ``p^2`` is a random
+couple to its predecessor's private model (the leader's ``H^-1``
+rows and weights can be rebuilt from them). A ``T_j`` mod ``p^2`` is a random
 element of the order-``(p-1)`` subgroup and carries no plaintext. What the
 robot learns while tracking are its own blocks' results, as with any
 decryption. Nothing is sent anywhere. Only half-mode layouts (every
@@ -108,7 +108,7 @@ def column_inverse(key: RawPrivateKey, c: int) -> mpz:
 
     The fleet owner computes it for each column of a robot's own blocks and
     writes it into that robot's key store instead of the ciphertext, which
-    would decrypt to ``eta H_mu`` on the robot's rows (issue 16).
+    would decrypt to ``eta H_mu`` on the robot's rows.
     """
     return gmpy2.invert(column_randomness(key, c), key.p2)
 

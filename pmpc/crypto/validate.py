@@ -1,4 +1,4 @@
-"""Checks on every ciphertext received from outside (DESIGN.md section 3).
+"""Checks on every ciphertext received from outside (docs/design.md, levers: what packing must not break).
 
 A ciphertext is accepted only if it is for our key (fingerprint), has the
 exact width, and is a unit of ``Z_{n^2}``: ``0 < c < n^2`` and
@@ -32,7 +32,7 @@ def receive(data: bytes, keys, layout: PackedLayout, kind: int | None = None) ->
     """Parse received bytes into a validated :class:`PackedCiphertext` (see module doc).
 
     ``keys``: one public key every block must be under, or a sequence of
-    them indexed by robot (each block under its owner's key, issue 16).
+    them indexed by robot (each block under its owner's key).
     """
     if isinstance(keys, (list, tuple)):
         return PackedCiphertext.from_bytes(data, tuple(int(k.n) for k in keys), layout, kind)

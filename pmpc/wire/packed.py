@@ -180,7 +180,7 @@ class PackedLayout:
     """All public parameters of the packed format for one key size and one QP shape.
 
     The layout names no key: block ``b`` is encrypted under the key of its
-    owner (one Paillier key per robot, issue 16), and a robot can be re-keyed
+    owner (one Paillier key per robot), and a robot can be re-keyed
     without changing the layout every other robot holds. Which key a
     ciphertext is under is in its header (:class:`PackedCiphertext`).
     """

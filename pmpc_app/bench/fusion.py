@@ -30,7 +30,7 @@ bumper-to-bumper gap at the stamp.
   turned into a gap with the same geometry (:func:`onboard.fusion.range_to_gap`),
   counted only on its valid readings (a failed read has no raw gap at all).
 
-Targets (issue 6): speed RMS <= 50 % of the finite difference's, gap RMS
+Targets: speed RMS <= 50 % of the finite difference's, gap RMS
 <= 70 % of the raw sensor's, and with 20 % failed reads the fused errors stay
 within 2x the nominal run's.
 """
@@ -48,7 +48,7 @@ import numpy as np
 
 __all__ = ["run_fusion_bench", "run_fusion_suite", "format_table", "main", "TARGETS"]
 
-#: Targets of issue 6 part 2: ratio limits measured in one run.
+#: Targets: ratio limits measured in one run.
 TARGETS = {"speed_ratio": 0.5, "gap_ratio": 0.7, "degraded_factor": 2.0}
 PERIOD_MS = 100
 #: Speed truth = the body's mean speed over one control period centred on the stamp.

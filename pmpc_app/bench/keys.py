@@ -1,6 +1,6 @@
 """``pmpc bench --keys``: one key per robot against one key for the fleet, in one run.
 
-Issue 16 gave every robot its own Paillier key. What that costs, measured
+Every robot has its own Paillier key. What that costs, measured
 side by side on this machine, same problem, same points:
 
 - **keygen**: one key pair vs one per robot (``pmpc provision``'s keygen,

@@ -1,4 +1,4 @@
-"""Real-time bench: the whole demo paced to the wall clock, scored against issue 14's targets.
+"""Real-time bench: the whole demo paced to the wall clock, scored against its targets.
 
 Each case is one :func:`pmpc_app.demo.run.run_demo` in real time (simulator,
 coordinator and one onboard process per robot, 2048-bit keys by default),

@@ -512,7 +512,7 @@ def run(args: argparse.Namespace) -> int:
     keys, keygen = None, 0.0
     if name in NEEDS_KEYS:
         t0 = time.perf_counter()
-        # One key per robot (issue 16): enough for the largest platoon the bench runs.
+        # One key per robot: enough for the largest platoon the bench runs.
         vs = _parse_vehicles(args.vehicles)
         keys = generate_keys(max(vs) if name == "packed" else vs[0], args.key_bits)
         keygen = time.perf_counter() - t0
