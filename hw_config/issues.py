@@ -25,6 +25,10 @@ class ConfigIssue:
     reason: str
 
     def __str__(self) -> str:
+        # A problem with the file as a whole (missing, unreadable) has no key to name:
+        # "x.yaml: no such file", the form every command uses for a missing file.
+        if self.key_path == "(file)":
+            return f"{self.file}: {self.reason}"
         return f"{self.file}: {self.key_path}: {self.reason}"
 
 

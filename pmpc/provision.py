@@ -98,7 +98,7 @@ class ProvisionResult:
 
     def summary(self) -> str:
         lines = [f"fleet        {self.fleet_id} ({self.vehicles} robots, {self.n_mu} duals)",
-                 f"fingerprint  {self.fingerprint}",
+                 f"fingerprint  {self.fingerprint}  (fleet CA)",
                  f"key          {self.key_bits}-bit Paillier, layout mode {self.mode}, "
                  f"{self.ciphertexts} encrypted column blocks",
                  f"coordinator  {self.coordinator_dir}  (public material only; copy to the cloud host)",

@@ -30,10 +30,10 @@ def test_check_reports_every_issue_and_exits_2(tmp_path: Path, capsys: pytest.Ca
     bad.write_text(text.replace("watchdog_s: 1.0\n", ""))
     good = str(bundled("scenarios/join.yaml"))
     assert main(["config", "check", good, str(bad)]) == 2
-    out = capsys.readouterr().out.splitlines()
-    assert out[0].startswith(f"ok: {good} (scenario, join")
-    assert sorted(out[1:]) == [f"{bad}: mass_kg: must be > 0, got -1 (line 7)",
-                               f"{bad}: watchdog_s: required key is missing"]
+    cap = capsys.readouterr()
+    assert cap.out.splitlines()[0].startswith(f"ok: {good} (scenario, join")
+    assert sorted(cap.err.splitlines()) == [f"pmpc config: error: {bad}: mass_kg: must be > 0, got -1 (line 7)",
+                                            f"pmpc config: error: {bad}: watchdog_s: required key is missing"]
 
 
 def test_check_junk_gives_one_line_each(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -43,10 +43,11 @@ def test_check_junk_gives_one_line_each(tmp_path: Path, capsys: pytest.CaptureFi
     files = [str(tmp_path / "missing.yaml"), str(tmp_path), str(empty), str(binary)]
     assert main(["config", "check", *files]) == 2
     cap = capsys.readouterr()
-    lines = cap.out.splitlines()
-    assert len(lines) == 4 and "Traceback" not in cap.out + cap.err
+    lines = cap.err.splitlines()
+    assert len(lines) == 4 and cap.out == "" and "Traceback" not in cap.err
     for f, line in zip(files, lines):
-        assert line.startswith(f"{f}: ")
+        assert line.startswith(f"pmpc config: error: {f}: ")
+    assert lines[0] == f"pmpc config: error: {files[0]}: no such file"
 
 
 def test_show_prints_yaml_that_loads_back(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -67,7 +68,7 @@ def test_show_fleet_inlines_the_robot(capsys: pytest.CaptureFixture[str]) -> Non
 def test_show_bad_file_is_one_error_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["config", "show", str(tmp_path / "nope.yaml")]) == 2
     cap = capsys.readouterr()
-    assert cap.out == "" and cap.err == f"pmpc config: error: {tmp_path / 'nope.yaml'}: (file): no such file\n"
+    assert cap.out == "" and cap.err == f"pmpc config: error: {tmp_path / 'nope.yaml'}: no such file\n"
 
 
 def test_subprocess_exit_codes(tmp_path: Path) -> None:
@@ -77,7 +78,8 @@ def test_subprocess_exit_codes(tmp_path: Path) -> None:
     bad = subprocess.run([sys.executable, "-m", "pmpc", "config", "check", str(tmp_path / "x.yaml")],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "Traceback" not in bad.stderr
-    assert f"{tmp_path / 'x.yaml'}: robots: a platoon needs 2 to 100 robots, got 1 (line 2)" in bad.stdout.splitlines()
+    assert f"pmpc config: error: {tmp_path / 'x.yaml'}: robots: a platoon needs 2 to 100 robots, got 1 (line 2)" \
+        in bad.stderr.splitlines()
 
 
 @pytest.mark.parametrize("value, reason", [
@@ -88,7 +90,7 @@ def test_the_firmware_field_is_validated(tmp_path: Path, capsys: pytest.CaptureF
     bad = tmp_path / "robot.yaml"
     bad.write_text(bundled("robots/rosbot2.yaml").read_text().replace("kind: robot\n", f"kind: robot\nfirmware: {value}\n"))
     assert main(["config", "check", str(bad)]) == 2
-    assert capsys.readouterr().out.strip().splitlines() == [f"{bad}: {reason}"]
+    assert capsys.readouterr().err.strip().splitlines() == [f"pmpc config: error: {bad}: {reason}"]
 
 
 def test_june_2019_firmware_needs_joint_states_on(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -96,6 +98,34 @@ def test_june_2019_firmware_needs_joint_states_on(tmp_path: Path, capsys: pytest
     bad.write_text(bundled("robots/rosbot2-fw2019.yaml").read_text().replace(
         "joint_states_default_on: true", "joint_states_default_on: false"))
     assert main(["config", "check", str(bad)]) == 2
-    out = capsys.readouterr().out
-    assert f"{bad}: joint_states_default_on: firmware 2019-06 always publishes joint_states" in out and "(line " in out
+    out = capsys.readouterr().err
+    assert f"pmpc config: error: {bad}: joint_states_default_on: firmware 2019-06 always publishes joint_states" in out and "(line " in out
     assert load_robot(bundled("robots/rosbot2.yaml")).firmware == "0.13"  # the default when absent
+
+
+@pytest.mark.parametrize("argv, missing, what", [
+    (["provision", "--fleet", "{m}.yaml", "--out", "{t}/out"], "{m}.yaml", "no such file"),
+    (["sim", "--fleet", "{m}.yaml", "--scenario", "join"], "{m}.yaml", "no such file"),
+    (["config", "check", "{m}.yaml"], "{m}.yaml", "no such file"),
+    (["config", "show", "{m}.yaml"], "{m}.yaml", "no such file"),
+    (["onboard", "--robot", "{m}.yaml", "--keystore", "{t}", "--coordinator", "127.0.0.1:1"], "{m}.yaml",
+     "no such file"),
+    (["keys", "show", "{m}"], "{m}", "no such directory"),
+    (["coordinator", "serve", "--bundle", "{m}"], "{m}", "no such directory"),
+])
+def test_a_missing_file_reads_the_same_in_every_command(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                        argv, missing, what) -> None:
+    """One form everywhere: ``pmpc CMD: error: PATH: no such file`` (or directory), exit 2."""
+    fill = {"m": str(tmp_path / "missing"), "t": str(tmp_path)}
+    assert main([a.format(**fill) for a in argv]) == 2
+    err = capsys.readouterr().err
+    assert err == f"pmpc {argv[0]}: error: {missing.format(**fill)}: {what}\n"
+
+
+def test_provision_names_the_fleet_ca_fingerprint_as_keys_show_does(tmp_path: Path,
+                                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["provision", "--fleet", "platoon2-robot", "--out", str(tmp_path / "f"), "--key-bits", "1024"]) == 0
+    line = next(ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("fingerprint"))
+    assert main(["keys", "show", str(tmp_path / "f" / "coordinator")]) == 0
+    shown = next(ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("fingerprint"))
+    assert line.endswith("(fleet CA)") and line == shown

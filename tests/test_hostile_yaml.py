@@ -121,4 +121,4 @@ def test_cli_reports_hostile_files_without_traceback(tmp_path: Path) -> None:
     assert proc.returncode == 2, proc.stderr
     assert "Traceback" not in proc.stdout + proc.stderr
     for p in paths:
-        assert str(p) in proc.stdout
+        assert f"pmpc config: error: {p}: " in proc.stderr

@@ -209,8 +209,11 @@ def test_keys_show_and_check_a_bundle(tmp_path, capsys) -> None:
 
 
 def test_read_store_info_rejects_non_store(tmp_path) -> None:
-    with pytest.raises(KeyStoreError, match="not a key store"):
+    with pytest.raises(KeyStoreError, match="missing: no such directory"):
         read_store_info(tmp_path / "missing")
+    (tmp_path / "file").write_text("")
+    with pytest.raises(KeyStoreError, match="not a key store"):
+        read_store_info(tmp_path / "file")
     (tmp_path / "meta.json").write_text(json.dumps({"format": "other"}))
     with pytest.raises(KeyStoreError, match="not a pmpc robot key store"):
         read_store_info(tmp_path)

@@ -432,6 +432,8 @@ def write_robot_store(directory: Path | str, private_key: PaillierPrivateKey, *,
 def read_store_info(directory: Path | str) -> StoreInfo:
     """Parse ``meta.json`` only (no secret read, no passphrase needed)."""
     directory = Path(directory)
+    if not directory.exists():
+        raise KeyStoreError(f"{directory}: no such directory")
     if not directory.is_dir():
         raise KeyStoreError(f"{directory}: not a key store directory")
     path = directory / "meta.json"
@@ -642,6 +644,8 @@ def load_bundle(directory: Path | str) -> CoordinatorBundle:
     from pmpc.crypto.key_statement import KeySet, ca_public_key, verify_statement
 
     directory = Path(directory)
+    if not directory.exists():
+        raise KeyStoreError(f"{directory}: no such directory")
     path = directory / "manifest.json"
     manifest = _json(_read(path, "bundle manifest"), path, "bundle manifest")
     if manifest.get("format") != BUNDLE_FORMAT or manifest.get("version") != FORMAT_VERSION:

@@ -494,6 +494,12 @@ def _print_row(V: int, row: dict) -> None:
     sys.stdout.flush()
 
 
+def _argv_of(args: argparse.Namespace) -> list[str]:
+    """The options this run was given (``sys.argv`` after the sub-command), for the JSON's record."""
+    argv = sys.argv[1:]
+    return argv[argv.index("bench") + 1:] if "bench" in argv else argv
+
+
 def run(args: argparse.Namespace) -> int:
     from pmpc.provision import generate_keys
 
@@ -518,7 +524,11 @@ def run(args: argparse.Namespace) -> int:
         keygen = time.perf_counter() - t0
         print(f"key_bits: {args.key_bits}\nkeygen_s: {keygen:.4g} ({len(keys)} key pairs)")
     results = BENCHES[name](args, keys)
-    doc = {"bench": name, "key_bits": args.key_bits, "keygen_s": keygen, **env, "results": results}
+    after = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
+    # The command and the load after the run travel with the figures: tables made from the JSON
+    # (scripts/docs_tables.py) print both beside them.
+    doc = {"bench": name, "key_bits": args.key_bits, "keygen_s": keygen, **env, "load_avg_1m_after": after,
+           "command": "pmpc bench " + " ".join(_argv_of(args)), "results": results}
     if args.json:
         text = json.dumps(doc, indent=2)
         if args.json == "-":

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from typing import Any
 
 NAME = "config"
@@ -63,6 +64,11 @@ def _summary(cfg: Any) -> str:
 
 
 def _check(files: list[str]) -> int:
+    """Every file's verdict: ``ok: FILE (...)`` on stdout, each issue as an error line on stderr.
+
+    It goes on past a bad file (the user wants every problem at once), so it
+    prints the issues itself, in the CLI's error form, instead of raising.
+    """
     from hw_config import ConfigError, load_any
 
     bad = 0
@@ -72,9 +78,9 @@ def _check(files: list[str]) -> int:
         except ConfigError as exc:
             bad += 1
             for issue in exc.issues:
-                print(issue)
+                print(f"pmpc config: error: {issue}", file=sys.stderr, flush=True)
         else:
-            print(f"ok: {f} ({_summary(cfg)})")
+            print(f"ok: {f} ({_summary(cfg)})", flush=True)
     return 2 if bad else 0
 
 

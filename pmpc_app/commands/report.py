@@ -32,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"report: {out}")
         return 0
     if not folder.is_dir():
-        raise UserError(f"{folder}: no such file or folder (expected a demo folder or a sim trace)")
+        raise UserError(f"{folder}: no such file or directory (expected a demo folder or a sim trace)")
     folders = [folder] if (folder / "sim-trace.jsonl").exists() else sorted(
         (p for p in folder.iterdir() if (p / "sim-trace.jsonl").exists()),
         key=lambda p: (p.name != "pmpc", p.name))  # the columns in the order pmpc demo --compare draws them

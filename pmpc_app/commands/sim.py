@@ -59,14 +59,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _resolve(value: str, folder: str) -> Any:
-    from pathlib import Path
+    from hw_config import resolve
 
-    from hw_config import bundled
-
-    path = Path(value)
-    if path.suffix in (".yaml", ".yml") or path.exists():
-        return path
-    return bundled(f"{folder}/{value}.yaml")
+    return resolve(value, folder)  # a missing one: the same message as every other command's
 
 
 def _options(args: argparse.Namespace) -> Any:
@@ -130,9 +125,6 @@ def run(args: argparse.Namespace) -> int:
     from pmpc.errors import UserError
     from plant_sim.runner import from_configs
 
-    for what, value, folder in (("fleet", args.fleet, "fleets"), ("scenario", args.scenario, "scenarios")):
-        if not _resolve(value, folder).exists():
-            raise UserError(f"no {what} {value!r} (not a file, not a bundled {what})")
     fleet = load_fleet(_resolve(args.fleet, "fleets"))
     scenario = load_scenario(_resolve(args.scenario, "scenarios"))
     args.robot_names = list(fleet.robots)
