@@ -52,7 +52,7 @@ from pmpc.wire import ros_msgs as rm
 from pmpc.wire import rosserial_session as rs
 from pmpc.wire.ros_names import resolve_name, same_name
 
-from onboard.serial_io import PORT_ERRORS, SerialPort
+from onboard.serial_io import PORT_ERRORS, SerialPort, hung_up
 
 __all__ = ["Core2Link", "SensorEvent", "LinkStatus", "CMD_VEL", "CONFIG_SERVICE", "SUBSCRIPTIONS"]
 
@@ -341,7 +341,12 @@ class Core2Link:
         try:
             self._serve(port)
         except PORT_ERRORS as exc:
-            self._error("io_errors", f"I/O error on {self.port}: {exc}")
+            if hung_up(exc):
+                # The board end closed (a simulator at the end of its run, a board reset): said
+                # calmly. If it stays away, the reopen's failure is the warning.
+                self._error("io_errors", f"port closed by the other end: {self.port}", level=logging.INFO)
+            else:
+                self._error("io_errors", f"I/O error on {self.port}: {exc}")
         except Exception as exc:  # noqa: BLE001  a bug must not kill the robot's only link
             _log.exception("CORE2 link: internal error (port reopened)")
             self._error("io_errors", f"internal error: {exc!r}")
@@ -542,7 +547,7 @@ class Core2Link:
             c = self._shared.counters
             setattr(c, counter, getattr(c, counter) + 1)
 
-    def _error(self, counter: str | None, text: str, quiet: bool = False) -> None:
+    def _error(self, counter: str | None, text: str, quiet: bool = False, level: int = logging.WARNING) -> None:
         with self._cond:
             if counter is not None:
                 c = self._shared.counters
@@ -550,7 +555,7 @@ class Core2Link:
             repeated = self._shared.last_error == text
             self._shared.last_error = text
         if not (quiet and repeated):
-            _log.warning("%s", text)
+            _log.log(level, "%s", text)
 
 
 _ROS_LOG_LEVELS = {rm.Log.ROSDEBUG: logging.DEBUG, rm.Log.INFO: logging.INFO, rm.Log.WARN: logging.WARNING,

@@ -19,14 +19,36 @@ pyserial directly and the few facts about ports live in one place:
 
 from __future__ import annotations
 
+import errno
 import threading
 
 import serial
 
-__all__ = ["PORT_ERRORS", "SerialPort"]
+__all__ = ["PORT_ERRORS", "SerialPort", "hung_up"]
 
 #: What a missing, closed or failing port raises (ValueError: a bad URL or baud).
 PORT_ERRORS: tuple[type[BaseException], ...] = (serial.SerialException, OSError, ValueError)
+
+
+def hung_up(exc: BaseException) -> bool:
+    """Whether a read error means the other end closed the port (EOF or hang-up), not a fault of ours.
+
+    pyserial reports a readable descriptor that returns no bytes (a pty whose
+    master closed, a USB adapter unplugged) as "readiness to read but returned
+    no data"; Linux reports a pty whose master closed as EIO. Either is what
+    a board or simulator that stopped looks like from here; pyserial wraps
+    the EIO of a read or write in a ``SerialException`` raised from it.
+    """
+    seen: BaseException | None = exc
+    for _ in range(4):  # the error, and what it was raised from
+        if seen is None:
+            return False
+        if isinstance(seen, serial.SerialException) and "returned no data" in str(seen):
+            return True
+        if isinstance(seen, OSError) and seen.errno == errno.EIO:
+            return True
+        seen = seen.__cause__ or seen.__context__
+    return False
 
 
 class SerialPort:

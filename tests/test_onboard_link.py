@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import errno
 import hashlib
+import logging
 import os
 import select
 import struct
@@ -310,20 +311,26 @@ def test_garbage_and_bad_checksums_are_survived_and_counted(board):
         link.stop()
 
 
-def test_pty_closed_and_reopened(board):
+def test_pty_closed_and_reopened(board, caplog):
     link = make_link(board.link_path)
     link.start()
     try:
         board.handshake()
         assert link.wait_connected(10.0, joint_states=True)
+        caplog.set_level(logging.INFO, logger="onboard.core2_link")
         board.close()  # the pty disappears (EIO / no data for the link)
         wait(lambda: not link.status().port_open)
         st = link.status()
-        assert st.io_errors >= 1 and not st.connected and "I/O error" in st.last_error
+        assert st.io_errors >= 1 and not st.connected and "port closed by the other end" in st.last_error
         link.send_velocity(0.2)  # not connected: dropped, counted, no exception
         assert link.status().dropped_commands >= 1
         time.sleep(0.5)  # the link retries against a missing path meanwhile
         assert link.status().open_failures >= 1
+        # The hang-up itself is said calmly; a port that stays away is a warning (the reopen's failure).
+        closed = [r for r in caplog.records if "port closed by the other end" in r.getMessage()]
+        assert closed and all(r.levelno == logging.INFO for r in closed)
+        assert not any("readiness to read" in r.getMessage() for r in caplog.records)
+        assert any(r.levelno == logging.WARNING and "cannot open" in r.getMessage() for r in caplog.records)
         board.new_pty()
         board.raw.clear()
         board.frames.clear()
@@ -474,3 +481,26 @@ def test_link_drives_on_every_firmwares_names(board, firmware):
         assert not link.status().md5_warnings
     finally:
         link.stop()
+
+
+def _raised_from(cause: BaseException, wrapper: BaseException) -> BaseException:
+    try:
+        raise cause
+    except BaseException:  # noqa: BLE001
+        try:
+            raise wrapper
+        except BaseException as exc:  # noqa: BLE001
+            return exc
+
+
+def test_hung_up_tells_the_other_end_closing_from_a_fault() -> None:
+    import serial
+
+    from onboard.serial_io import hung_up
+
+    eio = OSError(errno.EIO, "Input/output error")
+    assert hung_up(serial.SerialException("device reports readiness to read but returned no data"))
+    assert hung_up(eio) and hung_up(_raised_from(eio, serial.SerialException(f"write failed: {eio}")))
+    assert not hung_up(serial.SerialException("could not open port /dev/ttyS1"))
+    assert not hung_up(OSError(errno.ENOENT, "No such file or directory"))
+    assert not hung_up(_raised_from(OSError(errno.EBADF, "bad"), serial.SerialException("read failed")))

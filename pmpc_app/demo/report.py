@@ -112,6 +112,43 @@ def run_title(run: Run) -> str:
     return f"{head}\n{m.get('collisions', {}).get('count', '?')} collisions, min gap {mg:.3f} m"
 
 
+def headroom(ax, fraction: float) -> None:
+    """Ask for the top ``fraction`` of a panel to be kept for its legend and notes, above every curve.
+
+    A legend or text box placed by ``loc`` alone lands on the curves whenever
+    they reach that corner (the speeds start high, the rounds hit the budget);
+    a band above the data that only the labels use never does. The band is
+    made by :func:`apply_headroom` once every column is drawn, because the
+    gap and speed axes are shared across columns and their range is known
+    only then.
+    """
+    ax._pmpc_band = max(getattr(ax, "_pmpc_band", 0.0), fraction)
+
+
+def apply_headroom(fig) -> None:
+    """Raise each panel's top so that its requested band (:func:`headroom`) holds no data; shared axes once."""
+    done: set[int] = set()
+    for ax in fig.axes:
+        band = getattr(ax, "_pmpc_band", 0.0)
+        if not band or id(ax) in done:
+            continue
+        siblings = ax.get_shared_y_axes().get_siblings(ax)
+        done |= {id(a) for a in siblings}
+        lo, hi = ax.get_ylim()
+        ax.set_ylim(lo, hi + (hi - lo) * band / (1.0 - band))
+
+
+def _legend_row(ax, loc: str = "upper right", **kw) -> None:
+    """A one-row legend in the panel's headroom band."""
+    handles, labels = kw.pop("handles", None), None
+    if handles is None:
+        handles, labels = ax.get_legend_handles_labels()
+    if not handles:
+        return
+    ax.legend(handles=handles, **({"labels": labels} if labels else {}), fontsize=7, ncol=len(handles),
+              loc=loc, framealpha=0.9, borderaxespad=0.3, **kw)
+
+
 def _panel_speeds(ax, run: Run) -> None:
     tr = run.trace
     for i, name in enumerate(tr.robots):
@@ -119,8 +156,10 @@ def _panel_speeds(ax, run: Run) -> None:
     ax.set_ylabel("speed [m/s] (0.1 s mean)")
     from pmpc_app.demo.string_stability import annotate
 
-    annotate(ax, run.metrics.get("string_stability"))
-    ax.legend(fontsize=7, ncol=min(5, len(tr.robots)), loc="lower right")
+    ss = run.metrics.get("string_stability")
+    headroom(ax, 0.3 if ss and ss.get("followers") else 0.15)
+    annotate(ax, ss)
+    _legend_row(ax)
 
 
 def _panel_gaps(ax, run: Run) -> None:
@@ -134,7 +173,8 @@ def _panel_gaps(ax, run: Run) -> None:
     for c in tr.collisions:
         ax.axvline(c["t"], color="r", lw=1.5, alpha=0.6)
     ax.set_ylabel("gap [m]")
-    ax.legend(fontsize=7, ncol=3, loc="upper right")
+    headroom(ax, 0.15)
+    _legend_row(ax)
 
 
 def _panel_modes(ax, run: Run) -> None:
@@ -148,7 +188,9 @@ def _panel_modes(ax, run: Run) -> None:
     ax.set_yticks(range(len(robots)), robots)
     ax.set_ylabel("mode")
     handles = [Patch(color=MODE_COLOURS[k], label=label) for k, label in labels.items()]
-    ax.legend(handles=handles, fontsize=7, ncol=3, loc="upper right")
+    ax.set_ylim(-0.6, len(robots) - 0.4)
+    headroom(ax, 0.3)
+    _legend_row(ax, handles=handles)
 
 
 def _worst_latency(run: Run) -> tuple[list[float], list[float]]:
@@ -173,10 +215,8 @@ def _deadline_marks(ax, deadlines: dict, top: float) -> None:
         else:
             far.append(f"{who} {ms:g} ms")
     if far:
-        ax.text(0.01, 0.95, "deadline " + ", ".join(far) + " (above the scale: the lockstep world waits)",
-                transform=ax.transAxes, fontsize=7, va="top", bbox={"facecolor": "white", "alpha": 0.8, "lw": 0})
-    if ax.get_lines():
-        ax.legend(fontsize=7, loc="upper right")
+        ax.text(0.01, 0.97, "deadline " + ", ".join(far) + "\n(above the scale: the lockstep world waits)",
+                transform=ax.transAxes, fontsize=7, va="top", bbox={"facecolor": "white", "alpha": 0.9, "lw": 0})
 
 
 def _panel_latency(ax, run: Run) -> None:
@@ -184,11 +224,22 @@ def _panel_latency(ax, run: Run) -> None:
     ax.step([r["t"] for r in lead], [r["rounds"] for r in lead], where="post", lw=1, color="tab:blue",
             label="rounds")
     ax.set_ylabel("rounds / step", color="tab:blue")
+    ax.set_ylim(0, max((r["rounds"] for r in lead), default=1) + 0.5)
+    from matplotlib.ticker import MaxNLocator
+
+    ax.yaxis.set_major_locator(MaxNLocator(integer=True))
     ax2 = ax.twinx()
     ts, lat = _worst_latency(run)
     ax2.plot(ts, lat, lw=0.8, color="tab:red", label="step latency")
     ax2.set_ylabel("latency [ms] (slowest robot)", color="tab:red")
     _deadline_marks(ax2, run.metrics.get("deadline_ms") or {}, max(lat, default=0.0))
+    ax2.set_ylim(0, ax2.get_ylim()[1])
+    # Both scales keep the same top band free: the deadline note and the legend sit there,
+    # above the rounds' steps and the latency curve.
+    headroom(ax, 0.35)
+    headroom(ax2, 0.35)
+    lines = ax.get_lines()[:1] + ax2.get_lines()
+    _legend_row(ax2, handles=lines)
 
 
 def _panel_run(axes, run: Run) -> None:
@@ -220,6 +271,7 @@ def build_figure(runs: list[Run]):
         _panel_run(axes[:, j], run)
     for j in range(1, len(runs)):  # each column names its own robots and its own rounds scale
         axes[2, j].yaxis.set_tick_params(labelleft=True)
+    apply_headroom(fig)
     fig.tight_layout()
     return fig
 

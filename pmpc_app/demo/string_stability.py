@@ -137,7 +137,7 @@ def summary_line(figures: dict | None) -> str | None:
 
 
 def annotate(ax, figures: dict | None) -> None:
-    """Write the figures into a report panel (the speed panel), upper left."""
+    """Write the figures into a report panel (the speed panel), upper left, in its headroom band."""
     line = summary_line(figures)
     if line is None:
         return
