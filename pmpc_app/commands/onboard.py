@@ -132,7 +132,10 @@ def run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario) if args.scenario else None
     rt = build_runtime(args, robot, store, scenario)
 
+    stopped_by: list[str] = []
+
     def _stop(signum, frame):  # noqa: ARG001
+        stopped_by.append(signal.Signals(signum).name)
         rt.request_stop()
 
     signal.signal(signal.SIGTERM, _stop)
@@ -167,4 +170,7 @@ def run(args: argparse.Namespace) -> int:
         rt.close()
         if trace is not None:
             trace.close()
+    # The log's last line says why the stack stopped, so a clean end never reads like a fault.
+    why = f"on {stopped_by[0]}" if stopped_by else "after its periods" if args.periods else "its loop ended"
+    logging.getLogger("pmpc.onboard").info("stopped %s", why)
     return 0

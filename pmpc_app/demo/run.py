@@ -229,7 +229,9 @@ def run_demo(opts: DemoOptions) -> dict:
                           "--keystore", str(work / "fleet" / "robots" / name), "--port", str(links / name),
                           "--clock", "realtime" if opts.realtime else "lockstep", "--controller", opts.controller,
                           "--periods", str(periods), "--trace", str(out / f"onboard-{name}.jsonl"),
-                          "--status-interval", "0", "--robot-cpu-factor", str(opts.robot_cpu_factor)]
+                          "--status-interval", "0", "--robot-cpu-factor", str(opts.robot_cpu_factor),
+                          # the log tells the run's story (connected, joined, mode changes, port closed)
+                          "--log-level", "info"]
                 if opts.controller == "pmpc":
                     address = (opts.coordinator_addresses or {}).get(name, f"127.0.0.1:{port}")
                     o_args += ["--coordinator", address]
