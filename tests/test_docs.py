@@ -29,7 +29,7 @@ README = ROOT / "README.md"
 #: Documents written alongside this one that a merge brings in; a link to one of them may
 #: dangle until then. Empty this once they are in the repository.
 PENDING = {"docs/robot-cpu.md", "docs/control-startup.md", "docs/threat-model-randomness.md",
-           "docs/coordinators.md", "docs/firmware.md", "docs/data/realtime.json"}
+           "docs/coordinators.md", "docs/firmware.md"}
 
 TOP = ("onboard", "coordinator", "plant_sim", "hw_config", "pmpc", "pmpc_app", "tests", "docs", "deploy",
        "scripts", ".ci")
