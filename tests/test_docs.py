@@ -140,9 +140,7 @@ def inline_commands(text: str) -> list[list[str]]:
 
 def _unknown_options(words: list[str]) -> str | None:
     """None if ``words`` start with a sub-command and every ``--option`` among them is one of its options."""
-    from pmpc_app.cli import build_parser
-
-    parser, path = build_parser(), []
+    parser, path = _parser(), []
     for word in words:
         subs = [a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction"]
         if not subs or word not in subs[0].choices:
@@ -156,16 +154,21 @@ def _unknown_options(words: list[str]) -> str | None:
     return f"pmpc {' '.join(path)} has no {unknown}" if unknown else None
 
 
+@functools.lru_cache(maxsize=1)
+def _parser():
+    from pmpc_app.cli import build_parser
+
+    return build_parser()
+
+
 def _parse(argv: list[str]) -> str | None:
     """None if the CLI accepts ``argv``, else what argparse said."""
     from contextlib import redirect_stderr
 
-    from pmpc_app.cli import build_parser
-
     err = io.StringIO()
     try:
         with redirect_stderr(err):
-            build_parser().parse_args(argv)
+            _parser().parse_args(argv)
     except SystemExit as exc:
         return f"exit {exc.code}: {err.getvalue().strip().splitlines()[-1:]}"
     return None
@@ -341,6 +344,8 @@ def _all_prose(root: Path = ROOT) -> list[tuple[str, int, str]]:
         texts += [(str(doc.relative_to(root)), n, ln) for n, ln in enumerate(doc.read_text().splitlines(), 1)]
     for folder in TOP:
         for path in sorted((root / folder).rglob("*")) if (root / folder).is_dir() else []:
+            if "__pycache__" in path.parts or not path.is_file():
+                continue
             rel = str(path.relative_to(root))
             if path.suffix == ".py":
                 texts += [(rel, n, t) for n, t in _python_prose(path)]
