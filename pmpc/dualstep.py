@@ -31,7 +31,7 @@ __all__ = ["RobotUpdate", "Momentum", "robot_update", "combine", "SOLVER_NAMES",
 #: The dual solvers a fleet can be provisioned with (public: the coordinator runs their momentum).
 SOLVER_NAMES = ("pgs", "fista", "fista-carry")
 #: What ``pmpc provision`` and ``pmpc demo`` provision unless told otherwise: the
-#: fewest iterations per step (README, V = 4: 726 against fista's 976, pgs's 2230).
+#: fewest iterations per step (docs/performance.md, V = 4: 726 against fista's 976, pgs's 2230).
 #: ``pmpc replicate`` defaults to pgs, the thesis's algorithm it replicates.
 DEFAULT_SOLVER = "fista-carry"
 

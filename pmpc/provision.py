@@ -33,8 +33,8 @@ in half mode ``T_j^-1 mod p^2`` for every column of its own blocks
 the columns gave ``eta H_mu`` on its rows and from them its predecessor's
 ``H^-1`` and weights) and no other robot's parameter
 (``tests/test_keystore_minimal.py`` searches every store for both). What a
-robot can still *infer* from the protocol's public values is the README's
-threat model.
+robot can still *infer* from the protocol's public values is in
+docs/threat-model.md.
 
 The robot's side of the model file is parsed back by :func:`robot_model`
 (one definition for writer and reader); a version-1 slice is refused.

@@ -1,9 +1,9 @@
 #!/usr/bin/env python3
-"""Print the README's "Faults and what happens" table from the fault tests' results file.
+"""Print the fault table of docs/reliability.md from the fault tests' results file.
 
 The fault tests (``tests/test_faults_*.py``) write one entry per injected
 fault to ``build/faults-results.json``; this turns it into Markdown, so the
-README table is always the last test run's numbers, never hand-copied.
+table is always the last test run's numbers, never hand-copied.
 
     python scripts/faults_table.py [build/faults-results.json] > table.md
 """

@@ -2,7 +2,7 @@
 
 Why a script and not a ``pmpc bench`` mode: these are one-off questions
 (does it pay?), answered once for the docs; the bench keeps the figures
-the README tracks. Three parts:
+docs/performance.md tracks. Three parts:
 
 ``encrypt``  what a robot's contribution costs on the step's critical path
              today (pooled obfuscators), part by part, against what the pool

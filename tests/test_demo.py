@@ -1,6 +1,6 @@
 """`pmpc demo` end to end: real keys, TLS coordinator, onboard processes on ptys, physics.
 
-Short runs with 1024-bit keys keep CI time down; the README's figures come
+Short runs with 1024-bit keys keep CI time down; the figures of docs/control.md come
 from the full-length 2048-bit runs of scripts/scenario_table.py.
 """
 

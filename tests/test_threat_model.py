@@ -1,6 +1,6 @@
 """The "cannot" rows of the threat model (docs/threat-model.md), on real provisioned fleets.
 
-Each test backs one row of the table in README "Threat model" (named there):
+Each test backs one row of the table in docs/threat-model.md (named there):
 
 - robot i's key decrypts none of robot j's columns, contributions or results,
   while the owner's key does (positive control); a robot without the pair key
@@ -17,7 +17,7 @@ Each test backs one row of the table in README "Threat model" (named there):
   key in any encoding (the same search finds both in an unsealed store),
   and what it does hold in the clear: the TLS client key;
 - a public shift ``g^D`` of a result passes the tracker's check and un-clips
-  the robot's answer (a limit, shown so the README's claim is backed), while
+  the robot's answer (a limit, shown so the threat model's claim is backed), while
   a shift with randomness is refused.
 
 The fleet is ``platoon4-robot`` with four fixed 1024-bit keys (half mode:
@@ -515,7 +515,7 @@ def test_a_follower_learns_its_predecessors_weights_speed_and_set_point_from_its
     known = [c for c in range(10) if np.allclose(proj[:, c], np.eye(19)[:, c], atol=1e-9)]  # cap columns
     learned = (np.linalg.pinv(dY) @ dR).T[:, known]
     truth = qp.H_mu[rows] - own
-    assert len(known) == 7  # cap columns 0-6 after 20 steps (the README quotes it)
+    assert len(known) == 7  # cap columns 0-6 after 20 steps (docs/threat-model.md quotes it)
     np.testing.assert_allclose(learned, truth[:, known], atol=1e-9)
 
     def leader_term(theta):  # candidate leader weights: only the leader's H^-1 enters the term

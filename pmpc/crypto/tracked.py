@@ -58,8 +58,8 @@ use a robot to decrypt ciphertexts of its choice, in any round when
 :meth:`~BlockTracker.expect`, is unchecked). What the check cannot see is a shift of the plaintext by a public
 amount ``d`` without randomness (multiplying by ``g^d = 1 + d n``). That is
 not harmless: a known ``d`` per slot moves the robot's answer from
-``max(0, mu~)`` to ``max(0, mu~ + d)`` and so un-clips the projection (the
-README's threat model).
+``max(0, mu~)`` to ``max(0, mu~ + d)`` and so un-clips the projection (docs/threat-model.md,
+"the public shift").
 
 What the robot holds: the inverses ``T_j^-1 mod p^2`` of its own blocks'
 column randomness, and no column ciphertext. The ciphertexts would be more:

@@ -11,7 +11,7 @@ measured under, and on a shared machine a stall of a few tens of
 milliseconds shows as late steps.
 
 ``python -m pmpc_app.bench.realtime`` (or ``pmpc bench --realtime``) runs the
-README's table and writes JSON with ``--json``.
+cases of docs/performance.md "Real time" and writes JSON with ``--json``.
 """
 
 from __future__ import annotations

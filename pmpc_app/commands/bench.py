@@ -457,7 +457,7 @@ def bench_network(args, keys) -> dict:  # noqa: ARG001 (the bench provisions its
 
 
 def bench_realtime(args, keys) -> dict:  # noqa: ARG001 (each case provisions its own fleet)
-    """The whole demo in real time, scored against the targets (README's real-time table)."""
+    """The whole demo in real time, scored against the targets (docs/performance.md, "Real time")."""
     from pmpc_app.bench.realtime import run_realtime_bench
 
     return run_realtime_bench(key_bits=args.key_bits, duration_s=args.seconds)

@@ -239,7 +239,7 @@ def changed(win: dict) -> str:
 
 
 def record_result(test: str, fault: str, run: Run, win: dict | None, *, behaviour: str = "") -> dict:
-    """Add (or replace) one case in the results file the README table is built from."""
+    """Add (or replace) one case in the results file the table of docs/reliability.md is built from."""
     m = run.metrics
     entry = {
         "test": test, "fault": fault, "scenario": m["scenario"], "clock": "realtime" if m["realtime"] else "lockstep",
