@@ -229,15 +229,16 @@ def _options(path: str) -> set[str]:
     return {s for a in parser._actions for s in a.option_strings if s.startswith("--") and s != "--help"}
 
 
-def test_the_usage_table_names_real_options_and_the_whole_demo() -> None:
+def test_the_usage_table_names_real_options_and_every_option() -> None:
     rows = _usage_rows()
     assert {"demo", "report", "replicate", "bench", "provision", "coordinator serve", "onboard", "sim", "doctor",
             "keys show", "keys check", "config check", "config show"} <= set(rows)
     for path, synopses in rows.items():
         named = {o for s in synopses for o in re.findall(r"--[a-z][a-z0-9-]*", s)}
         assert named <= _options(path), f"{path}: {sorted(named - _options(path))}"
-    demo = {o for s in rows["demo"] for o in re.findall(r"--[a-z][a-z0-9-]*", s)}
-    assert _options("demo") - demo == set(), "the demo's synopsis leaves out options --help lists"
+    for path, synopses in rows.items():  # complete synopses: what --help lists, the table shows
+        named = {o for s in synopses for o in re.findall(r"--[a-z][a-z0-9-]*", s)}
+        assert _options(path) - named == set(), f"{path}'s synopsis leaves out options --help lists"
 
 
 # --------------------------------------------------------------------------- generated tables
