@@ -49,6 +49,14 @@ def _load_script(name: str, root: Path = ROOT):
     return mod
 
 
+def _tree(root: Path, files: dict[str, str]) -> Path:
+    """A scratch repository: each path (relative to ``root``) written with its text."""
+    for rel, text in files.items():
+        (root / rel).parent.mkdir(parents=True, exist_ok=True)
+        (root / rel).write_text(text)
+    return root
+
+
 # --------------------------------------------------------------------------- links and paths
 
 _LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
@@ -88,11 +96,9 @@ def test_every_link_and_named_path_exists() -> None:
 
 
 def test_a_broken_link_or_path_is_found(tmp_path: Path) -> None:
-    (tmp_path / "docs").mkdir()
-    (tmp_path / "onboard").mkdir()
-    (tmp_path / "onboard" / "fusion.py").write_text("")
-    (tmp_path / "README.md").write_text("[ok](onboard/fusion.py) [gone](docs/nothing.md) `onboard/nothing.py`\n")
-    (tmp_path / "docs" / "a.md").write_text("[up](../README.md) `onboard/fusion.py` `test_x.py::test_y`\n")
+    _tree(tmp_path, {"onboard/fusion.py": "",
+                     "README.md": "[ok](onboard/fusion.py) [gone](docs/nothing.md) `onboard/nothing.py`\n",
+                     "docs/a.md": "[up](../README.md) `onboard/fusion.py` `test_x.py::test_y`\n"})
     assert missing_targets(tmp_path) == ["README.md:1: link docs/nothing.md", "README.md:1: path onboard/nothing.py",
                                          "docs/a.md:1: test test_x.py::test_y"]
 
@@ -323,11 +329,8 @@ def test_no_document_docstring_or_comment_speaks_of_the_development() -> None:
 
 
 def test_a_process_word_that_comes_back_is_found(tmp_path: Path) -> None:
-    (tmp_path / "docs").mkdir()
-    (tmp_path / "onboard").mkdir()
-    (tmp_path / "README.md").write_text("A guide.\n")
-    (tmp_path / "docs" / "x.md").write_text("Fine.\nMeasured in the last session.\n")
-    (tmp_path / "onboard" / "m.py").write_text('"""Issue 16: keys."""\n\nX = "issue 16 in a string is data"  # a review found it\n')
+    _tree(tmp_path, {"README.md": "A guide.\n", "docs/x.md": "Fine.\nMeasured in the last session.\n",
+                     "onboard/m.py": '"""Issue 16: keys."""\n\nX = "issue 16 in a string is data"  # a review found it\n'})
     assert process_words(tmp_path) == ["docs/x.md:2: 'last session'", "onboard/m.py:3: 'a review'",
                                        "onboard/m.py:1: 'Issue 16'"]
 
@@ -381,13 +384,9 @@ def test_design_citations_name_a_section_of_docs_design() -> None:
 
 
 def test_a_citation_of_a_missing_section_is_found(tmp_path: Path) -> None:
-    (tmp_path / "docs").mkdir()
-    (tmp_path / "pmpc").mkdir()
-    (tmp_path / "README.md").write_text("")
-    (tmp_path / "docs" / "design.md").write_text("# D\n\n## Method\n\n## Levers\n\n1. **One**\n2. **Two**\n")
-    (tmp_path / "pmpc" / "m.py").write_text(
-        '"""See docs/design.md, lever 2, docs/design.md, method, and DESIGN.md lever 13."""\n'
-        "# docs/design.md, lever 7; docs/design.md, the cloud tier\n")
+    _tree(tmp_path, {"README.md": "", "docs/design.md": "# D\n\n## Method\n\n## Levers\n\n1. **One**\n2. **Two**\n",
+                     "pmpc/m.py": '"""See docs/design.md, lever 2, docs/design.md, method, and DESIGN.md lever 13."""\n'
+                                  "# docs/design.md, lever 7; docs/design.md, the cloud tier\n"})
     assert bad_design_citations(tmp_path) == ["pmpc/m.py:2: no lever [7] in docs/design.md",
                                               "pmpc/m.py:2: no section 'the cloud tier' in docs/design.md",
                                               "pmpc/m.py:1: cites DESIGN.md"]
