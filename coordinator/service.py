@@ -39,6 +39,7 @@ from typing import Callable, Sequence
 from coordinator import audit
 from coordinator.bundle import FleetBundle
 from coordinator.fleet import FleetRunner, StepMetrics
+from coordinator.ops import Ops, serve_http
 from pmpc.crypto.tls import TlsIdentityError, peer_identity
 from pmpc.crypto.validate import validate_ciphertext
 from pmpc.wire.messages import (CONNECTION_CLOSED, NEED_DATA, Bye, Contribution, CoordinatorSide, Error,
@@ -74,6 +75,7 @@ class Connection:
         self.index = -1
         self.key_fingerprint: bytes | None = None  # the robot's own Paillier key, from its Join
         self.closed = False
+        self.fleet_id = "unknown"  # the fleet whose CA verified the peer, once known
 
     def send(self, msg) -> bool:
         """Frame and write ``msg`` (non-blocking); False if the connection is gone."""
@@ -119,13 +121,17 @@ class CoordinatorService:
 
     def __init__(self, fleets: Sequence[FleetBundle], host: str = "127.0.0.1", port: int = 0, *,
                  step_budget_ms: int = 80, max_iter_per_step: int = 0,
-                 on_metrics: Callable[[StepMetrics], None] | None = None, workers: int = 1) -> None:
+                 on_metrics: Callable[[StepMetrics], None] | None = None, workers: int = 1,
+                 http: tuple[str, int] | None = None) -> None:
         ids = [f.fleet_id for f in fleets]
         if not fleets or len(set(ids)) != len(ids):
             raise ValueError("need at least one bundle, with distinct fleet ids")
         self.host, self.port = host, port
+        self.ops = Ops(ids)
+        self._on_metrics = on_metrics
+        self.http, self._http_server = http, None
         self.runners = {f.fleet_id: FleetRunner(f, step_budget_ms=step_budget_ms,
-                                                max_iter_per_step=max_iter_per_step, on_metrics=on_metrics,
+                                                max_iter_per_step=max_iter_per_step, on_metrics=self._step_closed,
                                                 workers=workers)
                         for f in fleets}
         self._contexts = {f.fleet_id: f.ssl_context() for f in fleets}
@@ -144,8 +150,26 @@ class CoordinatorService:
         self._server = await asyncio.start_server(self._accept, self.host, self.port)
         host, port = self._server.sockets[0].getsockname()[:2]
         self.port = port
+        if self.http is not None:
+            self._http_server = await serve_http(self.ops, *self.http, before_scrape=self._refresh_gauges)
+            self.http = self._http_server.sockets[0].getsockname()[:2]
+            log.info("event=http_listening address=%s:%d", *self.http)
+        self.ops.set_ready(True)
         log.info("event=listening address=%s:%d fleets=%s", host, port, ",".join(self.runners))
         return host, port
+
+    def _step_closed(self, m: StepMetrics) -> None:
+        self.ops.step(m.fleet, m.status, m.wall_s, m.rounds)
+        if self._on_metrics is not None:
+            self._on_metrics(m)
+
+    def _refresh_gauges(self) -> None:
+        for fleet_id, runner in self.runners.items():
+            self.ops.robots.labels(fleet_id).set(len(runner.conns))
+
+    def _refuse(self, fleet_id: str) -> None:
+        self.refused += 1
+        self.ops.refused.labels(fleet_id).inc()
 
     async def serve(self, stop: asyncio.Event) -> None:
         """Run until ``stop`` is set, then shut down cleanly."""
@@ -157,6 +181,9 @@ class CoordinatorService:
     async def shutdown(self) -> None:
         """Stop accepting, say Bye to every robot, wait for tasks, stop worker threads."""
         audit.snapshot("exit")  # no-op unless the privacy audit is enabled
+        self.ops.set_ready(False)
+        if self._http_server is not None:
+            self._http_server.close()
         if self._server is not None:
             self._server.close()
             await self._server.wait_closed()
@@ -193,6 +220,8 @@ class CoordinatorService:
         changed = await asyncio.to_thread(runner.rekey, fleet)
         runner.swap_keys()  # at once if between steps, else when the current step closes
         names = [runner._names[i] for i in changed]
+        if names:
+            self.ops.rekeys.labels(fleet.fleet_id).inc()
         log.info("event=rekey_loaded fleet=%s robots=%s", fleet.fleet_id, ",".join(names) or "-")
         return names
 
@@ -213,7 +242,7 @@ class CoordinatorService:
             await self._handshake(conn)
             runner = await self._join(conn)
         except _Refused as exc:
-            self.refused += 1
+            self._refuse(conn.fleet_id)
             log.warning("event=peer_refused peer=%s code=%s reason=%r", peer, exc.code, str(exc))
             conn.drop(exc.code, str(exc)) if exc.code != "tls" else conn.close()
             self._tasks.discard(task)  # type: ignore[arg-type]
@@ -248,6 +277,7 @@ class CoordinatorService:
         fleet_id = next((f for f, ctx in self._contexts.items() if ssl_obj.context is ctx), None)
         if fleet_id is None:
             raise _Refused("identity", "no fleet context verified this peer")
+        conn.fleet_id = fleet_id
         try:
             name = peer_identity(ssl_obj, fleet_id)
         except TlsIdentityError as exc:
@@ -304,7 +334,7 @@ class CoordinatorService:
                     return
                 self._dispatch(conn, runner, ev)
             except _Refused as exc:
-                self.refused += 1
+                self._refuse(runner.fleet.fleet_id)
                 log.warning("event=peer_refused peer=%s fleet=%s robot=%s code=%s reason=%r",
                             conn.peer, runner.fleet.fleet_id, conn.name, exc.code, str(exc))
                 conn.drop(exc.code, str(exc))

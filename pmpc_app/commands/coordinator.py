@@ -11,7 +11,17 @@ one line per step on stdout. SIGTERM/SIGINT stop it cleanly.
 SIGHUP reloads every ``--bundle`` directory: a bundle that ``pmpc provision
 --rekey ROBOT`` updated (copy its coordinator/ folder over the served one
 first) puts the robot's new key in force between two steps; the fleet's
-other robots stay connected and are told the new key.
+other robots stay connected and are told the new key. With a standby
+shard (``route``), SIGHUP both shards: each holds the fleet's bundle.
+
+``--http HOST:PORT`` serves ``/healthz``, ``/readyz`` and ``/metrics``
+(Prometheus text) on a separate plain-HTTP port (loopback unless told).
+
+``pmpc coordinator route --placement FILE --out haproxy.cfg`` writes the
+HAProxy configuration of an SNI router in front of several coordinator
+shards (TLS passed through unopened, each fleet on a primary and a standby
+shard, failover on their ``/readyz``); ``--previous OLD`` prints which
+fleets the change moves.
 """
 
 from __future__ import annotations
@@ -42,16 +52,50 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     serve.add_argument("--workers", type=int, default=1, metavar="N",
                        help="processes sharing each fleet's encrypted multiplications (default 1; "
                             "2+ on a dedicated multi-core host shortens every round)")
+    serve.add_argument("--http", metavar="HOST:PORT", default=None,
+                       help="serve /healthz, /readyz and /metrics (Prometheus) on this plain-HTTP address "
+                            "(default: off; a HOST other than loopback exposes the counts to that network)")
+    route = sub.add_parser("route", help="write the SNI router's HAProxy configuration from a placement file",
+                           description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    route.add_argument("--placement", type=Path, required=True, metavar="FILE",
+                       help="placement YAML (kind: placement): router address, shards, fleet -> primary, standby")
+    route.add_argument("--out", type=Path, required=True, metavar="PATH", help="the haproxy.cfg to write")
+    route.add_argument("--previous", type=Path, metavar="FILE",
+                       help="the placement in force: print which fleets the change moves")
 
 
-def _listen(text: str) -> tuple[str, int]:
+def _listen(text: str, option: str = "--listen") -> tuple[str, int]:
     host, sep, port = text.rpartition(":")
     if not sep or not host or not port.isdigit() or not 0 <= int(port) <= 65535:
-        raise UserError(f"--listen must be HOST:PORT, got {text!r}")
+        raise UserError(f"{option} must be HOST:PORT, got {text!r}")
     return host.strip("[]"), int(port)
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.coordinator_command == "route":
+        return _route(args)
+    return _serve(args)
+
+
+def _route(args: argparse.Namespace) -> int:
+    from hw_config.placement import load_placement
+    from pmpc_app.router import haproxy_config, moves
+
+    placement = load_placement(args.placement)  # ConfigError: file, key and reason, exit 2
+    previous = load_placement(args.previous) if args.previous else None
+    try:
+        args.out.write_text(haproxy_config(placement, str(args.placement)))
+    except OSError as exc:
+        raise UserError(f"--out {args.out}: {exc.strerror}") from None
+    print(f"wrote {args.out}: {len(placement.fleets)} fleets on {len(placement.shards)} shards, "
+          f"router on {placement.listen[0]}:{placement.listen[1]}")
+    if previous is not None:
+        changes = moves(previous, placement)
+        print("\n".join(changes) if changes else "no fleet moves")
+    return 0
+
+
+def _serve(args: argparse.Namespace) -> int:
     import asyncio
     import logging
 
@@ -59,6 +103,7 @@ def run(args: argparse.Namespace) -> int:
     from coordinator.service import CoordinatorService, configure_logging, install_signal_handlers
 
     host, port = _listen(args.listen)
+    http = _listen(args.http, "--http") if args.http else None
     if not 1 <= args.step_budget_ms <= 3_600_000:
         raise UserError(f"--step-budget-ms must be 1..3600000, got {args.step_budget_ms}")
     if not 0 <= args.max_iter_per_step <= 65535:
@@ -76,14 +121,18 @@ def run(args: argparse.Namespace) -> int:
     async def main() -> None:
         service = CoordinatorService(fleets, host, port, step_budget_ms=args.step_budget_ms,
                                      max_iter_per_step=args.max_iter_per_step,
-                                     on_metrics=metrics if args.metrics else None, workers=args.workers)
+                                     on_metrics=metrics if args.metrics else None, workers=args.workers,
+                                     http=http)
         stop = asyncio.Event()
         install_signal_handlers(stop)
         _reload_on_hangup(service, args.bundle)
         try:
             bound = await service.start()
         except OSError as exc:
-            raise UserError(f"cannot listen on {args.listen}: {exc.strerror}") from None
+            where = args.listen + (f" or {args.http}" if args.http else "")
+            raise UserError(f"cannot listen on {where}: {exc.strerror}") from None
+        if service.http is not None:
+            print(f"http {service.http[0]}:{service.http[1]}", flush=True)
         print(f"listening {bound[0]}:{bound[1]}", flush=True)
         await service.serve(stop)
 
