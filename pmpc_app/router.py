@@ -68,7 +68,7 @@ def haproxy_config(p: Placement, source: str = "the placement file") -> str:
     out = [
         f"# Written by `pmpc coordinator route` from {source}; edit that file, not this one.",
         "global",
-        "    maxconn 50000",
+        "    maxconn 4096   # robots: one connection each; raise with the file-descriptor limit",
         "",
         "defaults",
         "    mode tcp",
@@ -106,3 +106,21 @@ def moves(old: Placement, new: Placement) -> list[str]:
         if old.shards[shard] != new.shards[shard]:
             out.append(f"shard {shard}: address changed")
     return out
+
+
+def haproxy_binary() -> str | None:
+    """The installed ``haproxy`` (Debian installs it in /usr/sbin, often not on a user's PATH)."""
+    import shutil
+
+    return shutil.which("haproxy") or shutil.which("haproxy", path="/usr/sbin:/usr/local/sbin")
+
+
+def haproxy_argv(cfg: str) -> list[str]:
+    """Run HAProxy in the foreground on ``cfg``; UserError (one line) when it is not installed."""
+    from pmpc.errors import UserError
+
+    binary = haproxy_binary()
+    if binary is None:
+        raise UserError("haproxy is not installed (Debian: apt-get install haproxy); "
+                        "the SNI router needs it")
+    return [binary, "-db", "-f", cfg]
