@@ -166,6 +166,8 @@ class FleetRunner:
                         for s in lay.blocks[b].contributors if s != i] for i in range(fleet.vehicles)]
         self._bound = 2.0 ** (fleet.layout.int_bits - 2)
         self._names = {i: name for name, i in fleet.robots.items()}
+        # robot -> the first step its current connection takes part in (its Welcome's next_step)
+        self._first_step: dict[int, int] = {}
 
     def close(self) -> None:
         self.executor.shutdown(wait=True)
@@ -238,6 +240,7 @@ class FleetRunner:
         """The Welcome for robot ``index`` (public layout facts and budgets)."""
         lay = self.fleet.layout
         next_step = self.current.k + 1 if self.current is not None else self.last_closed + 1
+        self._first_step[index] = next_step
         return Welcome(fleet_id=self.fleet.fleet_id, robot_index=index,
                        slot_counts=tuple(len(g) for g in self.fleet.groups), ciphertext_width=self.width,
                        ciphertexts_per_contribution=len(self._contrib_blocks[index]),
@@ -448,8 +451,11 @@ class FleetRunner:
         result = StepResult(fleet_id=self.fleet.fleet_id, step=step.k, mu=tuple(float(v) for v in self.mu),
                             rounds=min(rounds, 65535), status=status, reason=reason[:256],
                             modes=self._modes(step))
-        for conn in list(self.conns.values()):
-            conn.send(result)
+        for i, conn in list(self.conns.items()):
+            # A robot that joined while this step ran was welcomed to the next one: this
+            # result is not part of its conversation (sending it would break the protocol).
+            if self._first_step.get(i, 0) <= step.k:
+                conn.send(result)
         m = StepMetrics(self.fleet.fleet_id, step.k, status, rounds, time.monotonic() - step.opened,
                         timing["compute"], timing["contrib"], timing["wait"], self.misses, reason)
         if status != "ok" and status != "cut":

@@ -23,7 +23,8 @@ from hw_config.placement import Placement
 __all__ = ["haproxy_config", "moves", "backend_name"]
 
 INSPECT_DELAY_S = 5
-TIMEOUT_CONNECT_MS = 500
+TIMEOUT_CONNECT_MS = 200   # also HAProxy's pause before a retry: short, so a dead primary costs little
+RETRIES = 3
 TIMEOUT_IDLE_S = 30   # a robot's connection carries a frame every 0.1 s; 30 s of silence is a dead peer
 
 
@@ -72,6 +73,8 @@ def haproxy_config(p: Placement, source: str = "the placement file") -> str:
         "",
         "defaults",
         "    mode tcp",
+        f"    retries {RETRIES}",
+        "    option redispatch 1   # each retry may go to the standby once the primary is marked down",
         f"    timeout connect {TIMEOUT_CONNECT_MS}ms",
         f"    timeout client {TIMEOUT_IDLE_S}s",
         f"    timeout server {TIMEOUT_IDLE_S}s",

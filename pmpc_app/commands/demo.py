@@ -60,6 +60,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
     parser.add_argument("--seed", type=int, help="simulator seed (default: the scenario's)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
+    parser.add_argument("--coordinators", type=int, choices=(1, 2), default=1,
+                        help="2: a primary and a standby coordinator shard behind an HAProxy SNI router "
+                             "(needs haproxy)")
+    parser.add_argument("--kill-coordinator-at", type=float, metavar="S",
+                        help="with --coordinators 2: SIGKILL the primary shard at S simulated seconds "
+                             "and report the failover")
 
 
 #: Limits of the values the demo hands on to its child processes (the
@@ -98,6 +104,21 @@ def _check_values(args) -> None:
         raise UserError(f"--seed must be 0..2**63-1, got {args.seed}")
     if args.port is not None and not 1 <= args.port <= 65535:
         raise UserError(f"--port must be 1..65535, got {args.port}")
+    _check_tier(args)
+
+
+def _check_tier(args) -> None:
+    if args.kill_coordinator_at is not None:
+        if args.coordinators != 2:
+            raise UserError("--kill-coordinator-at needs --coordinators 2 (a standby to fail over to)")
+        if not (math.isfinite(args.kill_coordinator_at) and args.kill_coordinator_at > 0):
+            raise UserError(f"--kill-coordinator-at must be > 0 s, got {args.kill_coordinator_at:g}")
+    if args.coordinators == 2:
+        if args.compare or args.controller != "pmpc":
+            raise UserError("--coordinators 2 runs the encrypted controller only (no --compare, no baseline)")
+        from pmpc_app.router import haproxy_argv
+
+        haproxy_argv("-")  # UserError in one line when haproxy is not installed
 
 
 def _make_out(out: Path) -> Path:
@@ -153,7 +174,8 @@ def run(args: argparse.Namespace) -> int:
                            max_iter_per_step=args.max_iter_per_step or None, solver=args.solver,
                            step_budget_ms=args.step_budget_ms,
                            robot_cpu_factor=args.robot_cpu_factor, duration_s=args.duration, seed=args.seed,
-                           progress=not args.quiet)
+                           progress=not args.quiet, coordinators=args.coordinators,
+                           kill_coordinator_at_s=args.kill_coordinator_at)
         metrics = run_demo(opts)
         print(summary_text(metrics))
         runs.append(load_run(folder))

@@ -191,12 +191,26 @@ def _panel_latency(ax, run: Run) -> None:
     _deadline_marks(ax2, run.metrics.get("deadline_ms") or {}, max(lat, default=0.0))
 
 
+def _failover_marks(axes, run: Run) -> None:
+    """A two-shard run's kill of the primary and the moment every robot was back on the plan."""
+    f = run.metrics.get("failover") or {}
+    kill, back = f.get("killed_at_t_s"), f.get("all_back_after_kill_s")
+    for ax in axes:
+        if kill is not None:
+            ax.axvline(kill, color="k", ls="--", lw=1.2, label="primary shard killed")
+        if kill is not None and back is not None:
+            ax.axvline(kill + back, color="#2a9d8f", ls="--", lw=1.2, label=f"all back on plan (+{back:.2f} s)")
+    if kill is not None:
+        axes[0].legend(fontsize=7, loc="lower right")
+
+
 def _panel_run(axes, run: Run) -> None:
     """One column: speeds, gaps, modes and, for an encrypted run, rounds and latency."""
     ax_v, ax_g, ax_m, ax_l = axes
     _panel_speeds(ax_v, run)
     _panel_gaps(ax_g, run)
     _panel_modes(ax_m, run)
+    _failover_marks([ax_v, ax_m] + ([ax_l] if _has_rounds(run) else []), run)
     if _has_rounds(run):
         _panel_latency(ax_l, run)
         ax_l.set_xlabel("time [s]")
@@ -300,4 +314,15 @@ def summary_text(m: dict) -> str:
         *([round_cpu_text(m)] if round_cpu_text(m) else []),
         f"  {_modes_text(m)}; {m['simulated_s']:.1f} s simulated in {m['wall_s']:.1f} s wall" + worst,
         *([ss] if ss else []),
+        *([failover_text(m["failover"])] if m.get("failover") else []),
     ])
+
+
+def failover_text(f: dict) -> str:
+    """One line: the primary's kill and when each robot was back on the plan."""
+    if f.get("killed_at_t_s") is None:
+        return "  failover: the primary shard was not killed"
+    backs = ", ".join(f"{n} +{r['back_after_kill_s']:.2f} s" if r["back_after_kill_s"] is not None else f"{n} never"
+                      for n, r in f["robots"].items())
+    return (f"  failover: primary shard SIGKILLed at t={f['killed_at_t_s']:.1f} s; back on the plan: {backs}; "
+            f"standby served {f['standby_steps']['steps']} steps")

@@ -53,6 +53,8 @@ class DemoOptions:
     end_with_stop: bool = True       # the mission ends at duration_s: the platoon stops before the processes do
     seed: int | None = None
     progress: bool = True
+    coordinators: int = 1            # 2: a primary and a standby shard behind HAProxy (pmpc_app.demo.failover)
+    kill_coordinator_at_s: float | None = None  # with 2: SIGKILL the primary at this simulated time
     # Hooks for fault-injection harnesses (tests/faults); the defaults change nothing.
     sim_args: tuple[str, ...] = ()                     # extra ``pmpc sim`` arguments (e.g. --faults FILE)
     coordinator_addresses: dict[str, str] | None = None  # robot -> HOST:PORT it dials (e.g. a proxy)
@@ -136,7 +138,7 @@ def fleet_file(vehicles: int, folder: Path) -> Path:
 
 #: What a run writes into its folder; a reused folder's copies from an earlier run are removed first.
 RUN_FILES = ("sim-trace.jsonl", "metrics.json", "report.png", "sim.log", "coordinator.log", "onboard-*.jsonl",
-             "onboard-*.log")
+             "onboard-*.log", "coordinator-standby.log", "router.log")
 
 
 def clear_previous_run(out: Path) -> list[Path]:
@@ -214,16 +216,23 @@ def run_demo(opts: DemoOptions) -> dict:
             sim_args += list(opts.sim_args)
             procs.start("sim", pmpc_command(*sim_args))
             _wait_links(procs, links, robots)
-            coord = None
+            coord = tier = None
             if opts.controller == "pmpc":
                 port = opts.port or free_port()
                 budget = step_deadlines_ms(opts)["coordinator"]
-                c_args = ["coordinator", "serve", "--bundle", str(work / "fleet" / "coordinator"),
-                          "--listen", f"127.0.0.1:{port}", "--step-budget-ms", str(budget), "--metrics"]
+                serve_args = ["--step-budget-ms", str(budget), "--metrics"]
                 if opts.max_iter_per_step:
-                    c_args += ["--max-iter-per-step", str(opts.max_iter_per_step)]
-                coord = procs.start("coordinator", pmpc_command(*c_args))
-                _wait_listening(procs, coord, port)
+                    serve_args += ["--max-iter-per-step", str(opts.max_iter_per_step)]
+                if opts.coordinators == 2:
+                    from pmpc_app.demo.failover import start_tier
+
+                    tier = start_tier(procs, work, out, work / "fleet" / "coordinator", serve_args, port,
+                                      opts.kill_coordinator_at_s)
+                else:
+                    coord = procs.start("coordinator", pmpc_command(
+                        "coordinator", "serve", "--bundle", str(work / "fleet" / "coordinator"),
+                        "--listen", f"127.0.0.1:{port}", *serve_args))
+                    _wait_listening(procs, coord, port)
             for i, name in enumerate(robots):
                 o_args = ["onboard", "--robot", str(bundled("robots/rosbot2.yaml")),
                           "--keystore", str(work / "fleet" / "robots" / name), "--port", str(links / name),
@@ -231,7 +240,7 @@ def run_demo(opts: DemoOptions) -> dict:
                           "--periods", str(periods), "--trace", str(out / f"onboard-{name}.jsonl"),
                           "--status-interval", "0", "--robot-cpu-factor", str(opts.robot_cpu_factor)]
                 if opts.controller == "pmpc":
-                    address = (opts.coordinator_addresses or {}).get(name, f"127.0.0.1:{port}")
+                    address = (opts.coordinator_addresses or {}).get(name, tier.router if tier else f"127.0.0.1:{port}")
                     o_args += ["--coordinator", address]
                     # (lockstep: onboard waits its own lockstep budget, this value is unused)
                     robot_budget = step_deadlines_ms(opts)["robot"] if opts.realtime else 80
@@ -244,14 +253,14 @@ def run_demo(opts: DemoOptions) -> dict:
             stop = f" + {duration - mission:.1f} s to stop" if opts.end_with_stop else ""
             _say(opts, f"running {opts.scenario} ({mission:.0f} s simulated{stop}, "
                        f"{'real time' if opts.realtime else 'lockstep'}) with {opts.controller} ...")
-            _supervise(opts, procs, out, robots)
+            _supervise(opts, procs, out, robots, tier)
         wall = time.monotonic() - t_start
     finally:
         if opts.keep:
             _say(opts, f"kept the provisioned fleet and keys in {work}")
         else:
             shutil.rmtree(work, ignore_errors=True)
-    return _score(opts, out, fleet, wall, mission)
+    return _score(opts, out, fleet, wall, mission, tier)
 
 
 def _wait_links(procs: ProcessSet, links: Path, robots: list[str], timeout_s: float = 30.0) -> None:
@@ -278,14 +287,16 @@ def _wait_listening(procs: ProcessSet, coord, port: int, timeout_s: float = 30.0
     raise UserError(f"the coordinator did not listen on port {port} within {timeout_s:.0f} s")
 
 
-def _supervise(opts: DemoOptions, procs: ProcessSet, out: Path, robots: list[str]) -> None:
+def _supervise(opts: DemoOptions, procs: ProcessSet, out: Path, robots: list[str], tier=None) -> None:
     """Wait for the simulator to finish, showing progress; then stop everyone."""
     sim = procs.children[0]
     last = 0.0
     while sim.alive():
-        time.sleep(0.25 if opts.on_running is None else 0.05)
+        time.sleep(0.25 if opts.on_running is None and tier is None else 0.05)
         if opts.on_running is not None:
             opts.on_running(procs)
+        if tier is not None:
+            tier.tick(procs, out)
         for c in procs.children[1:]:
             if not c.alive() and c.popen.returncode not in (0, None):
                 raise UserError(f"{c.name} failed (exit {c.popen.returncode}):\n{c.tail()}")
@@ -354,7 +365,7 @@ def worst_coordinator_step(log: Path, start_step: int | None = None, times: dict
             "compute_ms": w["compute_ms"], "wait_ms": w["wait_ms"], "other_ms": round(other, 2)}
 
 
-def _score(opts: DemoOptions, out: Path, fleet, wall: float, mission_s: float | None = None) -> dict:
+def _score(opts: DemoOptions, out: Path, fleet, wall: float, mission_s: float | None = None, tier=None) -> dict:
     from plant_sim.trace import load_trace
 
     trace = load_trace(out / "sim-trace.jsonl")
@@ -381,5 +392,9 @@ def _score(opts: DemoOptions, out: Path, fleet, wall: float, mission_s: float | 
     times = {r["k"]: r["t"] for r in onboard.get(trace.robots[0], [])} if trace.robots else {}
     metrics["worst_step"] = worst_coordinator_step(out / "coordinator.log", min(firsts) if firsts else None,
                                                    times, fleet.controller.dt_s)
+    if tier is not None:
+        from pmpc_app.demo.failover import failover_metrics
+
+        metrics["failover"] = failover_metrics(tier, onboard, out)
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
     return metrics
