@@ -166,8 +166,10 @@ class FleetRunner:
                         for s in lay.blocks[b].contributors if s != i] for i in range(fleet.vehicles)]
         self._bound = 2.0 ** (fleet.layout.int_bits - 2)
         self._names = {i: name for name, i in fleet.robots.items()}
-        # robot -> the first step its current connection takes part in (its Welcome's next_step)
+        # robot -> the first step its current connection takes part in (its Welcome's next_step),
+        # and the latest step it has contributed to on it
         self._first_step: dict[int, int] = {}
+        self._latest: dict[int, int] = {}
 
     def close(self) -> None:
         self.executor.shutdown(wait=True)
@@ -255,6 +257,7 @@ class FleetRunner:
                      self.fleet.fleet_id, conn.name, old.peer, conn.peer)
             old.drop("replaced", "a newer connection of this robot took over")
         self.conns[conn.index] = conn
+        self._latest.pop(conn.index, None)
 
     def detach(self, conn: Conn) -> None:
         if self.conns.get(conn.index) is conn:
@@ -267,6 +270,7 @@ class FleetRunner:
     # --- messages from robots ----------------------------------------------------
     def on_contribution(self, conn: Conn, msg: Contribution) -> None:
         """A contribution already checked by the state machine and the crypto layer."""
+        self._latest[conn.index] = max(msg.step, self._latest.get(conn.index, -1))
         step = self.current
         if step is not None and msg.step == step.k:
             step.contributions[conn.index] = msg
@@ -452,9 +456,10 @@ class FleetRunner:
                             rounds=min(rounds, 65535), status=status, reason=reason[:256],
                             modes=self._modes(step))
         for i, conn in list(self.conns.items()):
-            # A robot that joined while this step ran was welcomed to the next one: this
+            # A robot that joined while this step ran, or has already contributed to a later
+            # one (it joined between steps on a later clock tick), is past this step: the
             # result is not part of its conversation (sending it would break the protocol).
-            if self._first_step.get(i, 0) <= step.k:
+            if self._first_step.get(i, 0) <= step.k and self._latest.get(i, -1) <= step.k:
                 conn.send(result)
         m = StepMetrics(self.fleet.fleet_id, step.k, status, rounds, time.monotonic() - step.opened,
                         timing["compute"], timing["contrib"], timing["wait"], self.misses, reason)
