@@ -45,7 +45,7 @@ def _raw(http, data: bytes) -> bytes:
 
 
 def test_metrics_parse_and_move_with_the_steps_and_bad_requests_do_no_harm(fleet):
-    svc = ServiceThread([fleet.coordinator_dir], http=("127.0.0.1", 0))
+    svc = ServiceThread([fleet.coordinator_dir], http=("127.0.0.1", 0), step_budget_ms=10_000)  # no deadline test
     http = svc.service.http
     clients = [PmpcClient(load_robot_store(fleet.robot_dirs[n]), svc.address) for n in fleet.robot_dirs]
     try:
