@@ -529,6 +529,19 @@ def test_answer_crossing_a_deadline_result_is_late_not_an_error() -> None:
     rejected(pair.coord, frame(answer(0, 1)), "replay")   # but only once
 
 
+def test_result_of_a_skipped_step_crossing_a_later_contribution_is_late() -> None:
+    pair = Pair().joined()
+    ahead = pair.robot.send(contribution(1))       # the robot skips step 0 (its clock moved on) ...
+    skipped = pair.coord.send(result(0, "degraded"))  # ... while step 0 closes without it
+    pair.robot.receive_data(skipped)
+    assert pair.robot.next_event() == Late(result(0, "degraded"))
+    assert pair.robot.state is State.IN_STEP and pair.robot.step == 1
+    pair.coord.receive_data(ahead)
+    assert pair.coord.next_event() == contribution(1)
+    with pytest.raises(LocalProtocolError):   # the same result again: refused
+        pair.coord.send(result(0, "degraded"))
+
+
 def test_contribution_crossing_a_degraded_result_is_late() -> None:
     pair = Pair().joined()
     late = pair.robot.send(contribution(0))

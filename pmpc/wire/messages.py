@@ -704,6 +704,11 @@ class _Conversation:
                 raise LocalProtocolError(f"result for step {msg.step} is not after step {self.closed}", "replay")
             self.late_contribution, self.late_round = True, None
         else:
+            if self.step is not None and self.closed < msg.step < self.step:
+                # A step the robot skipped (it did not contribute) closed while the robot's
+                # contribution to a later step was on the wire: harmless, late.
+                self.closed = msg.step
+                return True
             self._current_step(msg)
             self.late_contribution, self.late_round = False, self.pending
         self.closed, self.step, self.pending = msg.step, None, None
