@@ -55,6 +55,8 @@ One flag picks another bench instead:
   --sim       the simulator's speed, robots in lockstep, against real time
   --network   the encrypted rounds over loopback TLS, all processes here
   --keys      one key per robot vs one for the fleet (cost of per-robot keys)
+  --capacity  fleets one coordinator process (and, with --workers, one host) holds at
+              10 Hz, from replayed real robot traffic (V = 4 and 10 by default)
 
 Examples:
   pmpc bench --vehicles 4 --key-bits 2048
@@ -101,6 +103,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                             "(--seconds overrides the 60 s)")
     which.add_argument("--decrypt", action="store_true",
                         help="only the robot-side decryption time: half vs CRT vs phe")
+    which.add_argument("--capacity", action="store_true",
+                       help="fleets one coordinator holds at 10 Hz with p99 <= 80 ms and <= 0.5 %% late, "
+                            "from recorded robot traffic replayed by a load generator (V: --vehicles, "
+                            "default 4,10; --workers N adds an N-process host case; --seconds per load "
+                            "level, default 8; --steps recorded, default 40)")
     which.add_argument("--keys", action="store_true",
                        help="one key per robot vs one for the fleet, same run: keygen, provisioning, engine "
                             "set-up and iteration, the robot's randomness, message sizes (first of --vehicles)")
@@ -463,6 +470,19 @@ def bench_realtime(args, keys) -> dict:  # noqa: ARG001 (each case provisions it
     return run_realtime_bench(key_bits=args.key_bits, duration_s=args.seconds)
 
 
+def bench_capacity(args, keys) -> dict:  # noqa: ARG001 (it provisions its own fleets)
+    """Fleets per coordinator process and per host (:mod:`pmpc_app.bench.capacity`)."""
+    from pmpc_app.bench.capacity import format_report, run_capacity_bench
+
+    vs = [4, 10] if args.vehicles == "2,4,10" else _parse_vehicles(args.vehicles)
+    cores = os.cpu_count() or 1
+    workers = sorted({1, args.workers or cores})
+    row = run_capacity_bench(vs, args.key_bits, record_steps=40 if args.steps == 300 else args.steps,
+                             duration_s=args.seconds or 8.0, workers=workers)
+    print(format_report(row))
+    return row
+
+
 #: Named benches; each takes (args, keys) and returns a JSON-able dict.
 def bench_keys(args, keys) -> dict:  # noqa: ARG001 (it makes its own keys: timing them is part of it)
     """One key per robot vs one for the fleet, same run (:mod:`pmpc_app.bench.keys`)."""
@@ -479,7 +499,7 @@ def bench_keys(args, keys) -> dict:  # noqa: ARG001 (it makes its own keys: timi
 
 BENCHES: dict[str, Callable] = {"packed": bench_packed, "decrypt": bench_decrypt, "fusion": bench_fusion,
                                 "sim": bench_sim, "network": bench_network, "realtime": bench_realtime,
-                                "keys": bench_keys}
+                                "keys": bench_keys, "capacity": bench_capacity}
 #: Benches that need a Paillier key pair generated up front.
 NEEDS_KEYS = {"packed", "decrypt"}
 
@@ -507,7 +527,8 @@ def run(args: argparse.Namespace) -> int:
     env = _environment()
     for k in ("cpu", "cores", "gmpy2", "load_avg_1m"):
         print(f"{k}: {env[k]}")
-    name = next((n for n in ("decrypt", "fusion", "sim", "network", "realtime", "keys") if getattr(args, n)),
+    name = next((n for n in ("decrypt", "fusion", "sim", "network", "realtime", "keys", "capacity")
+                 if getattr(args, n)),
                 "packed")
     keys, keygen = None, 0.0
     if name in NEEDS_KEYS:
