@@ -88,18 +88,22 @@ def _address(c: Checker, m: dict[str, Any], path: str, key: str) -> tuple[str, i
     return got
 
 
+def _entries(c: Checker, value: Any, section: str, what: str, fields: list[str]):
+    """``(name, key path, mapping)`` of each well-formed entry of a ``name -> {fields}`` section."""
+    if not isinstance(value, dict) or not value:
+        c.issue(section, f"expected a mapping of {what} -> {{{', '.join(fields)}}}, got {describe(value)}")
+        return
+    for name, spec in value.items():
+        path = join(section, str(name))
+        if c.name_value(name, path) is not None:
+            m = c.mapping(spec, path, fields)
+            if m is not None:
+                yield name, path, m
+
+
 def _shards(c: Checker, value: Any) -> dict[str, Shard]:
     out: dict[str, Shard] = {}
-    if not isinstance(value, dict) or not value:
-        c.issue("shards", f"expected a mapping of shard name -> {{address, http}}, got {describe(value)}")
-        return out
-    for name, spec in value.items():
-        path = join("shards", str(name))
-        if c.name_value(name, path) is None:
-            continue
-        m = c.mapping(spec, path, ["address", "http"])
-        if m is None:
-            continue
+    for name, path, m in _entries(c, value, "shards", "shard name", ["address", "http"]):
         address, http = _address(c, m, path, "address"), _address(c, m, path, "http")
         if address and http:
             if address == http:
@@ -116,16 +120,7 @@ def _shards(c: Checker, value: Any) -> dict[str, Shard]:
 
 def _fleets(c: Checker, value: Any, shards: dict[str, Shard], shards_ok: bool) -> dict[str, tuple[str, str]]:
     out: dict[str, tuple[str, str]] = {}
-    if not isinstance(value, dict) or not value:
-        c.issue("fleets", f"expected a mapping of fleet id -> {{primary, standby}}, got {describe(value)}")
-        return out
-    for fleet, spec in value.items():
-        path = join("fleets", str(fleet))
-        if c.name_value(fleet, path) is None:
-            continue
-        m = c.mapping(spec, path, ["primary", "standby"])
-        if m is None:
-            continue
+    for fleet, path, m in _entries(c, value, "fleets", "fleet id", ["primary", "standby"]):
         roles = {}
         for role in ("primary", "standby"):
             got = c.name(m, path, role)

@@ -524,23 +524,3 @@ def format_report(r: dict) -> str:
                      f"{c['coordinator_cpu_ms_per_fleet_step']:.2f} | {c['fleets_held']} | "
                      f"{c['fleets_held_per_core']:.1f} | {c['ratio_to_bound']:.2f} | {p99} |")
     return "\n".join(lines)
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    import argparse
-
-    ap = argparse.ArgumentParser(prog="python -m pmpc_app.bench.capacity", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--vehicles", default="4,10")
-    ap.add_argument("--key-bits", type=int, default=2048)
-    ap.add_argument("--json")
-    args = ap.parse_args(argv)
-    r = run_capacity_bench([int(v) for v in args.vehicles.split(",")], args.key_bits)
-    print(format_report(r))
-    if args.json:
-        Path(args.json).write_text(json.dumps(r, indent=2))
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -26,6 +26,7 @@ from typing import Callable
 
 import numpy as np
 
+from pmpc_app.demo.failover import latest_t
 from pmpc_app.demo.processes import ProcessSet
 from pmpc_app.demo.run import DemoOptions, free_port, run_demo
 from tests.faults.proxy import FaultProxy
@@ -73,25 +74,8 @@ class Run:
     wall_s: float
 
 
-def _last_t(path: Path) -> float:
-    """``t`` of the last whole line of a trace (read from its tail: a line is ~0.5 KB)."""
-    try:
-        with open(path, "rb") as fh:
-            fh.seek(0, 2)
-            fh.seek(max(0, fh.tell() - 4096))
-            lines = fh.read().decode(errors="replace").splitlines()
-    except OSError:
-        return -1.0
-    for line in reversed(lines):  # the last may be half written, the first cut by the seek
-        try:
-            return float(json.loads(line)["t"])
-        except (ValueError, KeyError, TypeError):
-            continue
-    return -1.0
-
-
 def _sim_time(out: Path) -> float:
-    return max([_last_t(p) for p in out.glob("onboard-*.jsonl")] or [-1.0])
+    return latest_t(out)
 
 
 def _child(ctx: Ctx, name: str):
