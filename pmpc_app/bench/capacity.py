@@ -62,6 +62,7 @@ __all__ = ["Recording", "record", "arithmetic_ms_per_step", "run_capacity_bench"
 PERIOD_S = 0.1
 P99_MAX_MS = 80.0
 LATE_MAX_PCT = 0.5
+DEFAULT_MAX_FLEETS = 24   # fleets provisioned per V at most (each is a provisioning run)
 
 
 @dataclass
@@ -384,39 +385,34 @@ def _start_coordinator(bundles: list[Path], workers: int, cores: set[int] | None
     return proc, (host, int(port))
 
 
-def _trial(bundles, stores, rec: Recording, fleets: int, workers: int, cores, duration_s: float,
-           log: Path) -> dict:
-    """One load level: ``fleets`` fleets on a fresh coordinator for ``duration_s``."""
-    from coordinator.bundle import load_fleet_bundle
+def _trial(coordinator: tuple, loads: list[_FleetLoad], rec: Recording, cores, duration_s: float) -> dict:
+    """One load level: the first ``len(loads)`` fleets of a running coordinator for ``duration_s``.
 
-    proc, address = _start_coordinator(bundles[:fleets], workers, cores, log)
+    The coordinator serves every provisioned fleet for the whole search (its
+    fixed-base tables are built once); fleets without robots cost it nothing.
+    """
+    proc, address = coordinator
+    for load in loads:
+        load.sent.clear()
+        load.got.clear()
+    gen_cores = set(range(os.cpu_count() or 1)) - (cores or set())
+    if gen_cores and cores:
+        os.sched_setaffinity(0, gen_cores)
+    cpu0 = [0.0]
+
+    async def main():
+        task = asyncio.create_task(_generate(address, loads, rec, duration_s, warmup_s=1.0))
+        await asyncio.sleep(1.0 + PERIOD_S)
+        cpu0[0] = _proc_cpu_s(proc.pid)
+        return await task, _proc_cpu_s(proc.pid)
+
     try:
-        loads = []
-        for b, st in zip(bundles[:fleets], stores[:fleets]):
-            fb = load_fleet_bundle(b)
-            loads.append(_FleetLoad(fb.fleet_id, fb.server_name, st))
-        gen_cores = set(range(os.cpu_count() or 1)) - (cores or set())
-        if gen_cores and cores:
-            os.sched_setaffinity(0, gen_cores)
-        cpu0 = [None]
-
-        async def main():
-            task = asyncio.create_task(_generate(address, loads, rec, duration_s, warmup_s=1.0))
-            await asyncio.sleep(1.0 + PERIOD_S)
-            cpu0[0] = _proc_cpu_s(proc.pid)
-            return await task, _proc_cpu_s(proc.pid)
-
         window, cpu1 = asyncio.run(main())
     finally:
         os.sched_setaffinity(0, set(range(os.cpu_count() or 1)))
-        proc.terminate()
-        try:
-            proc.wait(20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
     out = _score(loads, window, rec.vehicles)
     coord_cpu = cpu1 - cpu0[0]
-    out.update(fleets=fleets, coordinator_cpu_s=round(coord_cpu, 3),
+    out.update(fleets=len(loads), coordinator_cpu_s=round(coord_cpu, 3),
                coordinator_cores_busy=round(coord_cpu / window["window_s"], 3),
                coordinator_cpu_ms_per_fleet_step=round(1e3 * coord_cpu / max(1, out["fleet_steps"]), 3),
                generator_cpu_s=round(window["generator_cpu_s"], 3),
@@ -428,17 +424,31 @@ def _trial(bundles, stores, rec: Recording, fleets: int, workers: int, cores, du
 
 def _search(bundles, stores, rec, workers, cores, duration_s, start: int, log: Path, say) -> list[dict]:
     """Trials from ``start`` fleets up while they meet the targets (down while they do not)."""
+    from coordinator.bundle import load_fleet_bundle
+
+    loads = []
+    for b, st in zip(bundles, stores):
+        fb = load_fleet_bundle(b)
+        loads.append(_FleetLoad(fb.fleet_id, fb.server_name, st))
+    proc, address = _start_coordinator(bundles, workers, cores, log)
     trials: dict[int, dict] = {}
-    f = max(1, min(start, len(bundles)))
-    while 1 <= f <= len(bundles) and f not in trials:
-        t = _trial(bundles, stores, rec, f, workers, cores, duration_s, log)
-        trials[f] = t
-        say(f"    {f:3d} fleets: p99 {t['p99_ms']:6.1f} ms, late {t['late_pct']:5.2f} %, coordinator "
-            f"{t['coordinator_cores_busy']:.2f} cores, generator {t['generator_cores_busy']:.2f} cores "
-            f"(load {t['load_avg_1m']:.1f}) {'ok' if t['meets'] else 'NOT met'}")
-        f = f + 1 if t["meets"] else f - 1
-        if not t["meets"] and f in trials:
-            break
+    try:
+        f = max(1, min(start, len(bundles)))
+        while 1 <= f <= len(bundles) and f not in trials:
+            t = _trial((proc, address), loads[:f], rec, cores, duration_s)
+            trials[f] = t
+            say(f"    {f:3d} fleets: p99 {t['p99_ms']:6.1f} ms, late {t['late_pct']:5.2f} %, coordinator "
+                f"{t['coordinator_cores_busy']:.2f} cores, generator {t['generator_cores_busy']:.2f} cores "
+                f"(load {t['load_avg_1m']:.1f}) {'ok' if t['meets'] else 'NOT met'}")
+            f = f + 1 if t["meets"] else f - 1
+            if not t["meets"] and f in trials:
+                break
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
     return [trials[k] for k in sorted(trials)]
 
 
@@ -482,7 +492,7 @@ def run_capacity_bench(vehicles: Sequence[int] = (4, 10), key_bits: int = 2048, 
             bound = 100.0 / arith
             say(f"V = {V}: recorded {record_steps} steps ({np.mean(rec.rounds):.1f} rounds/step); arithmetic "
                 f"{arith:.2f} ms CPU per fleet-step -> bound {bound:.1f} fleets per core")
-            top = min(max_fleets or 10**6, int(np.ceil(bound * cores)) + 2)
+            top = min(max_fleets or DEFAULT_MAX_FLEETS, int(np.ceil(bound * cores)) + 2)
             bundles, stores = _provision_fleets(base, V, top, keypairs, key_bits, work, say)
             for w in workers:
                 pin = {0} if w == 1 and cores > 1 else None
