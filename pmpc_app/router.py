@@ -78,7 +78,7 @@ def haproxy_config(p: Placement, source: str = "the placement file") -> str:
         f"    timeout connect {TIMEOUT_CONNECT_MS}ms",
         f"    timeout client {TIMEOUT_IDLE_S}s",
         f"    timeout server {TIMEOUT_IDLE_S}s",
-        f"    timeout check {max(50, p.health.inter_ms)}ms",
+        f"    timeout check {max(500, 2 * p.health.inter_ms)}ms   # a busy shard is not a dead one",
         "",
         *_frontend(p),
     ]
