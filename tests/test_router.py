@@ -171,3 +171,15 @@ def test_haproxy_routes_by_server_name_and_refuses_unknown_names(tmp_path) -> No
         proc.wait(10)
         for s in shards:
             s.close()
+
+
+def test_without_haproxy_the_demo_says_so_in_one_line(monkeypatch, tmp_path, capsys) -> None:
+    from pmpc_app import router
+    from pmpc_app.cli import main
+
+    monkeypatch.setattr(router, "haproxy_binary", lambda: None)
+    rc = main(["demo", "--realtime", "--coordinators", "2", "--kill-coordinator-at", "10",
+               "--out", str(tmp_path / "out")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "haproxy is not installed" in err[0], err
+    assert not (tmp_path / "out").exists()   # found before anything is provisioned or created
