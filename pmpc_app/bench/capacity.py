@@ -440,9 +440,12 @@ def _search(bundles, stores, rec, workers, cores, duration_s, start: int, log: P
             say(f"    {f:3d} fleets: p99 {t['p99_ms']:6.1f} ms, late {t['late_pct']:5.2f} %, coordinator "
                 f"{t['coordinator_cores_busy']:.2f} cores, generator {t['generator_cores_busy']:.2f} cores "
                 f"(load {t['load_avg_1m']:.1f}) {'ok' if t['meets'] else 'NOT met'}")
-            f = f + 1 if t["meets"] else f - 1
-            if not t["meets"] and f in trials:
-                break
+            if t["meets"]:
+                f += 1
+            else:   # far off: halve (each level is a run of its own), near: one fewer
+                f = max(1, f // 2) if t["late_pct"] > 20.0 and f > 2 else f - 1
+                if f in trials:
+                    break
     finally:
         proc.terminate()
         try:
