@@ -165,7 +165,8 @@ def failover_metrics(tier: ShardTier, onboard: dict[str, list[dict]], out: Path)
         after = [r for r in rows if r["t"] >= kill]
         left = next((r["t"] for r in after if r["mode"] != "pmpc"), None)
         back = next((r["t"] for r in after if left is not None and r["t"] > left and r["mode"] == "pmpc"), None)
-        robots[name] = {"left_plan_t_s": left, "back_on_plan_t_s": back if left is not None else kill,
+        before = [r for r in rows if r["t"] < kill]
+        robots[name] = {"on_plan_at_kill": bool(before) and before[-1]["mode"] == "pmpc", "left_plan_t_s": left, "back_on_plan_t_s": back if left is not None else kill,
                         "back_after_kill_s": None if left is not None and back is None
                         else round((back if left is not None else kill) - kill, 3)}
     doc["robots"] = robots
