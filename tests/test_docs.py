@@ -60,7 +60,7 @@ def _tree(root: Path, files: dict[str, str]) -> Path:
 # --------------------------------------------------------------------------- links and paths
 
 _LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
-_PATH = re.compile(r"(?<![\w./-])((?:%s)/[\w./*{},<>-]*[\w/*}>]|README\.md|CHANGELOG\.md|pyproject\.toml)"
+_PATH = re.compile(r"(?<![\w./-])((?:%s)/[\w./*{},<>@-]*[\w/*}>]|README\.md|CHANGELOG\.md|pyproject\.toml)"
                    % "|".join(re.escape(t) for t in TOP))
 _TEST_NODE = re.compile(r"`(?:tests/)?(test_\w+\.py)::(test_\w+)`")
 
