@@ -30,6 +30,7 @@ from typing import Any, Union
 
 from hw_config._check import Checker, join
 from hw_config._yaml import read_yaml
+from hw_config.cpu import CPU_PROFILES, cpu_from_mapping
 from hw_config.issues import ConfigError, ConfigIssue
 from hw_config.models import (
     LEADER_KINDS,
@@ -194,7 +195,7 @@ def _firmware(c: Checker, d: dict[str, Any]) -> str:
 
 
 def _robot(c: Checker, d: dict[str, Any]) -> RobotConfig | None:
-    c.mapping(d, "", _ROBOT_KEYS, ["range_sensor_defaults", "firmware"])
+    c.mapping(d, "", _ROBOT_KEYS, ["range_sensor_defaults", "firmware", "cpu"])
     vals: dict[str, Any] = {"name": c.name(d, "", "name")}
     vals.update({k: c.number(d, "", k, **b) for k, b in _ROBOT_NUMBERS.items()})
     vals["serial_device"] = c.string(d, "", "serial_device")
@@ -203,9 +204,10 @@ def _robot(c: Checker, d: dict[str, Any]) -> RobotConfig | None:
     vals["rates_hz"] = _rates(c, d["rates_hz"]) if "rates_hz" in d else None
     vals["range_sensors"] = _sensors(c, d)
     vals["firmware"] = _firmware(c, d)
-    if c.issues or any(v is None for v in vals.values()):
+    cpu = cpu_from_mapping(c, d["cpu"]) if "cpu" in d else CPU_PROFILES["host"]
+    if c.issues or cpu is None or any(v is None for v in vals.values()):
         return None
-    return RobotConfig(**vals)
+    return RobotConfig(**vals, cpu=cpu)
 
 
 # ---------------------------------------------------------------- fleet

@@ -10,7 +10,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from hw_config.cpu import CpuProfile
 
 __all__ = [
     "RangeSensorConfig",
@@ -67,6 +70,8 @@ class RobotConfig:
     #: Which CORE2 firmware build the board runs (``"0.13"``: v0.13.1, ``"2019-06"``: v0.1.0 of
     #: June 2019, ``"0.9"``: v0.9.2, every name slashed); plant_sim emulates what it announces and does.
     firmware: str = "0.13"
+    #: The robot's own computer (:mod:`hw_config.cpu`); without a ``cpu:`` entry, the host itself.
+    cpu: "CpuProfile | None" = None
 
 
 @dataclass(frozen=True)

@@ -161,8 +161,9 @@ def _fallback_speeds(model) -> tuple[float, float]:
     return float(model.own["fallback_v_mps"]), v_set
 
 
-def build_runtime(args, robot, store, scenario) -> Runtime:
-    """The wired-up stack; ``args`` carries the CLI options of ``pmpc onboard``."""
+def build_runtime(args, robot, store, scenario, crypto_stretch: float | None = None) -> Runtime:
+    """The wired-up stack; ``args`` carries the CLI options of ``pmpc onboard``; ``crypto_stretch``
+    (default ``args.robot_cpu_factor``) is the sleep stretch of the crypto the emulation chose."""
     from pmpc.provision import robot_model
 
     model = robot_model(store.model)
@@ -191,7 +192,7 @@ def build_runtime(args, robot, store, scenario) -> Runtime:
         from onboard.pmpc_client import PmpcClient
 
         client = PmpcClient(store, args.coordinator, server_name=args.server_name,
-                            robot_cpu_factor=args.robot_cpu_factor,
+                            robot_cpu_factor=args.robot_cpu_factor if crypto_stretch is None else crypto_stretch,
                             neighbour_randomness=args.neighbour_randomness, state_dir=args.state_dir)
     speed_cap = None
     v_set = float(model.slice.v_set)

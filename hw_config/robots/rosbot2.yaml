@@ -56,3 +56,7 @@ range_sensors:
   fr: {x_m: 0.0926, y_m: -0.05, yaw_deg: -12.5}
   rl: {x_m: -0.0926, y_m: 0.05, yaw_deg: 167.5}
   rr: {x_m: -0.0926, y_m: -0.05, yaw_deg: 192.5}
+
+# The robot's own computer: a Tinker Board (RK3288), emulated on other hosts (docs/robot-cpu.md).
+cpu:
+  profile: tinker-board

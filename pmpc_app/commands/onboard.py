@@ -64,8 +64,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--passphrase-file", help="file holding the key store passphrase (or env PMPC_KEY_PASSPHRASE)")
     parser.add_argument("--step-budget-ms", type=float, default=80.0,
                         help="realtime: how long a step may wait for the coordinator (default 80)")
+    parser.add_argument("--robot-cpu", metavar="PROFILE",
+                        help="emulate the robot's own computer: tinker-board, tinker-board:half_ms=28 (a slower "
+                             "board), host (none); calibrated against this host's half decryption, applied as "
+                             "per-thread CPU quotas (cgroups, as root) or else by sleeping (default: the robot "
+                             "file's cpu: entry, else host)")
     parser.add_argument("--robot-cpu-factor", type=float, default=1.0,
-                        help="stretch this robot's cryptographic work by F (emulate a slower CPU)")
+                        help="expert: stretch this robot's cryptographic work by F relative to this host, by "
+                             "sleeping (overrides --robot-cpu)")
+    parser.add_argument("--cpu-report", metavar="PATH",
+                        help="write the CPU emulation applied and the robot's CPU budget measured from /proc "
+                             "(board cores per thread) to this JSON file at exit")
     parser.add_argument("--neighbour-randomness", choices=("full", "short-exponent"), default="full",
                         help="pmpc: randomness of the shares encrypted under the robot ahead's or behind's key "
                              "(full: uniform r^n, DCR; short-exponent: DJN's h^a, ~10x cheaper, rests on a "
@@ -130,7 +139,42 @@ def run(args: argparse.Namespace) -> int:
         serial_port(robot.serial_device, f"serial_device {robot.serial_device!r} of {args.robot}: the port")
     store = load_robot_store(args.keystore, _passphrase(args))
     scenario = load_scenario(args.scenario) if args.scenario else None
-    rt = build_runtime(args, robot, store, scenario)
+    emulation, quotas = _emulate(args, robot)
+    try:
+        rt = build_runtime(args, robot, store, scenario, crypto_stretch=emulation.sleep_factor)
+        return _serve(args, rt, store, emulation)
+    finally:
+        if quotas is not None:
+            quotas.close()
+
+
+def _emulate(args, robot):
+    """The robot CPU emulation for this process (see :mod:`onboard.cpu_emulation`), said in one line."""
+    import atexit
+
+    from hw_config.cpu import CPU_PROFILES, parse_cpu_spec
+    from onboard.cpu_emulation import start_emulation
+
+    # Lockstep timing does not depend on the robot's speed: emulate only when asked for there.
+    default = robot.cpu if args.clock == "realtime" and robot.cpu is not None else CPU_PROFILES["host"]
+    profile = parse_cpu_spec(args.robot_cpu) if args.robot_cpu else default
+    emulation, quotas = start_emulation(profile, args.robot_cpu_factor)
+    if quotas is not None:
+        atexit.register(quotas.close)
+    if emulation.method != "none":
+        print(emulation.line(), file=sys.stderr, flush=True)
+    return emulation, quotas
+
+
+def _write_cpu_report(path: str, emulation, before: dict, after: dict, wall_s: float) -> None:
+    from onboard.thread_cpu import budget
+
+    doc = {"emulation": emulation.as_dict(), "budget": budget(before, after, wall_s, emulation.factor)}
+    Path(path).write_text(json.dumps(doc, indent=1) + "\n")
+
+
+def _serve(args, rt, store, emulation) -> int:
+    from onboard.thread_cpu import name_threads, thread_times
 
     def _stop(signum, frame):  # noqa: ARG001
         rt.request_stop()
@@ -162,7 +206,11 @@ def run(args: argparse.Namespace) -> int:
     rt.service.on_tick = on_tick
     try:
         rt.start(say)
+        name_threads()
+        before, t0 = thread_times(), time.monotonic()
         rt.service.run(args.periods)
+        if args.cpu_report:
+            _write_cpu_report(args.cpu_report, emulation, before, thread_times(), time.monotonic() - t0)
     finally:
         rt.close()
         if trace is not None:

@@ -1,0 +1,140 @@
+"""The robot CPU emulation: profiles, calibration arithmetic, per-thread quotas, the /proc budget."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from hw_config import from_dict, load_robot
+from hw_config.cpu import CPU_PROFILES, REFERENCE_HALF_MS, parse_cpu_spec
+from hw_config.issues import ConfigError
+from onboard.cpu_emulation import derive
+from onboard.cpu_quota import CGROUP_CPU_ROOT, ThreadQuotas, quota_for, quota_unavailable, reap_stale
+from onboard.thread_cpu import budget, thread_times
+
+ROOT = Path(__file__).resolve().parent.parent
+ROBOT = ROOT / "hw_config" / "robots" / "rosbot2.yaml"
+
+
+def _burn(cpu_s: float) -> None:
+    t = time.thread_time()
+    while time.thread_time() - t < cpu_s:
+        pass
+
+
+# --- profiles -------------------------------------------------------------------------------
+def test_bundled_robots_are_tinker_boards_and_overrides_parse():
+    assert load_robot(ROBOT).cpu == CPU_PROFILES["tinker-board"]
+    slow = parse_cpu_spec("tinker-board:half_ms=28")
+    assert (slow.half_decrypt_ms, slow.python_slowdown) == (28.0, 3.0)
+    assert parse_cpu_spec(slow.spec()) == slow
+    assert not parse_cpu_spec("host").emulated
+
+
+@pytest.mark.parametrize("spec, key, reason", [
+    ("tinker", "profile", "unknown CPU profile"),
+    ("tinker-board:half_ms=0", "profile.half_decrypt_ms", "must be > 0"),
+    ("tinker-board:half_ms=fast", "half_ms", "expected a number"),
+    ("tinker-board:speed=2", "speed", "expected KEY=VALUE"),
+    ("host:python=3", "profile", "takes no overrides"),
+])
+def test_bad_cli_profiles_name_option_key_and_reason(spec, key, reason):
+    with pytest.raises(ConfigError) as e:
+        parse_cpu_spec(spec)
+    issue = e.value.issues[0]
+    assert (issue.file, issue.key_path) == ("--robot-cpu", key) and reason in issue.reason
+
+
+def test_bad_robot_file_cpu_entry_names_file_and_key():
+    import yaml
+
+    d = yaml.safe_load(ROBOT.read_text())
+    d["cpu"] = {"profile": "tinker-board", "python_slowdown": 0.5, "cores": 4}
+    with pytest.raises(ConfigError) as e:
+        from_dict(d, file="r.yaml")
+    got = {(i.file, i.key_path) for i in e.value.issues}
+    assert ("r.yaml", "cpu.python_slowdown") in got and ("r.yaml", "cpu.cores") in got
+
+
+# --- calibration arithmetic ---------------------------------------------------------------------
+def test_factors_are_absolute_the_same_board_on_every_host():
+    board = CPU_PROFILES["tinker-board"]
+    fast, slow = derive(board, 1.4), derive(board, 2.8)
+    assert fast[0] == pytest.approx(14.0 / 1.4) and slow[0] == pytest.approx(14.0 / 2.8)
+    assert fast[1] == pytest.approx(3.0 * REFERENCE_HALF_MS / 1.4)
+    assert fast[2] == max(fast[:2]) and fast[0] * 1.4 == pytest.approx(slow[0] * 2.8)   # board time equal
+    assert derive(board, 50.0) == (1.0, 1.0, 1.0)                        # host slower than the board: none
+    assert derive(CPU_PROFILES["host"], 1.4) == (1.0, 1.0, 1.0)
+    assert quota_for(5.0) == (10_000, 2000) and quota_for(20.0) == (20_000, 1000)
+
+
+# --- /proc reader -------------------------------------------------------------------------------
+def test_thread_cpu_reader_sees_a_thread_burn_known_cpu():
+    t = threading.Thread(target=_burn, args=(0.3,), name="burner")
+    before = thread_times()
+    t0 = time.monotonic()
+    t.start()
+    time.sleep(0.05)
+    tid = t.native_id
+    Path(f"/proc/self/task/{tid}/comm").write_text("burner")
+    while t.is_alive():
+        after = thread_times()
+        time.sleep(0.02)
+    assert 0.2 <= after[tid].cpu_s <= 0.4 and after[tid].name == "burner"
+    b = budget(before, after, time.monotonic() - t0, factor=2.0)
+    assert b["busiest_thread"] == "burner" and b["threads"]["burner"] > 0.2
+
+
+# --- cgroup quotas (root with the v1 cpu controller only) --------------------------------------------
+needs_cgroup = pytest.mark.skipif(quota_unavailable() is not None,
+                                  reason=f"per-thread quotas unavailable: {quota_unavailable()}")
+
+
+@needs_cgroup
+def test_a_busy_thread_under_a_quarter_quota_gets_well_under_half_a_core():
+    quotas = ThreadQuotas(4.0, scan_s=0.05)
+    try:
+        t = threading.Thread(target=_burn, args=(10.0,), daemon=True)
+        t.start()
+        time.sleep(0.3)  # placed by the scan (a thread starts in its creator's group)
+        assert t.native_id in quotas.placed
+        c0, w0 = thread_times()[t.native_id].cpu_s, time.monotonic()
+        time.sleep(1.0)
+        share = (thread_times()[t.native_id].cpu_s - c0) / (time.monotonic() - w0)
+        assert share < 0.5
+    finally:
+        quotas.close()
+    assert not quotas.top.exists()
+
+
+_CHILD = textwrap.dedent("""
+    import sys, time
+    from onboard.cpu_quota import ThreadQuotas
+    q = ThreadQuotas(4.0)
+    print(q.top, flush=True)
+    if sys.argv[1] == "exit":
+        q.close()
+    else:
+        time.sleep(60)
+""")
+
+
+@needs_cgroup
+def test_groups_removed_at_exit_and_reaped_after_sigkill():
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    done = subprocess.run([sys.executable, "-c", _CHILD, "exit"], env=env, capture_output=True, text=True, timeout=30)
+    assert not Path(done.stdout.strip()).exists()
+    p = subprocess.Popen([sys.executable, "-c", _CHILD, "kill"], env=env, stdout=subprocess.PIPE, text=True)
+    top = Path(p.stdout.readline().strip())
+    assert top.exists() and top.parent == CGROUP_CPU_ROOT
+    p.kill()
+    p.wait(timeout=10)
+    assert top.exists()         # SIGKILL: nothing ran; the next start reaps it
+    assert reap_stale() >= 1 and not top.exists()
