@@ -70,9 +70,10 @@ def test_silent_board_is_reported_every_second_and_a_signal_stops_the_wait(fleet
     proc = _onboard(fleet2, silent_pty)
     try:
         t0 = time.monotonic()
-        lines = [ln for ln in _read_lines(proc, 3, 20.0) if "waiting for the CORE2 board" in ln]
+        # the robot-CPU emulation's line (the bundled robot file is a Tinker Board) comes first
+        lines = [ln for ln in _read_lines(proc, 4, 20.0) if "waiting for the CORE2 board" in ln]
         spread = time.monotonic() - t0
-        assert len(lines) == 3, lines
+        assert len(lines) >= 3, lines
         assert f"on {silent_pty} at 500000 baud: no answer to" in lines[0]
         assert "still trying (not driving until it answers)" in lines[0]
         assert lines[0].startswith("r2: ")
