@@ -32,7 +32,7 @@ the same scenario and seed, side by side.
 Examples:
   pmpc demo
   pmpc demo --scenario brake --compare
-  pmpc demo --realtime --robot-cpu-factor 10 --max-iter-per-step 4
+  pmpc demo --realtime --robot-cpu tinker-board:half_ms=28 --max-iter-per-step 4
 """
 
 
@@ -55,8 +55,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--solver", choices=SOLVER_NAMES, default=DEFAULT_SOLVER,
                         help=f"dual solver the fleet is provisioned with (default {DEFAULT_SOLVER}, as pmpc provision)")
     parser.add_argument("--step-budget-ms", type=float, help="step deadline (default 80 in real time)")
+    parser.add_argument("--robot-cpu", metavar="PROFILE",
+                        help="real time: the robots' computer, emulated (tinker-board, tinker-board:half_ms=28, "
+                             "host); default: the robot file's (a Tinker Board); lockstep runs at host speed")
     parser.add_argument("--robot-cpu-factor", type=float, default=1.0,
-                        help="stretch every robot's cryptographic work by F (emulate the Tinker Board)")
+                        help="expert: stretch every robot's cryptographic work by F relative to this host")
     parser.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
     parser.add_argument("--seed", type=int, help="simulator seed (default: the scenario's)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
@@ -86,6 +89,10 @@ def _check_values(args) -> None:
         raise UserError(f"--key-bits must be 1024..8192, got {args.key_bits}")
     if not (math.isfinite(args.robot_cpu_factor) and args.robot_cpu_factor >= 1.0):
         raise UserError(f"--robot-cpu-factor must be >= 1, got {args.robot_cpu_factor:g}")
+    if args.robot_cpu is not None:
+        from hw_config.cpu import parse_cpu_spec
+
+        parse_cpu_spec(args.robot_cpu)
     if not 0 <= args.max_iter_per_step <= MAX_ITER_LIMIT:
         raise UserError(f"--max-iter-per-step must be 0..{MAX_ITER_LIMIT} (0 = until converged), "
                         f"got {args.max_iter_per_step}")
@@ -152,7 +159,7 @@ def run(args: argparse.Namespace) -> int:
                            key_bits=args.key_bits, out=folder, keep=args.keep, port=args.port,
                            max_iter_per_step=args.max_iter_per_step or None, solver=args.solver,
                            step_budget_ms=args.step_budget_ms,
-                           robot_cpu_factor=args.robot_cpu_factor, duration_s=args.duration, seed=args.seed,
+                           robot_cpu_factor=args.robot_cpu_factor, robot_cpu=args.robot_cpu, duration_s=args.duration, seed=args.seed,
                            progress=not args.quiet)
         metrics = run_demo(opts)
         print(summary_text(metrics))

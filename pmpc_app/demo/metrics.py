@@ -163,3 +163,32 @@ def compute_metrics(trace, onboard: dict[str, list[dict]], *, scenario: str, con
         "key_bits": key_bits,
         "windows": dict(WINDOWS),
     }
+
+
+def _leader_slows_at(trace, t_from: float, drop_mps: float = 0.1) -> float:
+    """The first time after ``t_from`` the leader is ``drop_mps`` below its fastest speed so far."""
+    v0, t = trace.v[:, 0], trace.t
+    fastest = np.maximum.accumulate(np.where(t >= t_from, v0, 0.0))
+    slow = np.nonzero((t >= t_from) & (v0 < fastest - drop_mps))[0]
+    return float(t[slow[0]]) if slow.size else float(t[-1])
+
+
+def gap_excess_after(trace, t_from: float = 5.0, *, d_safe: float = 0.5, headway_s: float = 0.1,
+                     t_until: float | None = None) -> dict | None:
+    """How far the platoon has come apart: the largest follower gap beyond the gap it should hold.
+
+    Excess = gap - (``d_safe`` + ``headway_s`` x the follower's speed), from
+    ``t_from`` (the start-up is the join's business) until the leader slows
+    (``t_until``, default: the leader 0.1 m/s below its fastest so far), so a
+    brake or the mission's closing stop, where gaps legitimately open, is
+    not counted. Scored from the simulator's trace. None for a trace too short.
+    """
+    if not trace.t.size or trace.v.shape[1] < 2:
+        return None
+    end = _leader_slows_at(trace, t_from) if t_until is None else t_until
+    rows = (trace.t >= t_from) & (trace.t <= end)
+    if not rows.any():
+        return None
+    excess = trace.gap[rows] - (d_safe + headway_s * trace.v[rows, 1:])
+    per = {trace.robots[i + 1]: round(float(excess[:, i].max()), 4) for i in range(excess.shape[1])}
+    return {"max_m": max(per.values()), "per_robot": per, "from_s": t_from, "until_s": round(end, 2)}

@@ -284,6 +284,19 @@ def _lockstep_note(m: dict) -> str:
             f"every process sharing its cores, held to no real deadline{limit}; --realtime measures misses")
 
 
+def robot_cpu_text(m: dict) -> str | None:
+    """The robot-CPU emulation applied and each robot's budget in board cores, in two lines."""
+    cpu = m.get("robot_cpu") or {}
+    if not cpu:
+        return None
+    e = next(iter(cpu.values()))["emulation"]
+    head = (f"  robot CPU {e['profile']}: host half decryption {e['host_half_ms']:.2f} ms, board "
+            f"{e['board_half_ms']:.1f} ms, factor {e['factor']:.2f}, method {e['method']}")
+    per = ", ".join(f"{r} {c['budget']['board_cores']:.2f} (busiest {c['budget']['busiest_thread']} "
+                    f"{c['budget']['busiest_board_cores']:.2f})" for r, c in cpu.items())
+    return head + f"\n  board cores per robot (from /proc): {per}"
+
+
 def summary_text(m: dict) -> str:
     """The short text summary printed at the end of a demo."""
     tg = ", ".join(f"{x['robot']} {x['median']:.2f}s" for x in m.get("time_gap_s", []) if x["median"] is not None)
@@ -298,6 +311,9 @@ def summary_text(m: dict) -> str:
         f"  time gap medians: {tg}",
         _steps_text(m) + _lockstep_note(m),
         *([round_cpu_text(m)] if round_cpu_text(m) else []),
+        *([robot_cpu_text(m)] if robot_cpu_text(m) else []),
+        *([f"  largest gap excess after 5 s: {m['gap_excess_after_5s']['max_m']:.3f} m"]
+          if m.get("gap_excess_after_5s") else []),
         f"  {_modes_text(m)}; {m['simulated_s']:.1f} s simulated in {m['wall_s']:.1f} s wall" + worst,
         *([ss] if ss else []),
     ])

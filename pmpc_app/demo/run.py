@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from pmpc_app.demo.metrics import compute_metrics, load_onboard_trace
+from pmpc_app.demo.metrics import compute_metrics, gap_excess_after, load_onboard_trace
 from pmpc_app.demo.processes import ProcessSet, pmpc_command
 from pmpc.dualstep import DEFAULT_SOLVER
 from pmpc.errors import UserError
@@ -49,6 +49,9 @@ class DemoOptions:
     solver: str = DEFAULT_SOLVER
     step_budget_ms: float | None = None
     robot_cpu_factor: float = 1.0
+    #: Real time: the robots' computer (``--robot-cpu`` spec; None: the robot file's, a Tinker Board).
+    #: Lockstep always runs at host speed (its results do not depend on the robots' timing).
+    robot_cpu: str | None = None
     duration_s: float | None = None
     end_with_stop: bool = True       # the mission ends at duration_s: the platoon stops before the processes do
     seed: int | None = None
@@ -229,7 +232,8 @@ def run_demo(opts: DemoOptions) -> dict:
                           "--keystore", str(work / "fleet" / "robots" / name), "--port", str(links / name),
                           "--clock", "realtime" if opts.realtime else "lockstep", "--controller", opts.controller,
                           "--periods", str(periods), "--trace", str(out / f"onboard-{name}.jsonl"),
-                          "--status-interval", "0", "--robot-cpu-factor", str(opts.robot_cpu_factor)]
+                          "--status-interval", "0", "--robot-cpu-factor", str(opts.robot_cpu_factor),
+                          "--cpu-report", str(out / f"cpu-{name}.json"), *_robot_cpu_args(opts)]
                 if opts.controller == "pmpc":
                     address = (opts.coordinator_addresses or {}).get(name, f"127.0.0.1:{port}")
                     o_args += ["--coordinator", address]
@@ -298,6 +302,33 @@ def _supervise(opts: DemoOptions, procs: ProcessSet, out: Path, robots: list[str
         raise UserError(f"the simulator failed (exit {sim.popen.returncode}):\n{sim.tail()}")
     procs.stop([c.name for c in procs.children if c.name.startswith("onboard")])
     procs.stop()
+    _reap_cpu_groups()
+
+
+def _robot_cpu_args(opts: DemoOptions) -> list[str]:
+    """The onboard processes' ``--robot-cpu``: host speed in lockstep, else as asked (or the robot file's)."""
+    if not opts.realtime:
+        return ["--robot-cpu", "host"]
+    return [] if opts.robot_cpu is None else ["--robot-cpu", opts.robot_cpu]
+
+
+def _reap_cpu_groups() -> None:
+    """Remove the CPU-quota groups of robots that ended without removing theirs (killed)."""
+    from onboard.cpu_quota import quota_unavailable, reap_stale
+
+    if quota_unavailable() is None:
+        reap_stale()
+
+
+def robot_cpu_reports(out: Path, robots: list[str]) -> dict:
+    """Per robot: the CPU emulation it applied and its budget in board cores (``cpu-<robot>.json``)."""
+    found = {}
+    for name in robots:
+        try:
+            found[name] = json.loads((out / f"cpu-{name}.json").read_text())
+        except (OSError, ValueError):
+            continue
+    return found
 
 
 #: The parts of a coordinator step, in the order they happen; they partition its wall time.
@@ -375,6 +406,9 @@ def _score(opts: DemoOptions, out: Path, fleet, wall: float, mission_s: float | 
         metrics["windows"]["step_latency_ms"] += (" (lockstep: every process shares this machine's cores "
                                                   "while the world waits, so this is no deadline test)")
     metrics["robot_cpu_factor"] = opts.robot_cpu_factor
+    metrics["robot_cpu"] = robot_cpu_reports(out, trace.robots)
+    metrics["gap_excess_after_5s"] = gap_excess_after(trace, 5.0, d_safe=fleet.controller.d_safe_m,
+                                                      headway_s=fleet.controller.headway_s or 0.1)
     metrics["max_iter_per_step"] = opts.max_iter_per_step
     metrics["solver"] = opts.solver if opts.controller == "pmpc" else None
     firsts = [rows[0]["k"] for rows in onboard.values() if rows]
