@@ -19,10 +19,12 @@ loaded, and one that does not verify or is older is ignored (logged).
 
 Obfuscators for a neighbour's key cost a full exponentiation (no CRT
 without its factors), so each owner gets its own pool, filled in idle time
-by the client's refill threads. ``short_exponent=True`` fills them with
-DJN's short-exponent randomness instead (:mod:`pmpc.crypto.short_exp`,
-~10x cheaper, a stronger assumption: opt-in, ``pmpc onboard
---neighbour-randomness short-exponent``).
+by the client's refill threads. ``short_exponent=True`` (the client's
+default) fills them with DJN's short-exponent randomness
+(:mod:`pmpc.crypto.short_exp`, ~30x cheaper, DCR plus DJN's short-exponent
+assumption, docs/threat-model-randomness.md); ``pmpc onboard
+--neighbour-randomness full`` keeps uniform ``r^n`` at a full
+exponentiation per share.
 """
 
 from __future__ import annotations

@@ -68,11 +68,13 @@ __all__ = ["PmpcClient", "parse_address", "main"]
 
 log = logging.getLogger("pmpc.onboard.client")
 
-#: Threads refilling the obfuscator pools. Two: with one key per robot a neighbour's
-#: obfuscator is a full exponentiation (~9 ms here, ~10x on the Tinker Board's cores),
-#: which one thread at 10 Hz cannot keep up with on the robot; the board has four cores.
+#: Threads refilling the obfuscator pools. Two: with ``neighbour_randomness="full"`` a
+#: neighbour's obfuscator is a full exponentiation (~9 ms here, ~10x on the Tinker Board's
+#: cores), which one thread at 10 Hz cannot keep up with on the robot; the board has four cores.
 REFILL_THREADS = 2
-NEIGHBOUR_RANDOMNESS = ("full", "short-exponent")
+#: Randomness of the shares under a neighbour's key. The default is DJN's short exponent: a full
+#: ``r^n`` per share is more than the board's real-time budget (docs/threat-model-randomness.md).
+NEIGHBOUR_RANDOMNESS = ("short-exponent", "full")
 
 _STATUS = {"ok": LinkStatus.OK, "cut": LinkStatus.OK, "late": LinkStatus.LATE, "degraded": LinkStatus.DEGRADED}
 
@@ -122,7 +124,7 @@ class PmpcClient:
 
     def __init__(self, store, coordinator: str, *, server_name: str | None = None,
                  robot_cpu_factor: float = 1.0, connect_timeout_s: float = 5.0, pool_size: int = 16,
-                 backoff_s: tuple[float, float] = (0.1, 0.5), neighbour_randomness: str = "full",
+                 backoff_s: tuple[float, float] = (0.1, 0.5), neighbour_randomness: str = "short-exponent",
                  state_dir: str | Path | None = None) -> None:
         if robot_cpu_factor < 1.0:
             raise ValueError("robot_cpu_factor must be >= 1")

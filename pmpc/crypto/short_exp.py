@@ -1,4 +1,4 @@
-"""Short-exponent randomness for Paillier under a public key alone (DESIGN lever 9). Opt-in.
+"""Short-exponent randomness for Paillier under a public key alone (docs/design.md, lever 9).
 
 Why: with a key pair per robot, a robot encrypts its contribution to the
 block of the robot behind under that *neighbour's* public key. It does not
@@ -23,9 +23,11 @@ owner included, decrypts them as usual), but their randomness is not a
 uniform ``n``-th residue: semantic security rests on DJN's assumption that
 ``h_s^a`` with ``a`` of ``k/2`` bits cannot be told from a uniform ``n``-th
 residue (DCR together with a short-exponent assumption in the subgroup),
-not on DCR alone. Hence an option, never the default: the caller asks for
-it by building :class:`ShortExponentRandomness` for a modulus; nothing in
-the fleet turns it on by itself. ``exponent_bits`` below ``k/2`` is
+not on DCR alone. The robots use it for the shares under a neighbour's key
+by default (a full ``r^n`` per share does not fit the board's real-time
+budget; the assumption and its literature are in
+docs/threat-model-randomness.md; ``--neighbour-randomness full`` turns it
+off); their own key's obfuscators stay uniform (CRT). ``exponent_bits`` below ``k/2`` is
 refused unless ``allow_shorter=True`` (shorter exponents, such as 2x the
 security level, are faster still but rest on a stronger assumption; the
 bench measures them for comparison only).

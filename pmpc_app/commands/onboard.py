@@ -75,10 +75,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cpu-report", metavar="PATH",
                         help="write the CPU emulation applied and the robot's CPU budget measured from /proc "
                              "(board cores per thread) to this JSON file at exit")
-    parser.add_argument("--neighbour-randomness", choices=("full", "short-exponent"), default="full",
+    parser.add_argument("--neighbour-randomness", choices=("full", "short-exponent"), default="short-exponent",
                         help="pmpc: randomness of the shares encrypted under the robot ahead's or behind's key "
-                             "(full: uniform r^n, DCR; short-exponent: DJN's h^a, ~10x cheaper, rests on a "
-                             "stronger assumption; default full)")
+                             "(short-exponent: DJN's h^a with a k/2-bit a and fixed-base tables, ~30x cheaper than "
+                             "r^n, semantic security under DCR plus DJN's short-exponent assumption, see "
+                             "docs/threat-model-randomness.md; full: a uniform r^n, DCR alone, a full "
+                             "exponentiation per share; default short-exponent)")
     parser.add_argument("--state-dir", default=os.environ.get("STATE_DIRECTORY") or None, metavar="DIR",
                         help="pmpc: where the robot keeps the newest signed key statements it has seen, so a "
                              "restart cannot be handed a re-keyed neighbour's retired key (default: systemd's "

@@ -186,7 +186,7 @@ def gap_excess_after(trace, t_from: float = 5.0, *, d_safe: float = 0.5, headway
     if not trace.t.size or trace.v.shape[1] < 2:
         return None
     end = _leader_slows_at(trace, t_from) if t_until is None else t_until
-    rows = (trace.t >= t_from) & (trace.t <= end)
+    rows = (trace.t >= t_from) & (trace.t < end)
     if not rows.any():
         return None
     excess = trace.gap[rows] - (d_safe + headway_s * trace.v[rows, 1:])
