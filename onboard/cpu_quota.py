@@ -10,7 +10,7 @@ the simulator.
 Layout: ``<root>/pmpc-robot-<pid>/t<tid>`` with ``cpu.cfs_period_us`` and
 ``cpu.cfs_quota_us``; the thread's id is written to the group's ``tasks``.
 A thread starts in its creator's group, so :class:`ThreadQuotas` rescans
-``/proc/self/task`` every ``scan_s`` and moves new threads (refills
+``/proc/self/task`` every ``scan_s`` (0.5 s) and moves new threads (refills
 started later, the interpreter's own) into groups of their own.
 
 The period is 10 ms (not the kernel's 100 ms default): CFS enforces a
@@ -113,7 +113,7 @@ def _own_cgroup(root: Path) -> Path:
 class ThreadQuotas:
     """Every thread of this process in its own group at quota ``period / factor``."""
 
-    def __init__(self, factor: float, *, root: Path = CGROUP_CPU_ROOT, scan_s: float = 0.25) -> None:
+    def __init__(self, factor: float, *, root: Path = CGROUP_CPU_ROOT, scan_s: float = 0.5) -> None:
         self.root, self.factor, self.scan_s = root, factor, scan_s
         self.period_us, self.quota_us = quota_for(factor)
         reap_stale(root)
@@ -141,9 +141,11 @@ class ThreadQuotas:
         with self._lock:
             if self._stop.is_set():
                 return
-            name_threads()
             live = {int(t) for t in os.listdir("/proc/self/task")}
-            for tid in sorted(live - self.placed):
+            new = live - self.placed
+            if new:
+                name_threads(new)
+            for tid in sorted(new):
                 try:
                     self.place(tid)
                 except OSError as exc:  # the thread ended between listing and placing

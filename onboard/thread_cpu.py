@@ -63,11 +63,12 @@ def os_name(python_name: str) -> str:
     return python_name[:15]
 
 
-def name_threads() -> None:
-    """Give every live Python thread of this process its short name in ``/proc`` comm."""
+def name_threads(only: set[int] | None = None) -> None:
+    """Give the live Python threads of this process (those in ``only``, default all) their
+    short names in ``/proc`` comm."""
     for t in threading.enumerate():
         tid = t.native_id
-        if tid is None:
+        if tid is None or (only is not None and tid not in only):
             continue
         try:
             Path(f"/proc/self/task/{tid}/comm").write_text(os_name(t.name))

@@ -57,6 +57,9 @@ def test_bench_keys_sets_one_key_per_robot_beside_one_for_the_fleet(capsys, tmp_
                 "offline_shared_s", "offline_per_robot_s", "iteration_shared_ms", "iteration_per_robot_ms",
                 "obfuscator_own_crt_ms", "obfuscator_neighbour_full_ms", "obfuscator_neighbour_short_exp_ms"):
         assert row[key] > 0, key
+    assert 0 < row["refill_board_cores_short_exp"] < row["refill_board_cores_full"]
+    assert row["obfuscator_neighbour_full_board_ms"] == row["obfuscator_neighbour_full_ms"] * \
+        row["tinker_board_crypto_factor"]
     # sizes are exact, not timings: the version-5 blob holds a value below n^2, version 4's below n
     width = 256  # 1024-bit keys: n^2 in 256 bytes
     assert (row["sealed_blob_bytes"], row["sealed_blob_v4_bytes"]) == (28 + width, 28 + width // 2)

@@ -14,7 +14,9 @@ side by side on this machine, same problem, same points:
   alternating point by point so both see the same machine state;
 - **robot's per-step randomness**: an obfuscator for its own key (CRT,
   it holds the factors), for a neighbour's key (full ``r^n``: it does not),
-  and DJN's short-exponent option for the neighbour's key;
+  and DJN's short-exponent randomness for the neighbour's key (the default),
+  each also on the emulated Tinker Board (x the calibrated factor) and as the
+  board cores a middle robot's refill takes at 10 Hz;
 - **message sizes**: a contribution, a Welcome and a KeyUpdate frame, the
   sealed blob, and the bundle's and a robot store's key files, each
   against protocol version 4 (one key) where it existed.
@@ -109,9 +111,26 @@ def _randomness(keypairs: list, reps: int) -> dict:
     finally:
         own.close()
     # A middle robot encrypts two shares a step: its own block's and the robot behind's.
-    out["robot_refill_per_step_ms"] = out["obfuscator_own_crt_ms"] + out["obfuscator_neighbour_full_ms"]
+    out["robot_refill_per_step_ms"] = out["obfuscator_own_crt_ms"] + out["obfuscator_neighbour_short_exp_ms"]
+    out["robot_refill_per_step_full_ms"] = out["obfuscator_own_crt_ms"] + out["obfuscator_neighbour_full_ms"]
     out["robot_refill_per_step_today_ms"] = 2 * out["obfuscator_own_crt_ms"]
+    out.update(_on_the_board(out))
     return out
+
+
+def _on_the_board(out: dict, period_s: float = 0.1) -> dict:
+    """The obfuscator costs on the emulated Tinker Board: host ms x the calibrated factor, and the
+    board cores a refill takes at one share of each kind per control period."""
+    from hw_config.cpu import CPU_PROFILES
+    from onboard.cpu_emulation import derive, host_half_decrypt_ms
+
+    host = host_half_decrypt_ms()
+    factor = derive(CPU_PROFILES["tinker-board"], host)[0]
+    board = {k.replace("_ms", "_board_ms"): v * factor for k, v in out.items() if k.startswith("obfuscator_")}
+    own = board["obfuscator_own_crt_board_ms"]
+    return {"host_half_decrypt_ms": host, "tinker_board_crypto_factor": factor, **board,
+            "refill_board_cores_full": (own + board["obfuscator_neighbour_full_board_ms"]) / (1e3 * period_s),
+            "refill_board_cores_short_exp": (own + board["obfuscator_neighbour_short_exp_board_ms"]) / (1e3 * period_s)}
 
 
 def _sizes(result, key_bits: int) -> dict:
@@ -192,5 +211,10 @@ def format_report(V: int, r: dict) -> str:
         lines.append(f"  {name:24s} {r[a]:10.4g}{unit:>2s} {r[b]:10.4g}{unit:>2s} {ratio:7.2f}")
     lines.append(f"  neighbour obfuscator: full r^n {r['obfuscator_neighbour_full_ms']:.3g} ms, short-exponent "
                  f"{r['obfuscator_neighbour_short_exp_ms']:.3g} ms, own key by CRT {r['obfuscator_own_crt_ms']:.3g} ms")
+    lines.append(f"  on the Tinker Board (x{r['tinker_board_crypto_factor']:.2f} from a {r['host_half_decrypt_ms']:.2f} ms "
+                 f"half decryption here): full r^n {r['obfuscator_neighbour_full_board_ms']:.3g} ms, short-exponent "
+                 f"{r['obfuscator_neighbour_short_exp_board_ms']:.3g} ms, own by CRT {r['obfuscator_own_crt_board_ms']:.3g} "
+                 f"ms; refill of a middle robot at 10 Hz: {r['refill_board_cores_full']:.2f} board cores with full r^n, "
+                 f"{r['refill_board_cores_short_exp']:.2f} with short exponents (the default)")
     lines.append(f"  key statement {r['key_statement_bytes']} B, KeyUpdate frame {r['key_update_frame_bytes']} B")
     return "\n".join(lines)
