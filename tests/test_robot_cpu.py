@@ -52,6 +52,19 @@ def test_bad_cli_profiles_name_option_key_and_reason(spec, key, reason):
     assert (issue.file, issue.key_path) == ("--robot-cpu", key) and reason in issue.reason
 
 
+@pytest.mark.parametrize("command", ["onboard", "demo"])
+def test_a_bad_robot_cpu_option_is_one_line_exit_2(command, capsys, tmp_path):
+    from pmpc_app.cli import main
+
+    extra = ["--robot", str(ROBOT), "--keystore", str(tmp_path), "--controller", "baseline"] \
+        if command == "onboard" else \
+        ["--realtime", "--out", str(tmp_path / "d")]
+    assert main([command, *extra, "--robot-cpu", "tinker-board:half_ms=-3"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--robot-cpu: profile.half_decrypt_ms: must be > 0" in err[0], err
+    assert not (tmp_path / "d").exists()
+
+
 def test_bad_robot_file_cpu_entry_names_file_and_key():
     import yaml
 

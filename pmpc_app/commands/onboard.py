@@ -123,6 +123,10 @@ def run(args: argparse.Namespace) -> int:
         raise UserError("--coordinator HOST:PORT is required with --controller pmpc")
     if args.robot_cpu_factor < 1.0:
         raise UserError(f"--robot-cpu-factor must be >= 1, got {args.robot_cpu_factor}")
+    if args.robot_cpu:
+        from hw_config.cpu import parse_cpu_spec
+
+        parse_cpu_spec(args.robot_cpu)  # a mistake is found before anything is loaded
     if args.mission_end_s is not None and not 0.0 <= args.mission_end_s <= 1e7:
         raise UserError(f"--mission-end-s must be 0..1e7 seconds, got {args.mission_end_s}")
     from pmpc_app.commands._args import host_port, serial_port
