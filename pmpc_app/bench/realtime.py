@@ -142,7 +142,8 @@ def _emulation_text(e: dict | None) -> str:
         return "-"
     if e["method"] == "none":
         return f"{e['profile']} (x1)"
-    return f"{e['profile']} {e['board_half_ms']:g} ms, x{e['factor']:.1f} {e['method']}"
+    return (f"{e['profile']} {e['board_half_ms']:g} ms / host {e['host_half_ms']:.2f} ms = x{e['factor']:.1f}, "
+            f"{e['method']}")
 
 
 def row(r: dict) -> str:

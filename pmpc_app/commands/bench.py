@@ -96,9 +96,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--steps", type=int, default=300,
                         help="control steps for --network, and replayed by --decrypt (default 300)")
     which.add_argument("--realtime", action="store_true",
-                       help="the whole demo in real time (join 60 s; brake at robot CPU x10), scored "
+                       help="the whole demo in real time at the Tinker Board profile (join 60 s, brake, "
+                            "sinusoid, tram, and brake on a board with its half decryption doubled), scored "
                             "against the real-time targets, with the load beside each figure "
-                            "(--seconds overrides the 60 s)")
+                            "(--seconds overrides the 60 s, --robot-cpu the profile, --case picks cases)")
+    parser.add_argument("--robot-cpu", metavar="PROFILE",
+                        help="--realtime: the robots' computer for every case but the slower board "
+                             "(default tinker-board; host: no emulation)")
+    parser.add_argument("--case", action="append", metavar="NAME",
+                        help="--realtime: run only the cases whose name starts with NAME (repeatable)")
     which.add_argument("--decrypt", action="store_true",
                         help="only the robot-side decryption time: half vs CRT vs phe")
     which.add_argument("--keys", action="store_true",
@@ -460,7 +466,17 @@ def bench_realtime(args, keys) -> dict:  # noqa: ARG001 (each case provisions it
     """The whole demo in real time, scored against the targets (README's real-time table)."""
     from pmpc_app.bench.realtime import run_realtime_bench
 
-    return run_realtime_bench(key_bits=args.key_bits, duration_s=args.seconds)
+    from dataclasses import replace
+
+    from pmpc_app.bench.realtime import DEFAULT_CASES
+
+    cases = [c for c in DEFAULT_CASES if not args.case or any(c.name.startswith(n) for n in args.case)]
+    if not cases:
+        raise UserError(f"--case {', '.join(args.case)}: no such case (cases: "
+                        f"{'; '.join(c.name for c in DEFAULT_CASES)})")
+    if args.robot_cpu:
+        cases = [c if "doubled" in c.name else replace(c, robot_cpu=args.robot_cpu) for c in cases]
+    return run_realtime_bench(cases, key_bits=args.key_bits, duration_s=args.seconds)
 
 
 #: Named benches; each takes (args, keys) and returns a JSON-able dict.
@@ -504,6 +520,10 @@ def run(args: argparse.Namespace) -> int:
     if args.iters < 1 or args.reps < 1 or args.steps < 1:
         raise UserError("--iters, --reps and --steps must be >= 1")
     _parse_vehicles(args.vehicles)
+    if getattr(args, "robot_cpu", None):
+        from hw_config.cpu import parse_cpu_spec
+
+        parse_cpu_spec(args.robot_cpu)
     env = _environment()
     for k in ("cpu", "cores", "gmpy2", "load_avg_1m"):
         print(f"{k}: {env[k]}")
