@@ -84,7 +84,8 @@ def test_gap_excess_counts_from_5_s_until_the_leader_slows():
 
 def test_the_table_script_formats_the_bench_json(tmp_path):
     r = _score(DEFAULT_CASES[0], _metrics())
-    doc = {"cases": [{**r, "case": "join, 60 s", "environment": {"load_avg_1m_before": 0.3}}]}
+    doc = {"bench": "realtime", "results": {"cases": [{**r, "case": "join, 60 s",
+                                                       "environment": {"load_avg_1m_before": 0.3}}]}}
     (tmp_path / "b.json").write_text(json.dumps(doc))
     out = subprocess.run([sys.executable, str(ROOT / "scripts" / "realtime_table.py"), str(tmp_path / "b.json")],
                          capture_output=True, text=True, check=True).stdout.splitlines()

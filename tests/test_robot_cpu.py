@@ -151,3 +151,17 @@ def test_groups_removed_at_exit_and_reaped_after_sigkill():
     p.wait(timeout=10)
     assert top.exists()         # SIGKILL: nothing ran; the next start reaps it
     assert reap_stale() >= 1 and not top.exists()
+
+
+def test_without_cgroups_the_crypto_is_stretched_by_sleeping_and_said_so():
+    from onboard.cpu_emulation import start_emulation
+
+    emu, quotas = start_emulation(CPU_PROFILES["tinker-board"], prefer_cgroup=False)
+    assert quotas is None and emu.host_half_ms > 0
+    if emu.factor > 1.0:   # a host faster than the board
+        assert emu.method == "sleep" and emu.sleep_factor == emu.factor and "sleeping" in emu.line()
+        assert emu.factor == pytest.approx(max(14.0 / emu.host_half_ms, 3.0 * REFERENCE_HALF_MS / emu.host_half_ms))
+    host, _ = start_emulation(CPU_PROFILES["host"])
+    assert (host.method, host.factor, host.sleep_factor) == ("none", 1.0, 1.0)
+    expert, _ = start_emulation(CPU_PROFILES["host"], expert_factor=5.0)
+    assert (expert.method, expert.sleep_factor) == ("sleep", 5.0)

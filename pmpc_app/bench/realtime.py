@@ -162,8 +162,9 @@ def row(r: dict) -> str:
 
 
 def table(doc: dict) -> str:
-    """The Markdown table of a bench's JSON document (``--json``)."""
-    cases = doc.get("cases", [])
+    """The Markdown table of a bench's JSON document (``pmpc bench --realtime --json``, which holds
+    it under ``results``, or ``python -m pmpc_app.bench.realtime --json``)."""
+    cases = doc.get("results", doc).get("cases", [])
     return "\n".join([HEADER, "|" + "---|" * HEADER.count(" | ") + "---|", *(row(r) for r in cases)])
 
 
