@@ -97,8 +97,11 @@ def test_thread_cpu_reader_sees_a_thread_burn_known_cpu():
     time.sleep(0.05)
     tid = t.native_id
     Path(f"/proc/self/task/{tid}/comm").write_text("burner")
+    after = thread_times()
     while t.is_alive():
-        after = thread_times()
+        sample = thread_times()
+        if tid in sample:   # the last sample taken while the thread still ran
+            after = sample
         time.sleep(0.02)
     assert 0.2 <= after[tid].cpu_s <= 0.4 and after[tid].name == "burner"
     b = budget(before, after, time.monotonic() - t0, factor=2.0)
