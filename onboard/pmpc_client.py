@@ -54,6 +54,7 @@ from onboard.service import StepOutcome
 from onboard.supervisor import LinkStatus
 from pmpc.crypto.paillier_raw import RawPrivateKey, release_gil_in_this_thread
 from pmpc.crypto.pool import ObfuscatorPool
+from pmpc.crypto.short_exp import OwnShortExponentRandomness
 from pmpc.crypto.key_statement import StatementError
 from pmpc.crypto.tls import client_context
 from pmpc.crypto.validate import validate_ciphertext
@@ -75,6 +76,9 @@ REFILL_THREADS = 2
 #: Randomness of the shares under a neighbour's key. The default is DJN's short exponent: a full
 #: ``r^n`` per share is more than the board's real-time budget (docs/threat-model-randomness.md).
 NEIGHBOUR_RANDOMNESS = ("short-exponent", "full")
+#: Randomness of the robot's own-key shares: uniform ``r^n`` by CRT (DCR alone, the default), or
+#: DJN's short exponent by CRT (~4x cheaper again, the neighbour shares' assumption).
+OWN_RANDOMNESS = ("uniform", "short-exponent")
 
 _STATUS = {"ok": LinkStatus.OK, "cut": LinkStatus.OK, "late": LinkStatus.LATE, "degraded": LinkStatus.DEGRADED}
 
@@ -125,11 +129,13 @@ class PmpcClient:
     def __init__(self, store, coordinator: str, *, server_name: str | None = None,
                  robot_cpu_factor: float = 1.0, connect_timeout_s: float = 5.0, pool_size: int = 16,
                  backoff_s: tuple[float, float] = (0.1, 0.5), neighbour_randomness: str = "short-exponent",
-                 state_dir: str | Path | None = None) -> None:
+                 state_dir: str | Path | None = None, own_randomness: str = "uniform") -> None:
         if robot_cpu_factor < 1.0:
             raise ValueError("robot_cpu_factor must be >= 1")
         if neighbour_randomness not in NEIGHBOUR_RANDOMNESS:
             raise ValueError(f"neighbour_randomness must be one of {NEIGHBOUR_RANDOMNESS}")
+        if own_randomness not in OWN_RANDOMNESS:
+            raise ValueError(f"own_randomness must be one of {OWN_RANDOMNESS}")
         self.store = store
         self.model = robot_model(store.model)
         self.host, self.port = parse_address(coordinator)
@@ -140,7 +146,8 @@ class PmpcClient:
         tls = store.tls_paths
         self._ctx = client_context(tls["ca"], tls["cert"], tls["key"], store.tls_password)
         self.key = RawPrivateKey(store.public_key, store.private_key)
-        self.pool = ObfuscatorPool(self.key, pool_size)
+        self.pool = ObfuscatorPool(self.key if own_randomness == "uniform" else OwnShortExponentRandomness(self.key),
+                                   pool_size)
         m = self.model
         # Our neighbours' keys (signed by the fleet owner) and a pool for each: issue 16.
         seen = None if state_dir is None else Path(state_dir) / f"{store.info.fleet_id}-{store.info.robot}-keys.json"

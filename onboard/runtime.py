@@ -193,7 +193,8 @@ def build_runtime(args, robot, store, scenario, crypto_stretch: float | None = N
 
         client = PmpcClient(store, args.coordinator, server_name=args.server_name,
                             robot_cpu_factor=args.robot_cpu_factor if crypto_stretch is None else crypto_stretch,
-                            neighbour_randomness=args.neighbour_randomness, state_dir=args.state_dir)
+                            neighbour_randomness=args.neighbour_randomness, state_dir=args.state_dir,
+                            own_randomness=getattr(args, "own_randomness", "uniform"))
     speed_cap = None
     v_set = float(model.slice.v_set)
     if leader and scenario is not None:

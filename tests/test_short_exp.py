@@ -62,3 +62,17 @@ def test_an_obfuscator_pool_takes_it_in_place_of_a_key(key):
     obs = [pool.take() for _ in range(4)]  # the 4th is computed on the spot
     assert pool.misses == 1 and len({int(o) for o in obs}) == 4
     assert all(sk.raw_decrypt(int(o)) == 0 for o in obs)
+
+
+def test_own_key_short_exponent_by_crt_is_djns_value_and_decrypts():
+    from pmpc.crypto.short_exp import OwnShortExponentRandomness
+
+    pk, sk = fixed_key(1024)
+    raw = RawPrivateKey(pk, sk)
+    src = OwnShortExponentRandomness(raw, window=4)
+    assert src.exponent_bits == 512 and src.h_s == gmpy2.powmod(src.h_s, 1, raw.n2)
+    for a in (1, 12345, (1 << 512) - 3):
+        assert src.obfuscator_for(a) == gmpy2.powmod(src.h_s, a, raw.n2)
+    values = {int(src.obfuscator()) for _ in range(10)}
+    assert len(values) == 10 and all(sk.raw_decrypt(v) == 0 for v in values)
+    assert raw.decrypt_crt(raw.encrypt_with(42, src.obfuscator())) == 42

@@ -48,7 +48,7 @@ from gmpy2 import mpz
 
 from pmpc.crypto.fixed_base import FixedBaseTable, digit_positions, power, signed_digits
 
-__all__ = ["ShortExponentRandomness", "full_obfuscator", "DEFAULT_WINDOW"]
+__all__ = ["ShortExponentRandomness", "OwnShortExponentRandomness", "full_obfuscator", "DEFAULT_WINDOW"]
 
 #: Table window bits. 6: ~170 multiplications for a 1024-bit exponent, tables of
 #: 173 x 65 entries of 512 bytes (~5.8 MB per modulus, 2048-bit keys); 8 saves a
@@ -110,3 +110,39 @@ class ShortExponentRandomness:
     def encrypt(self, m: int) -> mpz:
         """``(1 + m n) h_s^a mod n^2``: a Paillier ciphertext of ``m mod n`` (``g = n + 1``)."""
         return (1 + (mpz(m) % self.n) * self.n) * self.obfuscator() % self.n2
+
+
+class OwnShortExponentRandomness:
+    """DJN's ``h_s^a mod n^2`` for a key whose factors are known (the robot's own), by CRT.
+
+    The same distribution as :class:`ShortExponentRandomness` (``h = -x^2``,
+    ``h_s = h^n``, a fresh ``a`` of ``ceil(k/2)`` bits), so the same
+    assumption; computed as ``h_s^a`` modulo ``p^2`` and ``q^2`` from a
+    fixed-base table each (half-size moduli) and combined by CRT: bit for bit
+    ``h_s^a mod n^2``. Opt-in (``pmpc onboard --own-randomness
+    short-exponent``): the own key's default stays the uniform ``r^n`` of
+    :meth:`pmpc.crypto.paillier_raw.RawPrivateKey.obfuscator`, whose
+    security rests on DCR alone.
+    """
+
+    def __init__(self, key, window: int = DEFAULT_WINDOW) -> None:
+        self.key = key
+        self.exponent_bits = math.ceil(int(key.n.bit_length()) / 2)
+        self.window = window
+        x = _random_unit(key.n)
+        h = (-x * x) % key.n
+        positions = digit_positions(self.exponent_bits + 1, window)
+        self._rows = [FixedBaseTable(gmpy2.powmod(h % m2, key.n, m2), m2, window, positions).rows
+                      for m2 in (key.p2, key.q2)]
+        #: ``h_s mod n^2`` (for checking against the direct computation).
+        self.h_s = key._crt_square(*(rows[0][1] for rows in self._rows))
+
+    def obfuscator(self) -> mpz:
+        """A fresh ``h_s^a mod n^2`` for a new uniformly random ``a`` of ``exponent_bits`` bits."""
+        return self.obfuscator_for(secrets.randbits(self.exponent_bits))
+
+    def obfuscator_for(self, a: int) -> mpz:
+        """``h_s^a mod n^2`` for a given exponent (known answers)."""
+        digits = signed_digits(a, self.window)
+        xp, xq = (power(rows, digits, m2) for rows, m2 in zip(self._rows, (self.key.p2, self.key.q2)))
+        return mpz(1) if xp is None else self.key._crt_square(xp, xq)

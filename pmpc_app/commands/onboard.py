@@ -81,6 +81,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "r^n, semantic security under DCR plus DJN's short-exponent assumption, see "
                              "docs/threat-model-randomness.md; full: a uniform r^n, DCR alone, a full "
                              "exponentiation per share; default short-exponent)")
+    parser.add_argument("--own-randomness", choices=("uniform", "short-exponent"), default="uniform",
+                        help="pmpc: randomness of the shares under the robot's own key (uniform: r^n by CRT, DCR "
+                             "alone; short-exponent: DJN's h^a by CRT, ~4x cheaper, the neighbour shares' "
+                             "assumption; default uniform)")
     parser.add_argument("--state-dir", default=os.environ.get("STATE_DIRECTORY") or None, metavar="DIR",
                         help="pmpc: where the robot keeps the newest signed key statements it has seen, so a "
                              "restart cannot be handed a re-keyed neighbour's retired key (default: systemd's "

@@ -52,6 +52,7 @@ class DemoOptions:
     #: Real time: the robots' computer (``--robot-cpu`` spec; None: the robot file's, a Tinker Board).
     #: Lockstep always runs at host speed (its results do not depend on the robots' timing).
     robot_cpu: str | None = None
+    own_randomness: str = "uniform"   # the robots' own-key randomness (pmpc onboard --own-randomness)
     duration_s: float | None = None
     end_with_stop: bool = True       # the mission ends at duration_s: the platoon stops before the processes do
     seed: int | None = None
@@ -234,6 +235,8 @@ def run_demo(opts: DemoOptions) -> dict:
                           "--periods", str(periods), "--trace", str(out / f"onboard-{name}.jsonl"),
                           "--status-interval", "0", "--robot-cpu-factor", str(opts.robot_cpu_factor),
                           "--cpu-report", str(out / f"cpu-{name}.json"), *_robot_cpu_args(opts)]
+                if opts.own_randomness != "uniform":
+                    o_args += ["--own-randomness", opts.own_randomness]
                 if opts.controller == "pmpc":
                     address = (opts.coordinator_addresses or {}).get(name, f"127.0.0.1:{port}")
                     o_args += ["--coordinator", address]
