@@ -120,17 +120,18 @@ def test_store_without_its_x25519_key_is_refused_in_one_line(tmp_path):
         PmpcClient(load_robot_store(result.robot_dirs["r2"]), "127.0.0.1:1")
 
 
-@pytest.mark.parametrize("randomness", ["full", "short-exponent"])
-def test_per_robot_keys_track_every_round(tmp_path, randomness):
+@pytest.mark.parametrize("randomness, own", [("full", "uniform"), ("short-exponent", "uniform"),
+                                             ("short-exponent", "short-exponent")])
+def test_per_robot_keys_track_every_round(tmp_path, randomness, own):
     """2048 bits (half mode), each robot its own key: r1 encrypts its share of r2's block
     under r2's key and seals its randomness for r2; every round of both robots is tracked,
-    the first of each step included. With DJN's short-exponent randomness for the share
-    under r2's key too (the opt-in)."""
+    the first of each step included. With uniform r^n for the share under r2's key, with
+    DJN's short-exponent randomness (the default), and with it for the own key's shares too."""
     result = provision(bundled("fleets/platoon2-robot.yaml"), tmp_path / "f", keypairs=fixed_keys(2048, 2))
     svc = ServiceThread([result.coordinator_dir], step_budget_ms=5000)
     stores = [load_robot_store(result.robot_dirs[n]) for n in ("r1", "r2")]
     assert stores[0].private_key.public_key.n != stores[1].private_key.public_key.n
-    clients = [PmpcClient(s, svc.address, neighbour_randomness=randomness) for s in stores]
+    clients = [PmpcClient(s, svc.address, neighbour_randomness=randomness, own_randomness=own) for s in stores]
     try:
         assert all(c.wait_connected(10) for c in clients)
         steps = 3
@@ -141,6 +142,8 @@ def test_per_robot_keys_track_every_round(tmp_path, randomness):
         assert (r1.full, r1.first_tracked) == (0, steps) and (r2.full, r2.first_tracked) == (0, steps)
         pool = clients[0].rounds.peers[1][1]  # r1's pool for r2's key
         assert type(pool.key).__name__ == ("ShortExponentRandomness" if randomness != "full" else "RawPublicKey")
+        assert type(clients[0].pool.key).__name__ == \
+            ("OwnShortExponentRandomness" if own == "short-exponent" else "RawPrivateKey")
     finally:
         for c in clients:
             c.close()
