@@ -4,8 +4,8 @@ The profile (:mod:`hw_config.cpu`) says how long the board takes for a
 2048-bit half decryption and how much slower its CPython is than a
 reference 2.0 GHz x86 core. At start the robot measures the same
 operation on its host (:func:`host_half_decrypt_ms`: a 1024-bit exponent
-modulo a fixed 2048-bit odd modulus, the best of a few runs, ~20 ms in
-all), so the factor it applies is absolute:
+modulo a fixed 2048-bit odd modulus, the best of 25 runs, ~40 ms in
+all on an idle host), so the factor it applies is absolute:
 
 - crypto factor ``F_c = board_half_ms / host_half_ms``;
 - Python factor ``F_py = python_slowdown * REFERENCE_HALF_MS / host_half_ms``
@@ -22,6 +22,12 @@ the Python parts are slowed by ``F / F_py`` (~2x) more than estimated.
 The alternative, a quota at ``F_py`` plus a sleep for the crypto's
 difference, would need every GMP call timed and would make the budget's
 conversion to board cores depend on a split /proc cannot see.
+
+The best run is taken because the factor is about the host's speed, not
+its load; on a host so loaded that none of the 25 runs has a core to itself
+the host looks slower than it is and the factor comes out low (the emulated
+board too fast): the line and the reports give the host time measured, so
+such a run shows.
 
 Methods: ``cgroup`` (per-thread quotas, :mod:`onboard.cpu_quota`; needs
 root and the cgroup v1 cpu controller), else ``sleep`` (the crypto alone
@@ -45,7 +51,7 @@ __all__ = ["Emulation", "host_half_decrypt_ms", "derive", "start_emulation"]
 _SEED = 20  # a fixed modulus and exponent: every host times the same operation
 
 
-def host_half_decrypt_ms(reps: int = 7) -> float:
+def host_half_decrypt_ms(reps: int = 25) -> float:
     """This host's 2048-bit half decryption (``c^(p-1) mod p^2`` shape), best of ``reps``, in ms."""
     rnd = random.Random(_SEED)
     mod = gmpy2.mpz(rnd.getrandbits(2048) | (1 << 2047) | 1)
