@@ -1,17 +1,22 @@
-"""Real-time bench: the whole demo paced to the wall clock, scored against issue 14's targets.
+"""Real-time bench: the whole demo paced to the wall clock, scored against the real-time targets.
 
 Each case is one :func:`pmpc_app.demo.run.run_demo` in real time (simulator,
 coordinator and one onboard process per robot, 2048-bit keys by default),
 so what it measures is what a user of ``pmpc demo --realtime`` gets on this
 machine: late robot-steps (of all robot-steps), time in fallback per robot,
-the minimum gap from the simulator's trace, and the step latency's p99.
-Beside every case it records the CPU, the cores and the load average just
+the minimum gap from the simulator's trace, the step latency's p99, the
+largest gap excess after 5 s and the time-gap p90 (both from the
+simulator's trace), and each robot's CPU in board cores from ``/proc``.
+Every case runs on the emulated Tinker Board (``docs/robot-cpu.md``; one on
+a board with its half decryption doubled), and its row says the calibrated
+host half decryption, the factor and the method applied. Beside every case it records the CPU, the cores and the load average just
 before the case started: a real-time figure holds only for the load it was
 measured under, and on a shared machine a stall of a few tens of
 milliseconds shows as late steps.
 
 ``python -m pmpc_app.bench.realtime`` (or ``pmpc bench --realtime``) runs the
-README's table and writes JSON with ``--json``.
+README's table and writes JSON with ``--json``; ``scripts/realtime_table.py``
+formats the table from that JSON.
 """
 
 from __future__ import annotations
