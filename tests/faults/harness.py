@@ -186,8 +186,10 @@ def run_platoon(out: Path, *, scenario: str = "join", duration_s: float = 15.0, 
     sched = _scheduler(ctx, list(actions))
     t0 = time.monotonic()
     try:
+        # The faults are judged at host speed (robot_cpu "host"): what they test is the reaction to
+        # the fault, and the emulated board's real-time behaviour has its own bench (pmpc bench --realtime).
         metrics = run_demo(DemoOptions(vehicles=4, scenario=scenario, realtime=realtime, key_bits=1024, out=out,
-                                       port=port, duration_s=duration_s, progress=False, seed=seed,
+                                       port=port, duration_s=duration_s, progress=False, seed=seed, robot_cpu="host",
                                        sim_args=tuple(sim_args), on_running=sched,
                                        coordinator_addresses={r: p.address for r, p in prox.items()} or None))
     finally:
