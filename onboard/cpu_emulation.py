@@ -30,7 +30,11 @@ board too fast): the line and the reports give the host time measured, so
 such a run shows.
 
 Methods: ``cgroup`` (per-thread quotas, :mod:`onboard.cpu_quota`; needs
-root and the cgroup v1 cpu controller), else ``sleep`` (the crypto alone
+root and the cgroup v1 cpu controller; a quota is enforced per 10 ms
+period, so a burst shorter than the quota, such as one half decryption
+after an idle spell, would run at host speed: the client therefore also
+holds each critical-path crypto step to ``F`` times its CPU time by
+sleeping the difference, :attr:`Emulation.latency_floor`), else ``sleep`` (the crypto alone
 stretched by sleeping ``F - 1`` times its CPU time: the Python work runs
 at host speed and the host is not capped; said in one line), or ``none``
 (factor 1).
@@ -84,6 +88,11 @@ class Emulation:
     def sleep_factor(self) -> float:
         """The crypto stretch the client applies by sleeping (1: none, the quota does it)."""
         return self.factor if self.method == "sleep" else 1.0
+
+    @property
+    def latency_floor(self) -> float:
+        """Under quotas: the factor a critical-path crypto step is held to at least (1: none)."""
+        return self.factor if self.method == "cgroup" else 1.0
 
     def line(self) -> str:
         """One line for the log and the demo's output."""

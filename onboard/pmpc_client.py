@@ -25,6 +25,10 @@ keys, :mod:`onboard.rounds`), projection, stop test and restart share computed b
 ``robot_cpu_factor`` F > 1 stretches the robot's cryptographic work
 (encryption, decryption) by sleeping ``(F - 1)`` times its measured
 duration after each, to emulate the Tinker Board's slower CPU in real time.
+``latency_floor`` F > 1 (set under per-thread CPU quotas,
+:mod:`onboard.cpu_emulation`) makes each critical-path crypto step take at
+least F times its CPU time: a quota slows sustained work exactly but lets
+a burst shorter than its period through at host speed.
 
 ``python -m onboard.pmpc_client`` is a small line-oriented driver (JSON
 lines: state in on stdin, acceleration out on stdout) used by the
@@ -129,7 +133,8 @@ class PmpcClient:
     def __init__(self, store, coordinator: str, *, server_name: str | None = None,
                  robot_cpu_factor: float = 1.0, connect_timeout_s: float = 5.0, pool_size: int = 16,
                  backoff_s: tuple[float, float] = (0.1, 0.5), neighbour_randomness: str = "short-exponent",
-                 state_dir: str | Path | None = None, own_randomness: str = "uniform") -> None:
+                 state_dir: str | Path | None = None, own_randomness: str = "uniform",
+                 latency_floor: float = 1.0) -> None:
         if robot_cpu_factor < 1.0:
             raise ValueError("robot_cpu_factor must be >= 1")
         if neighbour_randomness not in NEIGHBOUR_RANDOMNESS:
@@ -141,6 +146,7 @@ class PmpcClient:
         self.host, self.port = parse_address(coordinator)
         self.server_name = server_name or fleet_server_name(store.info.fleet_id)
         self.cpu_factor = float(robot_cpu_factor)
+        self.latency_floor = float(latency_floor)
         self.connect_timeout_s = connect_timeout_s
         self.backoff_s = backoff_s
         tls = store.tls_paths
@@ -381,9 +387,13 @@ class PmpcClient:
                 # Idle until the next step: carry the trackers to the mu it will start from.
                 self.rounds.prepare(ev.mu)
 
-    async def _stretch(self, seconds: float) -> None:
+    async def _stretch(self, seconds: float, wall_s: float = 0.0) -> None:
+        """After crypto that took ``seconds`` of CPU (``wall_s`` of wall time): the sleep stretch,
+        or under quotas the rest of the board's time for it, if the quota let it through faster."""
         if self.cpu_factor > 1.0:
             await asyncio.sleep((self.cpu_factor - 1.0) * seconds)
+        elif self.latency_floor > 1.0 and self.latency_floor * seconds > wall_s:
+            await asyncio.sleep(self.latency_floor * seconds - wall_s)
 
     async def _answer(self, conn: _Conn, req: RoundRequest) -> None:
         t = time.perf_counter()
@@ -410,7 +420,7 @@ class PmpcClient:
         # Stretch by the CPU time the crypto took on this thread, not wall time:
         # on a shared machine wall time already includes waiting for a core.
         crypto_cpu = time.thread_time() - cpu0
-        await self._stretch(crypto_cpu)
+        await self._stretch(crypto_cpu, time.perf_counter() - t)
         cpu1 = time.thread_time()
         y = np.asarray(req.y)[self.rounds.own_rows]
         mu_prev = y if req.round == 1 or conn.mu_plus is None else conn.mu_plus
@@ -467,7 +477,7 @@ class PmpcClient:
             te, cpu0 = time.perf_counter(), time.thread_time()
             cts = self.rounds.encrypt_share(self.model.eta * share, k)
             timings["encrypt_s"] = time.perf_counter() - te
-            await self._stretch(time.thread_time() - cpu0)
+            await self._stretch(time.thread_time() - cpu0, timings["encrypt_s"])
             conn.mu_plus, conn.robot_s, conn.round_cpu = None, 0.0, []
             try:
                 data = conn.side.send(Contribution(fleet_id=conn.welcome.fleet_id, step=k, width=self.width,

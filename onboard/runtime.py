@@ -161,9 +161,11 @@ def _fallback_speeds(model) -> tuple[float, float]:
     return float(model.own["fallback_v_mps"]), v_set
 
 
-def build_runtime(args, robot, store, scenario, crypto_stretch: float | None = None) -> Runtime:
+def build_runtime(args, robot, store, scenario, crypto_stretch: float | None = None,
+                  latency_floor: float = 1.0) -> Runtime:
     """The wired-up stack; ``args`` carries the CLI options of ``pmpc onboard``; ``crypto_stretch``
-    (default ``args.robot_cpu_factor``) is the sleep stretch of the crypto the emulation chose."""
+    (default ``args.robot_cpu_factor``) and ``latency_floor`` are the CPU emulation's
+    (:class:`onboard.cpu_emulation.Emulation`)."""
     from pmpc.provision import robot_model
 
     model = robot_model(store.model)
@@ -194,7 +196,7 @@ def build_runtime(args, robot, store, scenario, crypto_stretch: float | None = N
         client = PmpcClient(store, args.coordinator, server_name=args.server_name,
                             robot_cpu_factor=args.robot_cpu_factor if crypto_stretch is None else crypto_stretch,
                             neighbour_randomness=args.neighbour_randomness, state_dir=args.state_dir,
-                            own_randomness=getattr(args, "own_randomness", "uniform"))
+                            own_randomness=getattr(args, "own_randomness", "uniform"), latency_floor=latency_floor)
     speed_cap = None
     v_set = float(model.slice.v_set)
     if leader and scenario is not None:

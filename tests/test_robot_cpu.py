@@ -163,8 +163,34 @@ def test_without_cgroups_the_crypto_is_stretched_by_sleeping_and_said_so():
     assert quotas is None and emu.host_half_ms > 0
     if emu.factor > 1.0:   # a host faster than the board
         assert emu.method == "sleep" and emu.sleep_factor == emu.factor and "sleeping" in emu.line()
+        assert emu.latency_floor == 1.0
         assert emu.factor == pytest.approx(max(14.0 / emu.host_half_ms, 3.0 * REFERENCE_HALF_MS / emu.host_half_ms))
     host, _ = start_emulation(CPU_PROFILES["host"])
     assert (host.method, host.factor, host.sleep_factor) == ("none", 1.0, 1.0)
     expert, _ = start_emulation(CPU_PROFILES["host"], expert_factor=5.0)
     assert (expert.method, expert.sleep_factor) == ("sleep", 5.0)
+
+
+def test_under_quotas_a_crypto_step_takes_at_least_the_boards_time(monkeypatch):
+    """A quota lets a burst shorter than its period through at host speed; the client sleeps the rest."""
+    import asyncio
+    from types import SimpleNamespace
+
+    import onboard.pmpc_client as client
+
+    slept: list[float] = []
+
+    async def fake_sleep(s: float) -> None:
+        slept.append(s)
+
+    monkeypatch.setattr(client.asyncio, "sleep", fake_sleep)
+
+    def stretch(cpu_s: float, wall_s: float, factor: float = 1.0, floor: float = 1.0) -> list[float]:
+        slept.clear()
+        asyncio.run(client.PmpcClient._stretch(SimpleNamespace(cpu_factor=factor, latency_floor=floor), cpu_s, wall_s))
+        return list(slept)
+
+    assert stretch(0.002, 0.005, floor=9.0) == [pytest.approx(0.013)]   # 9 x 2 ms of CPU, 5 ms already passed
+    assert stretch(0.002, 0.030, floor=9.0) == []                       # the quota already held it that long
+    assert stretch(0.002, 0.005, factor=5.0) == [pytest.approx(0.008)]  # the sleep method: (F - 1) x CPU
+    assert stretch(0.002, 0.005) == []                                  # no emulation

@@ -151,7 +151,8 @@ def run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario) if args.scenario else None
     emulation, quotas = _emulate(args, robot)
     try:
-        rt = build_runtime(args, robot, store, scenario, crypto_stretch=emulation.sleep_factor)
+        rt = build_runtime(args, robot, store, scenario, crypto_stretch=emulation.sleep_factor,
+                           latency_floor=emulation.latency_floor)
         return _serve(args, rt, store, emulation)
     finally:
         if quotas is not None:
