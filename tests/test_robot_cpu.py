@@ -119,7 +119,9 @@ def test_a_busy_thread_under_a_quarter_quota_gets_well_under_half_a_core():
     try:
         t = threading.Thread(target=_burn, args=(10.0,), daemon=True)
         t.start()
-        time.sleep(0.3)  # placed by the scan (a thread starts in its creator's group)
+        end = time.monotonic() + 5.0  # placed by the scan (a thread starts in its creator's group); the
+        while t.native_id not in quotas.placed and time.monotonic() < end:  # scan waits for the GIL
+            time.sleep(0.05)
         assert t.native_id in quotas.placed
         c0, w0 = thread_times()[t.native_id].cpu_s, time.monotonic()
         time.sleep(1.0)
