@@ -67,8 +67,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--robot-cpu", metavar="PROFILE",
                         help="emulate the robot's own computer: tinker-board, tinker-board:half_ms=28 (a slower "
                              "board), host (none); calibrated against this host's half decryption, applied as "
-                             "per-thread CPU quotas (cgroups, as root) or else by sleeping (default: the robot "
-                             "file's cpu: entry, else host)")
+                             "per-thread CPU quotas (cgroups, as root) or else by sleeping (default: host, no "
+                             "emulation: on the robot its own computer is the real one)")
     parser.add_argument("--robot-cpu-factor", type=float, default=1.0,
                         help="expert: stretch this robot's cryptographic work by F relative to this host, by "
                              "sleeping (overrides --robot-cpu)")
@@ -166,9 +166,9 @@ def _emulate(args, robot):
     from hw_config.cpu import CPU_PROFILES, parse_cpu_spec
     from onboard.cpu_emulation import start_emulation
 
-    # Lockstep timing does not depend on the robot's speed: emulate only when asked for there.
-    default = robot.cpu if args.clock == "realtime" and robot.cpu is not None else CPU_PROFILES["host"]
-    profile = parse_cpu_spec(args.robot_cpu) if args.robot_cpu else default
+    # On the robot itself its computer is the real one: emulation only when asked (the demo and the
+    # bench ask for the robot file's cpu: entry).
+    profile = parse_cpu_spec(args.robot_cpu) if args.robot_cpu else CPU_PROFILES["host"]
     emulation, quotas = start_emulation(profile, args.robot_cpu_factor)
     if quotas is not None:
         atexit.register(quotas.close)

@@ -325,7 +325,12 @@ def _robot_cpu_args(opts: DemoOptions) -> list[str]:
     """The onboard processes' ``--robot-cpu``: host speed in lockstep, else as asked (or the robot file's)."""
     if not opts.realtime:
         return ["--robot-cpu", "host"]
-    return [] if opts.robot_cpu is None else ["--robot-cpu", opts.robot_cpu]
+    if opts.robot_cpu is not None:
+        return ["--robot-cpu", opts.robot_cpu]
+    from hw_config import bundled, load_robot
+
+    robot = load_robot(bundled("robots/rosbot2.yaml"))
+    return ["--robot-cpu", robot.cpu.spec() if robot.cpu is not None else "host"]
 
 
 def _reap_cpu_groups() -> None:
