@@ -186,6 +186,9 @@ class Core2Link:
     timers (tests shorten them; the defaults suit the stock firmware).
     """
 
+    #: The topic whose stamp closes a lockstep period (the board publishes it last).
+    period_topic = "pose"
+
     def __init__(
         self,
         port: str,

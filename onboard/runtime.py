@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 from onboard.core2_link import Core2Link
+from onboard.xrce_link import XrceLink
+from pmpc.wire.microros_firmware import MICRO_ROS
 from onboard.fallback import AutotracController
 from onboard.fusion import Fusion, FusionConfig
 from onboard.service import OnboardService, ServiceConfig
@@ -32,7 +34,7 @@ log = logging.getLogger("pmpc.onboard")
 @dataclass
 class Runtime:
     service: OnboardService
-    link: Core2Link
+    link: Core2Link | XrceLink
     client: object | None
     connect_timeout_s: float = 30.0
     #: Lockstep: join the coordinator before opening the board, for up to this long (0: do not).
@@ -161,6 +163,15 @@ def _fallback_speeds(model) -> tuple[float, float]:
     return float(model.own["fallback_v_mps"]), v_set
 
 
+def _link(args, robot, silence_s: float):
+    """The board link the robot file's firmware calls for (rosserial, or the micro-ROS agent)."""
+    port, baud = args.port or robot.serial_device, args.baud or robot.serial_baud
+    if getattr(robot, "firmware", "") == MICRO_ROS:
+        return XrceLink(port, baud, wheel_radius_m=float(robot.wheel_diameter_m) / 2.0,
+                        track_m=float(robot.track_width_m))
+    return Core2Link(port, baud, enable_joint_states=True, silence_timeout_s=silence_s)
+
+
 def build_runtime(args, robot, store, scenario) -> Runtime:
     """The wired-up stack; ``args`` carries the CLI options of ``pmpc onboard``."""
     from pmpc.provision import robot_model
@@ -172,8 +183,7 @@ def build_runtime(args, robot, store, scenario) -> Runtime:
     # In lockstep the board is silent whenever the world waits for a slower
     # robot or a long step: that is not a dead board, so do not re-handshake.
     silence = 1.0 if args.clock == "realtime" else 20.0
-    link = Core2Link(args.port or robot.serial_device, args.baud or robot.serial_baud,
-                     enable_joint_states=True, silence_timeout_s=silence)
+    link = _link(args, robot, silence)
     fusion = Fusion(FusionConfig.from_robot(robot, leader=leader), t0=0.0)
     hard_min = HARD_MIN_FRACTION * d_safe
     if args.controller == "pmpc":

@@ -186,6 +186,8 @@ class OnboardService:
         self._modes: tuple[str, ...] | None = None   # last relayed modes ...
         self._modes_k = -1                           # ... and the step they came with
         self._speed_seeded = False
+        #: The board topic whose stamp closes a lockstep period (rosserial: pose; micro-ROS: joint_states).
+        self._period_topic = getattr(self.link, "period_topic", "pose")
         self._t_board_seen = 0.0
         self._t_board_wall = time.monotonic()
 
@@ -217,7 +219,7 @@ class OnboardService:
             left = end - time.monotonic()
             if left <= 0:
                 return False
-            if self.link.wait_for_stamp("pose", stamp_s, min(0.1, left)):
+            if self.link.wait_for_stamp(self._period_topic, stamp_s, min(0.1, left)):
                 return True
         return False
 
@@ -230,7 +232,7 @@ class OnboardService:
         run its leader set-point and fusion on the wrong time base.
         """
         self._stash = self.link.poll()
-        stamps = [ev.stamp_s for ev in self._stash if ev.topic == "pose"]
+        stamps = [ev.stamp_s for ev in self._stash if ev.topic == self._period_topic]
         dt = self.cfg.dt
         if stamps and max(stamps) >= 2 * dt:
             self.periods = int(max(stamps) / dt + 1e-6)

@@ -119,6 +119,9 @@ class Board:
         if self.session.has_events:
             self._drain_events()
 
+    def poll(self, wall_now: float) -> None:
+        """Wall-clock timers: none (rosserial's run on the firmware loop, see :meth:`tick`)."""
+
     def host_closed(self) -> None:
         """The port was closed: forget the session (a reopen starts from scratch)."""
         self.session = self._new_session()

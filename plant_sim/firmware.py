@@ -124,7 +124,8 @@ class Firmware:
         self.periods = topic_periods_ms(cfg.rates_hz, self.tick_ms)
         self._cycle_ms = math.lcm(*self.periods.values())
         self._due_by_phase: dict[int, tuple[str, ...]] = {}
-        self.profile = PROFILES[getattr(cfg, "firmware", DEFAULT_FIRMWARE)]
+        # The micro-ROS firmware shares 0.13's drive, ramp and watchdog (RosbotDrive).
+        self.profile = PROFILES.get(getattr(cfg, "firmware", DEFAULT_FIRMWARE), PROFILES[DEFAULT_FIRMWARE])
         self.joint_states_enabled = bool(joint_states_on or cfg.joint_states_default_on
                                          or self.profile.joint_states_always_on)
         self.watchdog_enabled = self.profile.has_watchdog

@@ -20,11 +20,13 @@ from pathlib import Path
 from typing import IO, Any, Callable, Sequence
 
 from plant_sim.board import Board
+from plant_sim.microros_board import MicroRosBoard
 from plant_sim.clock import LockstepClock, RealtimeClock
 from plant_sim.firmware import Firmware
 from plant_sim.pty_link import LinkLoop, PtyLink
 from plant_sim.trace import TraceWriter
 from plant_sim.world import World
+from pmpc.wire.microros_firmware import MICRO_ROS
 
 __all__ = ["SimOptions", "Simulator"]
 
@@ -73,7 +75,7 @@ class Simulator:
         self.firmwares = [Firmware(r, self.world, opt.joint_states_on) for r in self.world.robots]
         self._check_period()
         self.links: list[PtyLink] = []
-        self.boards: list[Board] = []
+        self.boards: list[Any] = []   # Board | MicroRosBoard
         self._build_boards()
         scripted = {self.names[0]} if opt.script_leader else set()
         self.clock = LockstepClock(self.names, [n for n in self.names if n not in scripted],
@@ -109,7 +111,8 @@ class Simulator:
                 self.links.append(link)
             else:
                 send = lambda data: None  # noqa: E731  (physics-only runs)
-            board = Board(name, fw, send, accept_commands=not (opt.script_leader and i == 0))
+            cls = MicroRosBoard if fw.cfg.firmware == MICRO_ROS else Board
+            board = cls(name, fw, send, accept_commands=not (opt.script_leader and i == 0))
             self._wire(board, self.links[-1] if opt.use_ptys else None)
             self.boards.append(board)
 
@@ -282,6 +285,9 @@ class Simulator:
             self.loop.run_once(timeout, time.monotonic)
         elif timeout:
             time.sleep(timeout)
+        now = time.monotonic()
+        for board in self.boards:
+            board.poll(now)
 
     def _start_publishing(self) -> None:
         """The lockstep start rule is met: every connected board sends its stamp-0 state now.

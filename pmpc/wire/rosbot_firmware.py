@@ -34,6 +34,7 @@ from dataclasses import dataclass
 from typing import Iterable
 
 from pmpc.wire import ros_msgs as rm
+from pmpc.wire.microros_firmware import MICRO_ROS
 from pmpc.wire.ros_names import resolve_name
 
 __all__ = ["Announced", "FirmwareProfile", "PROFILES", "FIRMWARES", "DEFAULT_FIRMWARE", "identify_firmware",
@@ -158,7 +159,8 @@ _V0_9 = FirmwareProfile(
 )
 
 PROFILES: dict[str, FirmwareProfile] = {p.name: p for p in (_V0_13, _V2019_06, _V0_9)}
-FIRMWARES = tuple(PROFILES)
+#: Every firmware a robot file may name: the rosserial builds and the micro-ROS one.
+FIRMWARES = tuple(PROFILES) + (MICRO_ROS,)
 DEFAULT_FIRMWARE = "0.13"
 
 

@@ -60,6 +60,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
     parser.add_argument("--seed", type=int, help="simulator seed (default: the scenario's)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
+    parser.add_argument("--firmware", choices=("0.13", "micro-ros"), default="0.13",
+                        help="the emulated CORE2 firmware: rosserial 0.13 (default) or micro-ROS (XRCE-DDS)")
 
 
 #: Limits of the values the demo hands on to its child processes (the
@@ -153,7 +155,7 @@ def run(args: argparse.Namespace) -> int:
                            max_iter_per_step=args.max_iter_per_step or None, solver=args.solver,
                            step_budget_ms=args.step_budget_ms,
                            robot_cpu_factor=args.robot_cpu_factor, duration_s=args.duration, seed=args.seed,
-                           progress=not args.quiet)
+                           progress=not args.quiet, firmware=args.firmware)
         metrics = run_demo(opts)
         print(summary_text(metrics))
         runs.append(load_run(folder))

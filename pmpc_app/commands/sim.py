@@ -146,12 +146,9 @@ def run(args: argparse.Namespace) -> int:
     try:
         for name, (path, link) in sim.paths.items():
             print(f"{name} {path}" + (f" {link}" if link else ""), flush=True)
-        from plant_sim.board import profile_of
-
-        fw = profile_of(fleet.robot)
         print(f"running {scenario.name} with {fleet.name} for {sim.duration_ms / 1000:g} s "
-              f"({'real time' if args.realtime else 'lockstep'}, CORE2 firmware {fw.version} "
-              f"of {fw.commit})", flush=True)
+              f"({'real time' if args.realtime else 'lockstep'}, CORE2 firmware {_firmware_text(fleet.robot)})",
+              flush=True)
         sim.run(should_stop=_waiting_reporter(sim, args.start))
         t = sim.world.time_s
         ratio = f", {t / sim.wall_s:.1f}x real time" if sim.wall_s and t else ""
@@ -169,3 +166,15 @@ if __name__ == "__main__":  # pragma: no cover
     from pmpc_app.cli import main
 
     sys.exit(main(["sim", *sys.argv[1:]]))
+
+
+def _firmware_text(robot) -> str:
+    """Which firmware the emulated boards run, for the start line."""
+    from pmpc.wire.microros_firmware import MICRO_ROS
+
+    if robot.firmware == MICRO_ROS:
+        return "micro-ROS 0.x (husarion/rosbot_ros2_firmware 2f0351a, Micro XRCE-DDS)"
+    from plant_sim.board import profile_of
+
+    fw = profile_of(robot)
+    return f"{fw.version} of {fw.commit}"

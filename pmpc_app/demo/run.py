@@ -53,6 +53,7 @@ class DemoOptions:
     end_with_stop: bool = True       # the mission ends at duration_s: the platoon stops before the processes do
     seed: int | None = None
     progress: bool = True
+    firmware: str = "0.13"           # the boards' firmware: a key of ROBOT_FILES
     # Hooks for fault-injection harnesses (tests/faults); the defaults change nothing.
     sim_args: tuple[str, ...] = ()                     # extra ``pmpc sim`` arguments (e.g. --faults FILE)
     coordinator_addresses: dict[str, str] | None = None  # robot -> HOST:PORT it dials (e.g. a proxy)
@@ -109,26 +110,35 @@ def step_deadlines_ms(opts: DemoOptions) -> dict[str, float] | None:
     return {"coordinator": coordinator, "robot": robot}
 
 
-def fleet_file(vehicles: int, folder: Path) -> Path:
-    """The bundled robot-scale fleet of that size, or one written for it."""
+#: ``pmpc demo --firmware``: the bundled robot file of each board firmware the demo can run on.
+ROBOT_FILES = {"0.13": "robots/rosbot2.yaml", "micro-ros": "robots/rosbot2-microros.yaml"}
+
+
+def fleet_file(vehicles: int, folder: Path, robot_file: str = ROBOT_FILES["0.13"]) -> Path:
+    """The bundled robot-scale fleet of that size, or one written for it; on ``robot_file``'s robots."""
     import yaml
 
     from hw_config import ConfigError, bundled
 
     try:
-        return bundled(f"fleets/platoon{vehicles}-robot.yaml")
+        bundled_fleet = bundled(f"fleets/platoon{vehicles}-robot.yaml")
     except ConfigError:
-        pass
-
-    base = yaml.safe_load(bundled("fleets/platoon4-robot.yaml").read_text())
-    ctl = base["controller"]
-    doc = {
-        "kind": "fleet", "name": f"platoon{vehicles}-robot", "scale": "robot",
-        "robot": str(bundled("robots/rosbot2.yaml")),
-        "robots": [f"r{i + 1}" for i in range(vehicles)], "controller": ctl,
-        "start_gaps_m": [0.65] + [0.75] * (vehicles - 2),
-        "start_speeds_mps": [ctl["v_lead"]] + [ctl["v_follow"]] * (vehicles - 1),
-    }
+        bundled_fleet = None
+    if bundled_fleet is not None and robot_file == ROBOT_FILES["0.13"]:
+        return bundled_fleet
+    if bundled_fleet is not None:   # the same platoon on other boards
+        doc = yaml.safe_load(bundled_fleet.read_text())
+        doc["robot"] = str(bundled(robot_file))
+    else:
+        base = yaml.safe_load(bundled("fleets/platoon4-robot.yaml").read_text())
+        ctl = base["controller"]
+        doc = {
+            "kind": "fleet", "name": f"platoon{vehicles}-robot", "scale": "robot",
+            "robot": str(bundled(robot_file)),
+            "robots": [f"r{i + 1}" for i in range(vehicles)], "controller": ctl,
+            "start_gaps_m": [0.65] + [0.75] * (vehicles - 2),
+            "start_speeds_mps": [ctl["v_lead"]] + [ctl["v_follow"]] * (vehicles - 1),
+        }
     path = folder / f"platoon{vehicles}-robot.yaml"
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
     return path
@@ -193,7 +203,8 @@ def run_demo(opts: DemoOptions) -> dict:
     work = Path(tempfile.mkdtemp(prefix="pmpc-demo-"))
     t_start = time.monotonic()
     try:
-        fleet_path = fleet_file(opts.vehicles, work)
+        robot_file = ROBOT_FILES[opts.firmware]
+        fleet_path = fleet_file(opts.vehicles, work, robot_file)
         fleet = load_fleet(fleet_path)
         robots = list(fleet.robots)
         _say(opts, f"provisioning {opts.vehicles} robots with {opts.key_bits}-bit keys into {work} ...")
@@ -225,7 +236,7 @@ def run_demo(opts: DemoOptions) -> dict:
                 coord = procs.start("coordinator", pmpc_command(*c_args))
                 _wait_listening(procs, coord, port)
             for i, name in enumerate(robots):
-                o_args = ["onboard", "--robot", str(bundled("robots/rosbot2.yaml")),
+                o_args = ["onboard", "--robot", str(bundled(robot_file)),
                           "--keystore", str(work / "fleet" / "robots" / name), "--port", str(links / name),
                           "--clock", "realtime" if opts.realtime else "lockstep", "--controller", opts.controller,
                           "--periods", str(periods), "--trace", str(out / f"onboard-{name}.jsonl"),
