@@ -261,7 +261,7 @@ class MicroRosBoard:
     def _publish(self, due: list[tuple[str, Any]], t_ms: int) -> None:
         """Ranges and battery first, ``_motors_response`` last (it closes a lockstep period)."""
         stamp = r2.Time.from_ms(t_ms)
-        out, last = [], None
+        out, joints = [], False
         for key, msg in due:
             if key.startswith("range/"):
                 out.append(self._write(f"/{key}", self._range(stamp, key[6:], msg.range)))
@@ -270,9 +270,9 @@ class MicroRosBoard:
                     r2.Header(stamp, "battery"), voltage=msg.voltage,
                     power_supply_technology=r2.BatteryState.POWER_SUPPLY_TECHNOLOGY_LION, present=True)))
             elif key == "joint_states":
-                last = self._write(mf.MOTORS_RESPONSE, self._joint_state(stamp))
-        if last is not None:
-            out.append(last)
+                joints = True
+        if joints:   # written last: its sequence number must follow the others' (best effort drops older ones)
+            out.append(self._write(mf.MOTORS_RESPONSE, self._joint_state(stamp)))
         if out:
             self.send(b"".join(out))
 
