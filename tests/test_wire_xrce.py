@@ -208,36 +208,68 @@ def test_unknown_submessage_is_ignored_once_logged(caplog):
     assert sum("66" in r.getMessage() for r in caplog.records) <= 1
 
 
+def _mutate(rng: random.Random, data: bytes) -> bytes:
+    out = bytearray(data)
+    for _ in range(rng.randrange(1, 4)):
+        op = rng.randrange(3)
+        if op == 0 and out:
+            out[rng.randrange(len(out))] = rng.randrange(256)
+        elif op == 1:
+            at = rng.randrange(len(out) + 1)
+            del out[at:at + rng.randrange(8)]
+        else:
+            at = rng.randrange(len(out) + 1)
+            out[at:at] = bytes(rng.randrange(256) for _ in range(rng.randrange(6)))
+    return bytes(out)
+
+
 def _fuzz_inputs(n: int, seed: int):
+    """Mutated XRCE messages, most re-framed with a good CRC (so they reach the message and
+    session layers), the rest mutated after framing (the framing layer)."""
     rng = random.Random(seed)
-    agent, client = xs.XrceAgent(), xs.XrceClient(b"\x0a\x0b\x0c\x0d")
-    valid = [client.ping(), client.create_session()]
-    valid += [client.create(xs.Entity(xm.ObjectId(i, k), xm.ObjectId(0, 1)), b"\x00\x00\x00\x00")[1]
-              for i, k in enumerate((1, 2, 3, 5, 6))]
-    valid.append(client.write(xm.ObjectId(0, 5), r2.encode(_js()), False))
+    client = xs.XrceClient(b"\x0a\x0b\x0c\x0d")
+    frames = [client.ping(), client.create_session()]
+    part, topic = xm.ObjectId(0, xm.Kind.PARTICIPANT), xm.ObjectId(0, xm.Kind.TOPIC)
+    reps = {xm.Kind.PARTICIPANT: xm.ParticipantBin("n").encode(),
+            xm.Kind.TOPIC: xm.TopicBin("rt/_motors_cmd", r2.TYPE_NAMES[r2.Float32MultiArray]).encode(),
+            xm.Kind.PUBLISHER: xm.PubSubBin().encode(), xm.Kind.SUBSCRIBER: xm.PubSubBin().encode(),
+            xm.Kind.DATAWRITER: xm.EndpointBin(topic, 2, 5).encode(),
+            xm.Kind.DATAREADER: xm.EndpointBin(topic, 3, 10, writer=False).encode()}
+    for kind, rep in reps.items():
+        frames.append(client.create(xs.Entity(xm.ObjectId(0, kind), part), rep)[1])
+    frames += [client.read_data(xm.ObjectId(0, xm.Kind.DATAREADER), 1), client.request_time(1.0),
+               client.write(xm.ObjectId(0, xm.Kind.DATAWRITER), r2.encode(_js()), False), client.tick(99.0)]
+    messages = [p for f in frames for _, p in FrameParser().feed(f)]
     for _ in range(n):
-        base = bytearray(rng.choice(valid))
-        for _ in range(rng.randrange(1, 4)):
-            op = rng.randrange(3)
-            if op == 0 and base:
-                base[rng.randrange(len(base))] = rng.randrange(256)
-            elif op == 1:
-                del base[rng.randrange(len(base) + 1):][:rng.randrange(8)]
-            else:
-                base[rng.randrange(len(base) + 1):0] = bytes(rng.randrange(256) for _ in range(rng.randrange(6)))
-        yield bytes(base)
+        if rng.random() < 0.7:
+            yield encode_frame(_mutate(rng, rng.choice(messages)))
+        else:
+            yield _mutate(rng, rng.choice(frames))
 
 
 def test_fuzz_agent_never_raises():
-    """>= 100k mutated frames and messages into the agent: only its own counters move."""
+    """>= 100k mutated messages and frames into one agent: it answers or counts, never raises."""
     n = fuzz_examples(100_000)
     agent = xs.XrceAgent()
     for i, data in enumerate(_fuzz_inputs(n, 23)):
         agent.receive(data, i * 1e-3)
+        agent.tick(i * 1e-3)
+    stats = agent.parser.stats
+    assert stats.frames > n // 2 and agent.counters.bad_messages > 0 and agent.sessions > 0
+    assert stats.bad_crc > 0
+
+
+def test_fuzz_payload_decoders_raise_only_xrce_errors():
+    """Every payload decoder on mutated bodies: a payload object, None or XrceError."""
+    rng = random.Random(5)
+    bodies = [(cls.ID, p.encode()) for cls, p in (
+        (xm.CreateClient, xm.CreateClient(b"abcd", 0x81)), (xm.StatusAgent, xm.StatusAgent()),
+        (xm.Create, xm.Create(16, xm.ObjectId(1, 2), xm.TopicBin("t", "x").encode(), xm.ObjectId(0, 1))),
+        (xm.ReadData, xm.ReadData(3, xm.ObjectId(0, 6), 1)), (xm.AckNack, xm.AckNack(1, 3, 0x80)),
+        (xm.TimestampReply, xm.TimestampReply((1, 2), (3, 4), (5, 6))), (xm.Info, xm.Info()))]
+    for _ in range(fuzz_examples(20_000)):
+        sid, body = rng.choice(bodies)
         try:
-            msg = xm.decode_message(data[5:-2])
-            for sm in msg.submessages:
-                xm.decode_payload(sm)
+            xm.decode_payload(xm.Submessage(sid, 1 | rng.choice((0, 2, 4)), _mutate(rng, body)))
         except xm.XrceError:
             pass
-    assert agent.parser.stats.frames + agent.parser.stats.bad_crc > 0

@@ -19,6 +19,7 @@ payloads; it never raises on input and counts what it threw away.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, fields
 
 __all__ = ["FLAG", "ESC", "crc16_arc", "encode_frame", "FrameParser", "FramingStats", "MAX_PAYLOAD"]
@@ -92,65 +93,51 @@ class FrameParser:
         self.local_addr = local_addr
         self.max_payload = max_payload
         self.stats = FramingStats()
-        self._body = bytearray()   # unescaped bytes after the flag
+        self._raw = bytearray()    # escaped bytes since the last flag
         self._in_frame = False
-        self._escaped = False
-        self._need = -1            # total body length once the header is known
 
     def feed(self, data: bytes) -> list[tuple[int, bytes]]:
+        """Whole payloads completed by ``data``; the bytes between flags are handled a run at a time."""
         out: list[tuple[int, bytes]] = []
         i, n = 0, len(data)
         while i < n:
-            if not self._in_frame:
-                j = data.find(FLAG, i)
-                if j < 0:
-                    self.stats.garbage_bytes += n - i
-                    return out
-                self.stats.garbage_bytes += j - i
-                self._start()
-                i = j + 1
-                continue
-            b = data[i]
-            i += 1
-            if b == FLAG:
-                self.stats.cut_frames += 1
-                self._start()
-                continue
-            if self._escaped:
-                self._escaped = False
-                b ^= XOR
-            elif b == ESC:
-                self._escaped = True
-                continue
-            self._body.append(b)
-            frame = self._progress()
-            if frame is not None:
-                out.append(frame)
+            j = data.find(FLAG, i)
+            end = n if j < 0 else j
+            if self._in_frame:
+                self._raw += data[i:end]
+                frame = self._try_frame(closing=j >= 0)
+                if frame is not None:
+                    out.append(frame)
+            else:
+                self.stats.garbage_bytes += end - i
+            if j < 0:
+                break
+            self._in_frame, self._raw = True, bytearray()
+            i = j + 1
         return out
 
-    def _start(self) -> None:
-        self._in_frame = True
-        self._escaped = False
-        self._body.clear()
-        self._need = -1
-
-    def _progress(self) -> tuple[int, bytes] | None:
-        body = self._body
-        if self._need < 0:
-            if len(body) < 4:
-                return None
-            length = body[2] | body[3] << 8
-            if length > self.max_payload:
-                self.stats.oversize += 1
-                self._in_frame = False
-                return None
-            self._need = 4 + length + 2
-        if len(body) < self._need:
+    def _try_frame(self, closing: bool) -> tuple[int, bytes] | None:
+        """A frame from the escaped bytes so far, if complete; ``closing``: a flag follows them."""
+        raw = bytes(self._raw)
+        dangling = (len(raw) - len(raw.rstrip(bytes([ESC])))) % 2 == 1   # an ESC waiting for its byte
+        body = _unescape(raw[:-1] if dangling else raw)
+        if len(body) < 4:
+            if closing and raw:
+                self.stats.cut_frames += 1
+            return None
+        length = body[2] | body[3] << 8
+        if length > self.max_payload:
+            self.stats.oversize += 1
+            self._in_frame = False
+            return None
+        need = 4 + length + 2
+        if len(body) < need:
+            if closing:
+                self.stats.cut_frames += 1
             return None
         self._in_frame = False
-        payload = bytes(body[4:-2])
-        crc = body[-2] | body[-1] << 8
-        if crc16_arc(payload) != crc:
+        payload = body[4:need - 2]
+        if crc16_arc(payload) != (body[need - 2] | body[need - 1] << 8):
             self.stats.bad_crc += 1
             return None
         if body[1] != self.local_addr:
@@ -158,3 +145,13 @@ class FrameParser:
             return None
         self.stats.frames += 1
         return body[0], payload
+
+
+_ESCAPED = re.compile(rb"\x7d(.)", re.S)
+
+
+def _unescape(raw: bytes) -> bytes:
+    """ESC + b is b ^ 0x20 for any b, as the client's reader does (``uxr_get_next_octet``)."""
+    if ESC not in raw:
+        return raw
+    return _ESCAPED.sub(lambda m: bytes((m[1][0] ^ XOR,)), raw)

@@ -175,11 +175,11 @@ class _ReliableIn:
         if seq_newer(last, self.announced):
             self.announced = last
         out = []
-        while seq_newer(first, (self.last + 1) & 0xFFFF):
-            self.last = (self.last + 1) & 0xFFFF
-            body = self.pending.pop(self.last, None)
-            if body is not None:
-                out.append(body)
+        if seq_newer(first, (self.last + 1) & 0xFFFF):
+            for seq in sorted(self.pending, key=lambda s: (s - self.last) & 0xFFFF):
+                if seq_newer(first, seq):
+                    out.append(self.pending.pop(seq))
+            self.last = (first - 1) & 0xFFFF
         while (nxt := (self.last + 1) & 0xFFFF) in self.pending:
             out.append(self.pending.pop(nxt))
             self.last = nxt
