@@ -119,6 +119,11 @@ class Board:
         if self.session.has_events:
             self._drain_events()
 
+    def reset(self) -> None:
+        """The board reboots: the session starts from scratch, the drive stops."""
+        self.firmware.cmd_vel(self.t_ms, 0.0, 0.0)
+        self.host_closed()
+
     def poll(self, wall_now: float) -> None:
         """Wall-clock timers: none (rosserial's run on the firmware loop, see :meth:`tick`)."""
 

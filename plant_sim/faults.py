@@ -31,7 +31,10 @@ A schedule is a small JSON or YAML file (JSON is YAML)::
   though it still obeys ``cmd_vel``;
 - ``pty_reopen``: the pty disappears (device unplugged: the host gets an I/O
   error, the link path is gone) and a fresh pty appears at the same link
-  path ``duration`` later.
+  path ``duration`` later;
+- ``board_reset``: the board reboots at ``t`` (as the micro-ROS firmware
+  does when its agent goes silent): it starts again from its boot, and the
+  host must take up the new session (``duration`` is not used).
 
 Everything random comes from one generator seeded by the schedule's
 ``seed`` (default 0), so a faulty run is as repeatable as a clean one.
@@ -52,7 +55,7 @@ from pmpc.wire import ros_msgs as rm
 __all__ = ["KINDS", "Fault", "FaultError", "load_schedule", "parse_schedule", "FaultInjector"]
 
 KINDS = ("range_failed", "range_no_target", "range_frozen", "encoder_glitch", "serial_garbage",
-         "serial_bad_checksum", "board_silent", "pty_reopen")
+         "serial_bad_checksum", "board_silent", "pty_reopen", "board_reset")
 _SENSORS = {"fl": ("fl",), "fr": ("fr",), "rl": ("rl",), "rr": ("rr",), "front": ("fl", "fr")}
 _DEFAULTS = {"rate": {"encoder_glitch": 0.3, "serial_garbage": 0.5, "serial_bad_checksum": 0.2},
              "magnitude": 1.0, "size": 32}
@@ -194,6 +197,7 @@ class FaultInjector:
         self.state: dict[str, _BoardFaults] = {}
         self.close_link: Callable[[str], None] = lambda name: None
         self.open_link: Callable[[str], None] = lambda name: None
+        self.reset_board: Callable[[str], None] = lambda name: None
         self.injected = 0
 
     def attach(self, boards: Sequence[Any]) -> None:
@@ -226,6 +230,8 @@ class FaultInjector:
                 st.frozen[s] = st.last_range.get(s, rm.Range().range)
         elif f.kind == "pty_reopen":
             self.close_link(name)
+        elif f.kind == "board_reset":
+            self.reset_board(name)
 
     def _end(self, name: str, st: _BoardFaults, f: Fault) -> None:
         self.record(robot=name, what="fault_end", detail=f.kind)

@@ -121,9 +121,14 @@ class MicroRosBoard:
     def connected(self) -> bool:
         return self.state == "connected"
 
+    def reset(self) -> None:
+        """A reboot from outside (fault injection): what the firmware does when its agent is gone."""
+        self._reset("board reset")
+
     def _reset(self, why: str) -> None:
         was = self.connected
         self.resets += 1
+        self.firmware.cmd_vel(self.t_ms, 0.0, 0.0)   # NVIC_SystemReset: the drive starts at rest
         self.on_event("reset", why)
         self._boot(self._wall())
         if was:

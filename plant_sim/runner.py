@@ -159,6 +159,8 @@ class Simulator:
                 self._record("event", robot=name, what="pty_plugged", detail=link.path)
 
         inj.close_link, inj.open_link = unplug, plug
+        boards = {b.name: b for b in self.boards}
+        inj.reset_board = lambda name: boards[name].reset() if name in boards else None
         return inj
 
     def _open_trace(self, meta: dict[str, Any], seed: int) -> None:

@@ -4,7 +4,8 @@ A scripted leader (the simulator drives it from the scenario) and one
 follower whose only link to the world is its emulated CORE2 board. The board
 runs each firmware the simulator emulates (the robot file's ``firmware``):
 v0.13.1's relative names, the June 2019 build's mixed names, v0.9.2's
-all-slashed names; the onboard stack is given no hint which.
+all-slashed names, the micro-ROS firmware's XRCE-DDS (the robot file tells
+the stack that one: the board is the client there, the stack the agent).
 """
 
 from __future__ import annotations
@@ -34,6 +35,8 @@ def firmware_files(tmp_path: Path, firmware: str) -> tuple[Path, Path]:
         return bundled("robots/rosbot2.yaml"), bundled("fleets/platoon2-robot.yaml")
     if firmware == "2019-06":
         robot = bundled("robots/rosbot2-fw2019.yaml")
+    elif firmware == "micro-ros-0.x":
+        robot = bundled("robots/rosbot2-microros.yaml")
     else:  # 0.9: rosbot2.yaml with the firmware swapped; rates kept (its 60 ms pose fits no 0.1 s period)
         robot = tmp_path / f"rosbot2-fw{firmware}.yaml"
         robot.write_text(bundled("robots/rosbot2.yaml").read_text().replace(
@@ -45,12 +48,12 @@ def firmware_files(tmp_path: Path, firmware: str) -> tuple[Path, Path]:
 
 
 def _run_follower(tmp_path, fleet2, scenario: str, duration: float, extra=(), stop_after: float | None = None,
-                  firmware: str = "0.13"):
+                  firmware: str = "0.13", sim_extra=()):
     links = tmp_path / "links"
     robot, fleet = firmware_files(tmp_path, firmware)
     sim = _start(["sim", "--fleet", str(fleet), "--scenario", scenario,
                   "--script-leader", "--links", str(links), "--trace", str(tmp_path / "sim.jsonl"),
-                  "--duration", str(duration)], tmp_path / "sim.log")
+                  "--duration", str(duration), *sim_extra], tmp_path / "sim.log")
     deadline = time.monotonic() + 30
     while not (links / "r2").exists() and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -77,7 +80,7 @@ def _run_follower(tmp_path, fleet2, scenario: str, duration: float, extra=(), st
     return load_trace(tmp_path / "sim.jsonl")
 
 
-@pytest.mark.parametrize("firmware", ["0.13", "2019-06", "0.9"])
+@pytest.mark.parametrize("firmware", ["0.13", "2019-06", "0.9", "micro-ros-0.x"])
 def test_follower_keeps_its_gap_behind_a_scripted_braking_leader(tmp_path, fleet2, firmware):
     trace = _run_follower(tmp_path, fleet2, "brake", 16.0, ["--controller", "baseline"], firmware=firmware)
     sim_log = (tmp_path / "sim.log").read_text()
@@ -106,3 +109,18 @@ def test_sigterm_commands_zero_speed_last(tmp_path, fleet2):
     assert len(host_cmds) > 30
     assert host_cmds[-1]["linear_x"] == 0.0
     assert any(c["linear_x"] > 0.3 for c in host_cmds[:-1])
+
+
+def test_micro_ros_board_reset_mid_run_is_survived(tmp_path, fleet2):
+    """The micro-ROS board reboots at 4 s: the stack takes up its new session and entities."""
+    faults = tmp_path / "faults.yaml"
+    faults.write_text("faults:\n  - {t: 4.0, robot: r2, kind: board_reset, duration: 0.1}\n")
+    trace = _run_follower(tmp_path, fleet2, "brake", 10.0, ["--controller", "baseline"], firmware="micro-ros-0.x",
+                          sim_extra=["--faults", str(faults)])
+    events = [e for e in trace.events if e.get("robot") == "r2"]
+    whats = [e["what"] for e in events]
+    assert whats.count("connected") == 2 and "reset" in whats, whats
+    host_cmds = [c for c in trace.commands if c["robot"] == "r2" and c["source"] == "host"]
+    assert any(c["t"] > 5.0 for c in host_cmds)            # commands flow again after the reboot
+    assert trace.collisions == [] and float(np.min(trace.gap)) > 0.25
+
