@@ -11,7 +11,11 @@ What the Husarion forum sees most, and how each shows on the wire:
 - "Unable to sync with device": the board talks (valid frames) but the topic
   negotiation never completes (no ``cmd_vel`` subscriber is announced).
 - which firmware it is, told from what it announces
-  (:func:`pmpc.wire.rosbot_firmware.identify_firmware`).
+  (:func:`pmpc.wire.rosbot_firmware.identify_firmware`), or, for the ROS 2
+  micro-ROS firmware, from its Micro XRCE-DDS traffic: that board is the
+  client and pings an agent until one answers (0x7E frames with a CRC-16);
+  the probe answers as an agent, and the participant the board then creates
+  names its node (``rosbot_ros2_firmware``).
 - BatteryState announced with the pre-Noetic md5: pmpc accepts it, a ROS
   Noetic host's rosserial_python refuses the topic ("Creation of publisher
   failed: Checksum does not match"), as the field layout changed in Noetic.
@@ -28,15 +32,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+from pmpc.wire import microros_firmware as mf
 from pmpc.wire import ros_msgs as rm
 from pmpc.wire import rosserial_session as rs
+from pmpc.wire import xrce_messages as xm
+from pmpc.wire import xrce_session as xs
 from pmpc.wire.ros_names import resolve_name
 from pmpc.wire.rosbot_firmware import identify_firmware
 
 __all__ = ["Finding", "ProbeResult", "port_holders", "probe", "diagnose", "CANDIDATE_BAUDS"]
 
-#: Bauds ROSbot firmware builds use, tried in this order after the configured one.
-CANDIDATE_BAUDS = (500000, 525000, 230400)
+#: Bauds ROSbot firmware builds use, tried in this order after the configured one
+#: (rosserial 0.9-0.13, later rosserial builds, June 2019, micro-ROS).
+CANDIDATE_BAUDS = (500000, 525000, 230400, 576000)
 _KNOWN_HOLDERS = {"husarnet-configurator": "sudo systemctl disable --now husarnet-configurator"}
 
 
@@ -58,10 +66,17 @@ class ProbeResult:
     synced: bool = False
     infos: list[rm.TopicInfo] = field(default_factory=list)
     error: str = ""
+    xrce_messages: int = 0      # valid Micro XRCE-DDS messages (a micro-ROS board)
+    xrce_node: str = ""         # the node its participant names
+    xrce_endpoints: int = 0     # datawriters and datareaders it created
 
     @property
     def answered(self) -> bool:
-        return self.frames > 0
+        return self.frames > 0 or self.xrce_messages > 0
+
+    @property
+    def xrce(self) -> bool:
+        return self.xrce_messages > 0
 
 
 def port_holders(port: str, proc: Path = Path("/proc"), own_pid: int | None = None) -> list[tuple[int, str]]:
@@ -119,16 +134,21 @@ def probe(port: str, baud: int, timeout_s: float = 3.0,
     except (OSError, serial.SerialException, ValueError) as exc:
         res.error = str(exc)
         return res
+    agent = xs.XrceAgent()
     try:
         ser.write(session.connect(0.0))  # type: ignore[attr-defined]
         t0 = time.monotonic()
         quiet_since = t0
         while time.monotonic() - t0 < timeout_s:
-            data = ser.read(4096)  # type: ignore[attr-defined]
+            # The first byte, then what is buffered: a micro-ROS board waits only 100 ms for each answer.
+            data = ser.read(1)  # type: ignore[attr-defined]
+            waiting = getattr(ser, "in_waiting", 0) if data else 0
+            if waiting:
+                data += ser.read(waiting)  # type: ignore[attr-defined]
             now = time.monotonic()
             if data:
                 quiet_since = now
-                reply = session.receive(data, now - t0)
+                reply = session.receive(data, now - t0) + agent.receive(data, now - t0)
                 if reply:
                     ser.write(reply)  # type: ignore[attr-defined]
             for ev in session.events():
@@ -136,6 +156,7 @@ def probe(port: str, baud: int, timeout_s: float = 3.0,
                     res.infos.append(ev.info)
                 elif isinstance(ev, rs.Connected):
                     res.synced = True
+            _xrce_progress(res, agent)
             if res.synced and now - quiet_since > 0.3:  # the announcement is one burst: it is over
                 break
         res.frames = session.parser.stats.as_dict()["frames"]
@@ -145,6 +166,18 @@ def probe(port: str, baud: int, timeout_s: float = 3.0,
     finally:
         ser.close()  # type: ignore[attr-defined]
     return res
+
+
+def _xrce_progress(res: ProbeResult, agent: xs.XrceAgent) -> None:
+    """What the XRCE side saw so far: synced once the board has its session and its endpoints."""
+    agent.events()
+    res.xrce_messages = agent.counters.messages
+    for e in agent.entities.values():
+        if e.object_id.kind == xm.Kind.PARTICIPANT and e.name:
+            res.xrce_node = e.name
+    res.xrce_endpoints = len(agent.writers()) + len(agent.readers())
+    if agent.can_publish(mf.dds_topic(mf.MOTORS_CMD)):
+        res.synced = True
 
 
 def diagnose(port: str, baud: int, timeout_s: float = 3.0,
@@ -170,7 +203,7 @@ def diagnose(port: str, baud: int, timeout_s: float = 3.0,
     good = tried[-1]
     if not good.answered:
         bauds = ", ".join(str(r.baud) for r in tried)
-        return [Finding("CORE2 board", "FAIL", f"no rosserial answer at {bauds} baud ({timeout_s:g} s each); fix: "
+        return [Finding("CORE2 board", "FAIL", f"no rosserial or Micro XRCE-DDS answer at {bauds} baud ({timeout_s:g} s each); fix: "
                                                "check the CORE2 is powered and flashed with the ROSbot firmware "
                                                "(reset it), and that the cable is on the Tinker Board's UART")]
     out = []
@@ -178,6 +211,12 @@ def diagnose(port: str, baud: int, timeout_s: float = 3.0,
         out.append(Finding("CORE2 board", "FAIL", f"no answer at {baud} baud, but the board answers at {good.baud}; "
                                                   f"fix: serial_baud: {good.baud} in the robot file "
                                                   f"(or --baud {good.baud})"))
+    if not good.synced and good.xrce:
+        out.append(Finding("XRCE session", "FAIL",
+                           f"a micro-ROS board pings at {good.baud} baud ({good.xrce_messages} messages) but did not "
+                           f"create its entities within the probe; fix: reset the CORE2 and probe again (it resets "
+                           f"itself after 30 unanswered pings), or a longer --probe-timeout"))
+        return out
     if not good.synced:
         out.append(Finding("rosserial sync", "FAIL",
                            f"Unable to sync: the board answers at {good.baud} baud ({good.frames} frames) but never "
@@ -185,10 +224,24 @@ def diagnose(port: str, baud: int, timeout_s: float = 3.0,
                            "announcements); fix: stop anything else using the port, reset the CORE2, reflash "
                            "the stock firmware if it persists"))
         return out
+    if good.xrce:
+        return out + _xrce_findings(good, baud)
     if good.baud == baud:
         out.append(Finding("CORE2 board", "ok", f"synced at {baud} baud, {len(good.infos)} endpoints announced"))
     out.append(Finding("firmware", "ok", identify_firmware(good.infos)))
     out += _battery_findings(good.infos)
+    return out
+
+
+def _xrce_findings(good: ProbeResult, baud: int) -> list[Finding]:
+    """A micro-ROS board: its session, and the robot file setting the stack needs for it."""
+    out = []
+    if good.baud == baud:
+        out.append(Finding("CORE2 board", "ok", f"Micro XRCE-DDS session at {baud} baud, "
+                                                f"{good.xrce_endpoints} endpoints created"))
+    node = good.xrce_node or "unnamed node"
+    out.append(Finding("firmware", "ok", f"micro-ROS (ROS 2) firmware, node {node} (husarion/rosbot_ros2_firmware "
+                                         f"0.x); the robot file needs firmware: \"{mf.MICRO_ROS}\""))
     return out
 
 

@@ -18,7 +18,8 @@ Facts about Linux ptys this module is built around:
   mode: baud / 10 for 8N1). With ``baud`` set, the link behaves like a real
   UART at that rate: bytes from a host whose port is set to another speed
   (the slave's termios, read from the master with TCGETS2) are dropped, as a
-  receiver at the wrong baud hears only noise (``baud_mismatch_bytes``). Output beyond ``max_buffer`` is dropped a whole
+  receiver at the wrong baud hears only noise (``baud_mismatch_bytes``), and
+  so is what the board sends such a host. Output beyond ``max_buffer`` is dropped a whole
   write at a time (frames are never cut).
 - One ``selectors`` loop serves every link; no thread per robot or byte.
 """
@@ -148,6 +149,11 @@ class PtyLink:
         allowed = self._allowance(wall_now)
         if allowed <= 0:
             return True
+        if self.baud is not None and pty_speed(self.fd) not in (None, self.baud):
+            # A host at another baud hears noise, not frames: drop what it would have misread.
+            self.baud_mismatch_bytes += len(self._out)
+            self._out.clear()
+            return False
         try:
             n = os.write(self.fd, bytes(self._out[:allowed]))
         except BlockingIOError:

@@ -133,6 +133,25 @@ def test_a_silent_board_is_tried_at_every_baud(pty_pair, capsys):
     _master, path = pty_pair
     rc, lines = _doctor(capsys, path)
     board = _line(lines, "CORE2 board")
-    assert board.startswith("FAIL") and "no rosserial answer at 500000, 525000, 230400 baud" in board
+    assert board.startswith("FAIL") and "no rosserial or Micro XRCE-DDS answer at 500000, 525000, 230400, 576000 baud" in board
     assert "fix:" in board
+    assert rc == 1
+
+
+@pytest.mark.parametrize("sim_board", ["robots/rosbot2-microros.yaml"], indirect=True)
+def test_a_micro_ros_board_is_named_as_such(sim_board, capsys):
+    rc, lines = _doctor(capsys, sim_board, "--baud", "576000", "--probe-timeout", "2.0")
+    board = _line(lines, "CORE2 board")
+    assert board.startswith("ok") and "Micro XRCE-DDS session at 576000 baud, 13 endpoints created" in board
+    fw = _line(lines, "firmware")
+    assert "micro-ROS" in fw and "rosbot_ros2_firmware" in fw and 'firmware: "micro-ros-0.x"' in fw
+    assert rc == 0
+
+
+@pytest.mark.parametrize("sim_board", ["robots/rosbot2-microros.yaml"], indirect=True)
+def test_a_micro_ros_board_at_another_baud_is_found(sim_board, capsys):
+    rc, lines = _doctor(capsys, sim_board, "--baud", "500000", "--probe-timeout", "2.0")
+    board = _line(lines, "CORE2 board")
+    assert board.startswith("FAIL") and "answers at 576000" in board
+    assert "micro-ROS" in _line(lines, "firmware")
     assert rc == 1
