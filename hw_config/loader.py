@@ -58,7 +58,7 @@ SERIAL_BAUDS = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 500000, 52500
 RATE_TOPICS = ("velocity", "pose", "joint_states", "range", "battery")
 SENSOR_NAMES = ("fl", "fr", "rl", "rr")
 #: CORE2 firmware builds plant_sim emulates (pmpc.wire.rosbot_firmware.PROFILES; a test keeps them equal).
-FIRMWARES = ("0.13", "2019-06", "0.9", "micro-ros-0.x")
+FIRMWARES = ("0.13", "2019-06", "0.9", "0.16", "micro-ros-0.x")
 _ROOT = Path(__file__).resolve().parent
 _DAY_S = 86400.0
 _MAX_SPEED = 100.0   # m/s: above any road vehicle, so larger values are typos

@@ -78,6 +78,8 @@ _MAX_EVENTS = 20000     # about 5 min of every board topic if nobody polls
 _MAX_COMMANDS = 16
 _CONFIG_ATTEMPTS = 3    # answers other than SUCCESS before giving up (timeouts retry forever)
 _CONFIG_RETRY_S = 0.5
+#: After the robot file's baud: 0.14-0.16 (rosserial-mbed's CORE2 override), 0.9-0.13, June 2019.
+HUNT_BAUDS = (525000, 500000, 230400)
 
 
 @dataclass(frozen=True, slots=True)
@@ -203,12 +205,17 @@ class Core2Link:
         read_timeout_s: float = 0.05,
         write_timeout_s: float = 0.5,
         stop_grace_s: float = 0.5,
+        baud_wait_s: float = 1.5,
     ) -> None:
         lo, hi = (float(v) for v in reopen_backoff_s)
         if not 0 < lo <= hi:
             raise ValueError(f"reopen_backoff_s must be (first, max) with 0 < first <= max, got {reopen_backoff_s!r}")
         self.port = port
         self.baud = int(baud)
+        #: Bauds tried until the board answers: the robot file's, then the ROSbot builds' ones.
+        self._bauds = tuple(dict.fromkeys((self.baud, *HUNT_BAUDS)))
+        self._baud_wait_s = baud_wait_s
+        self._baud_found = False
         self.enable_joint_states = enable_joint_states
         self.clock = clock
         self._backoff = (lo, hi)
@@ -310,21 +317,33 @@ class Core2Link:
 
     def _run(self) -> None:
         delay = self._backoff[0]
-        opened = False
+        opened = hunting = False
         while not self._stop_req.is_set():
             port = self._open()
             if port is not None:
-                if opened:
+                if opened and not hunting:
                     self._bump("reopens")
-                opened = True
+                opened, hunting = True, False
                 if self._serve_guarded(port):
                     delay = self._backoff[0]
+                if self._next_baud():
+                    hunting = True   # a baud change is not a reopen
+                    continue
             if self._stop_req.wait(delay):
                 break
             delay = min(2.0 * delay, self._backoff[1])
         with self._cond:
             self._accepting = False
             self._commands.clear()
+
+    def _next_baud(self) -> bool:
+        """No frame yet at this baud: move to the next candidate (True: retry at once)."""
+        if self._baud_found or self._stop_req.is_set() or len(self._bauds) < 2:
+            return False
+        i = self._bauds.index(self.baud) if self.baud in self._bauds else -1
+        self.baud = self._bauds[(i + 1) % len(self._bauds)]
+        _log.warning("no answer from the board yet: trying %d baud", self.baud)
+        return True
 
     def _open(self) -> SerialPort | None:
         try:
@@ -377,8 +396,16 @@ class Core2Link:
         self._bump("topic_requests")
         port.write(session.connect(self.clock()))
         stop_deadline: float | None = None
+        opened_at = self.clock()
         while True:
             now = self.clock()
+            if not self._baud_found and session.parser.stats.as_dict()["frames"]:
+                self._baud_found = True
+                (_log.info if self.baud == self._bauds[0] else _log.warning)(
+                    "the board answers at %d baud%s", self.baud, "" if self.baud == self._bauds[0] else
+                    f", not the robot file's {self._bauds[0]}: set serial_baud: {self.baud}")
+            elif not self._baud_found and now - opened_at > self._baud_wait_s and not self._stop_req.is_set():
+                return   # nothing readable at this baud: _run tries the next one
             if self._stop_req.is_set():
                 stop_deadline = now + self._stop_grace_s if stop_deadline is None else stop_deadline
                 if self._finish_if_done(port, session, now, stop_deadline):

@@ -37,6 +37,8 @@ def firmware_files(tmp_path: Path, firmware: str) -> tuple[Path, Path]:
         robot = bundled("robots/rosbot2-fw2019.yaml")
     elif firmware == "micro-ros-0.x":
         robot = bundled("robots/rosbot2-microros.yaml")
+    elif firmware == "0.16":
+        robot = bundled("robots/rosbot2-fw016.yaml")
     else:  # 0.9: rosbot2.yaml with the firmware swapped; rates kept (its 60 ms pose fits no 0.1 s period)
         robot = tmp_path / f"rosbot2-fw{firmware}.yaml"
         robot.write_text(bundled("robots/rosbot2.yaml").read_text().replace(
@@ -48,9 +50,10 @@ def firmware_files(tmp_path: Path, firmware: str) -> tuple[Path, Path]:
 
 
 def _run_follower(tmp_path, fleet2, scenario: str, duration: float, extra=(), stop_after: float | None = None,
-                  firmware: str = "0.13", sim_extra=()):
+                  firmware: str = "0.13", sim_extra=(), onboard_robot: Path | None = None):
     links = tmp_path / "links"
     robot, fleet = firmware_files(tmp_path, firmware)
+    robot = onboard_robot or robot
     sim = _start(["sim", "--fleet", str(fleet), "--scenario", scenario,
                   "--script-leader", "--links", str(links), "--trace", str(tmp_path / "sim.jsonl"),
                   "--duration", str(duration), *sim_extra], tmp_path / "sim.log")
@@ -80,7 +83,7 @@ def _run_follower(tmp_path, fleet2, scenario: str, duration: float, extra=(), st
     return load_trace(tmp_path / "sim.jsonl")
 
 
-@pytest.mark.parametrize("firmware", ["0.13", "2019-06", "0.9", "micro-ros-0.x"])
+@pytest.mark.parametrize("firmware", ["0.13", "2019-06", "0.9", "0.16", "micro-ros-0.x"])
 def test_follower_keeps_its_gap_behind_a_scripted_braking_leader(tmp_path, fleet2, firmware):
     trace = _run_follower(tmp_path, fleet2, "brake", 16.0, ["--controller", "baseline"], firmware=firmware)
     sim_log = (tmp_path / "sim.log").read_text()
@@ -123,4 +126,17 @@ def test_micro_ros_board_reset_mid_run_is_survived(tmp_path, fleet2):
     host_cmds = [c for c in trace.commands if c["robot"] == "r2" and c["source"] == "host"]
     assert any(c["t"] > 5.0 for c in host_cmds)            # commands flow again after the reboot
     assert trace.collisions == [] and float(np.min(trace.gap)) > 0.25
+
+
+def test_the_stack_finds_the_boards_baud_by_itself(tmp_path, fleet2):
+    """A 0.16.2 board at 525000 baud behind a UART-like pty; the robot file says 500000."""
+    wrong = tmp_path / "rosbot2-wrong-baud.yaml"
+    wrong.write_text(bundled("robots/rosbot2-fw016.yaml").read_text().replace("serial_baud: 525000",
+                                                                               "serial_baud: 500000"))
+    trace = _run_follower(tmp_path, fleet2, "brake", 8.0, ["--controller", "baseline", "--log-level", "INFO"],
+                          firmware="0.16",
+                          sim_extra=["--strict-baud"], onboard_robot=wrong)
+    log = (tmp_path / "onboard.log").read_text()
+    assert "the board answers at 525000 baud" in log, log[-2000:]
+    assert trace.collisions == [] and any(c["robot"] == "r2" and c["source"] == "host" for c in trace.commands)
 

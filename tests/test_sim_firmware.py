@@ -15,7 +15,7 @@ from pmpc.wire import ros_msgs as rm
 from pmpc.wire.rosbot_firmware import FIRMWARES, PROFILES, identify_firmware
 from pmpc.wire.rosserial import TOPIC_TIME, FrameParser, encode_frame
 from plant_sim.runner import SimOptions, Simulator
-from tests.firmware_facts import ALL_SLASHED, JUNE_2019, V0_13_1
+from tests.firmware_facts import ALL_SLASHED, JUNE_2019, V0_13_1, V0_16_2, V0_16_2_BAUD
 
 
 def _robot(firmware: str | None):
@@ -67,12 +67,25 @@ def test_the_0_9_board_announces_exactly_what_6f8f24f_announces():
     assert got == ALL_SLASHED
 
 
+def test_the_0_16_board_announces_exactly_what_0_16_2_announces():
+    _frames_, got = _announced("0.16")
+    assert got == V0_16_2
+    robot = hw_config.load_robot(hw_config.bundled("robots/rosbot2-fw016.yaml"))
+    assert robot.firmware == "0.16" and robot.serial_baud == V0_16_2_BAUD == PROFILES["0.16"].baud
+
+
+def test_the_0_16_board_sends_the_noetic_battery_layout():
+    _sim, msgs = _published_right_after_sync("0.16")
+    battery = rm.BatteryState.deserialize(dict(msgs)["battery"], rm.BatteryState.MD5)
+    assert battery.voltage > 10 and battery.present
+
+
 def test_firmware_names_agree_with_the_robot_file_loader():
     assert tuple(hw_config.loader.FIRMWARES) == FIRMWARES
 
 
 @pytest.mark.parametrize("entries, label", [
-    (V0_13_1, "0.11 or later"), (JUNE_2019, "0.1.0 (June 2019"), (ALL_SLASHED, "0.4-0.9"),
+    (V0_13_1, "0.11 or later"), (JUNE_2019, "0.1.0 (June 2019"), (ALL_SLASHED, "0.4-0.9"), (V0_16_2, "0.14-0.16"),
 ])
 def test_the_firmware_is_told_from_what_it_announces(entries, label):
     infos = [rm.TopicInfo(tid, name, mtype, md5, size) for _f, tid, name, mtype, md5, size in entries]

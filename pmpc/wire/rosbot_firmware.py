@@ -18,6 +18,13 @@ recognises them):
   ``/range/..``, ``/joint_states`` with a slash, ``velocity`` and ``cmd_vel``
   without; no service, no IMU, no buttons; buffers 768; 230400 baud.
 
+- ``0.16``: 0.16.2 (a37fec6, April 2023), the last ROS 1 release, from
+  husarion/rosbot-stm32-firmware (rosbot-firmware-new's successor): 0.13's
+  names and order except the IMU, ``imu`` as ``sensor_msgs/Imu`` (frame
+  ``imu_link``); its release builds set ``ROS_NOETIC_MSGS=1`` (BatteryState
+  announced and sent in the Noetic layout) and ``JOINT_STATES_ENABLE=0``
+  (joint_states off until ``EJSM 1``); buffers 512; 525000 baud
+  (byq77/rosserial-mbed e300707 ``mbed_lib.json``: the CORE2 override).
 - ``0.9``: v0.9.2 (6f8f24f, December 2019), the last build with a leading
   slash on every name (``/cmd_vel``, ``/config``, ``/mpu9250``, ...); like
   0.13 but no ``cmd_ser``; buffers 768; 500000 baud. (Its main loop publishes
@@ -38,12 +45,14 @@ from pmpc.wire.microros_firmware import MICRO_ROS
 from pmpc.wire.ros_names import resolve_name
 
 __all__ = ["Announced", "FirmwareProfile", "PROFILES", "FIRMWARES", "DEFAULT_FIRMWARE", "identify_firmware",
-           "IMU_TYPE", "IMU_MD5", "UINT8_TYPE", "UINT8_MD5", "UINT32_TYPE", "UINT32_MD5"]
+           "IMU_TYPE", "IMU_MD5", "UINT8_TYPE", "UINT8_MD5", "UINT32_TYPE", "UINT32_MD5", "SENSOR_IMU_TYPE",
+           "SENSOR_IMU_MD5"]
 
 #: Types the firmware announces that the host never decodes (type, md5 from the firmware's ros_lib).
 IMU_TYPE, IMU_MD5 = "rosbot_ekf/Imu", "3d83bdcabfe2927ed38c36f102a9f646"
 UINT8_TYPE, UINT8_MD5 = "std_msgs/UInt8", "7c8164229e7d2c17eb95e9231617fdee"
 UINT32_TYPE, UINT32_MD5 = "std_msgs/UInt32", "304a39449588c7f8ce2df6e8001c5fce"
+SENSOR_IMU_TYPE, SENSOR_IMU_MD5 = "sensor_msgs/Imu", "6a62c6daae103f4ff57a132d6f95cec2"
 
 
 @dataclass(frozen=True)
@@ -158,7 +167,24 @@ _V0_9 = FirmwareProfile(
     has_config_service=True, joint_states_always_on=False, has_watchdog=True, pose_frame="odom",
 )
 
-PROFILES: dict[str, FirmwareProfile] = {p.name: p for p in (_V0_13, _V2019_06, _V0_9)}
+_V0_16 = FirmwareProfile(
+    name="0.16", version="0.16.2", commit="a37fec6",
+    publishers=(
+        _service("config", "publisher"),
+        Announced("publisher", "battery", "battery", rm.BatteryState.TYPE, rm.BatteryState.MD5),
+        _pub("pose", "pose", rm.PoseStamped),
+        _pub("velocity", "velocity", rm.Twist),
+        *_ranges(""),
+        _pub("joint_states", "joint_states", rm.JointState),
+        _pub("imu", None, mtype=SENSOR_IMU_TYPE, md5=SENSOR_IMU_MD5),
+        _pub("buttons", None, mtype=UINT8_TYPE, md5=UINT8_MD5),
+    ),
+    subscribers=_V0_13.subscribers,
+    input_size=512, output_size=512, baud=525000,
+    has_config_service=True, joint_states_always_on=False, has_watchdog=True, pose_frame="odom",
+)
+
+PROFILES: dict[str, FirmwareProfile] = {p.name: p for p in (_V0_13, _V2019_06, _V0_9, _V0_16)}
 #: Every firmware a robot file may name: the rosserial builds and the micro-ROS one.
 FIRMWARES = tuple(PROFILES) + (MICRO_ROS,)
 DEFAULT_FIRMWARE = "0.13"
@@ -182,6 +208,8 @@ def identify_firmware(infos: Iterable[rm.TopicInfo]) -> str:
             return "0.1.0 (June 2019: mixed names, no config service)"
         return "unknown (no config service; announces " + ", ".join(sorted(raw)) + ")"
     if relative == raw:
+        if "/imu" in names:
+            return "0.14-0.16 (rosbot-stm32-firmware: imu as sensor_msgs/Imu; 0.16.2 is the last ROS 1 release)"
         return "0.11 or later (0.13.1 is the stock release)" if "/cmd_ser" in names else "0.10"
     if not relative:
         if "/imu" in names:
