@@ -37,7 +37,7 @@ Examples:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from pmpc_app.demo.run import SCENARIOS
+    from pmpc_app.demo.run import ROBOT_FILES, SCENARIOS
     from pmpc.dualstep import DEFAULT_SOLVER, SOLVER_NAMES
 
     parser.add_argument("--vehicles", "-V", type=int, default=4, help="robots in the platoon (default 4)")
@@ -60,8 +60,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
     parser.add_argument("--seed", type=int, help="simulator seed (default: the scenario's)")
     parser.add_argument("--quiet", action="store_true", help="no progress lines")
-    parser.add_argument("--firmware", choices=("0.13", "micro-ros"), default="0.13",
-                        help="the emulated CORE2 firmware: rosserial 0.13 (default) or micro-ROS (XRCE-DDS)")
+    parser.add_argument("--firmware", choices=tuple(ROBOT_FILES), default="0.13",
+                        help="the emulated CORE2 firmware: ROS 1 rosserial 0.13.1 (default) or 0.16.2, "
+                             "or the ROS 2 micro-ROS firmware (Micro XRCE-DDS)")
 
 
 #: Limits of the values the demo hands on to its child processes (the

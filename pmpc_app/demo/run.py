@@ -111,7 +111,8 @@ def step_deadlines_ms(opts: DemoOptions) -> dict[str, float] | None:
 
 
 #: ``pmpc demo --firmware``: the bundled robot file of each board firmware the demo can run on.
-ROBOT_FILES = {"0.13": "robots/rosbot2.yaml", "micro-ros": "robots/rosbot2-microros.yaml"}
+ROBOT_FILES = {"0.13": "robots/rosbot2.yaml", "0.16": "robots/rosbot2-fw016.yaml",
+               "micro-ros": "robots/rosbot2-microros.yaml"}
 
 
 def fleet_file(vehicles: int, folder: Path, robot_file: str = ROBOT_FILES["0.13"]) -> Path:
