@@ -52,6 +52,7 @@ from pmpc.wire import ros_msgs as rm
 from pmpc.wire import rosserial_session as rs
 from pmpc.wire.ros_names import resolve_name, same_name
 
+from onboard.sensor_queue import SensorEvent, SensorQueue
 from onboard.serial_io import PORT_ERRORS, SerialPort
 
 __all__ = ["Core2Link", "SensorEvent", "LinkStatus", "CMD_VEL", "CONFIG_SERVICE", "SUBSCRIPTIONS"]
@@ -73,28 +74,11 @@ SUBSCRIPTIONS: tuple[tuple[str, type[rm.RosMessage]], ...] = (
     ("/pose", rm.PoseStamped),
     ("/battery", rm.BatteryState),
 )
-_STAMP_SLACK_S = 1e-6   # stamps are whole ns; callers compute k * 0.1 in floats
-_MAX_EVENTS = 20000     # about 5 min of every board topic if nobody polls
 _MAX_COMMANDS = 16
 _CONFIG_ATTEMPTS = 3    # answers other than SUCCESS before giving up (timeouts retry forever)
 _CONFIG_RETRY_S = 0.5
 #: After the robot file's baud: 0.14-0.16 (rosserial-mbed's CORE2 override), 0.9-0.13, June 2019.
 HUNT_BAUDS = (525000, 500000, 230400)
-
-
-@dataclass(frozen=True, slots=True)
-class SensorEvent:
-    """One board message: topic without the leading ``/``, header stamp (s), message.
-
-    Messages without a header (``velocity``) carry the latest stamp received
-    before them (NaN before any). ``rx_s`` is when the link read it (the
-    link's clock).
-    """
-
-    topic: str
-    stamp_s: float
-    msg: Any
-    rx_s: float = math.nan
 
 
 @dataclass(frozen=True, slots=True)
@@ -227,8 +211,7 @@ class Core2Link:
         self._stop_grace_s = stop_grace_s
         self._cond = threading.Condition()
         self._shared = _Shared()
-        self._events: deque[SensorEvent] = deque()
-        self._latest: dict[str, float] = {}
+        self._queue = SensorQueue(self._cond)
         self._commands: deque[_Command] = deque()
         self._stop_req = threading.Event()
         self._accepting = True
@@ -268,17 +251,11 @@ class Core2Link:
 
     def poll(self) -> list[SensorEvent]:
         """Every message received since the last poll, oldest first (never blocks)."""
-        with self._cond:
-            out = list(self._events)
-            self._events.clear()
-        return out
+        return self._queue.poll()
 
     def wait_for_stamp(self, topic: str, stamp_s: float, timeout_s: float) -> bool:
         """Block until ``topic``'s latest stamp is >= ``stamp_s`` (events stay queued)."""
-        topic = resolve_name(topic).lstrip("/")
-        with self._cond:
-            return self._cond.wait_for(
-                lambda: self._latest.get(topic, -math.inf) >= stamp_s - _STAMP_SLACK_S, timeout_s)
+        return self._queue.wait_for_stamp(resolve_name(topic).lstrip("/"), stamp_s, timeout_s)
 
     def wait_connected(self, timeout_s: float, joint_states: bool = False) -> bool:
         """Block until the session is connected (and, if asked, EJSM 1 was acknowledged)."""
@@ -342,7 +319,7 @@ class Core2Link:
             return False
         i = self._bauds.index(self.baud) if self.baud in self._bauds else -1
         self.baud = self._bauds[(i + 1) % len(self._bauds)]
-        _log.warning("no answer from the board yet: trying %d baud", self.baud)
+        _log.info("no answer from the board yet: trying %d baud", self.baud)
         return True
 
     def _open(self) -> SerialPort | None:
@@ -476,13 +453,8 @@ class Core2Link:
             if topic == "joint_states" and not self._shared.joint_states_enabled:
                 # It flows: EJSM was acknowledged, or the board has no config service (June 2019).
                 self._shared.joint_states_enabled = True
-            if len(self._events) >= _MAX_EVENTS:
-                self._events.popleft()
+            if self._queue.put(SensorEvent(topic, self._last_stamp, msg, now), header is not None):
                 self._shared.counters.events_dropped += 1
-            self._events.append(SensorEvent(topic, self._last_stamp, msg, now))
-            if header is not None:
-                self._latest[topic] = self._last_stamp
-            self._cond.notify_all()
 
     def _on_connection(self, session: rs.HostSession, up: bool, reason: str) -> bytes:
         with self._cond:

@@ -37,15 +37,14 @@ from pmpc.wire import ros2_msgs as r2
 from pmpc.wire import ros_msgs as rm
 from pmpc.wire import xrce_session as xs
 
-from onboard.core2_link import LinkStatus, SensorEvent
+from onboard.core2_link import LinkStatus
+from onboard.sensor_queue import SensorEvent, SensorQueue
 from onboard.serial_io import PORT_ERRORS, SerialPort
 
 __all__ = ["XrceLink", "wheel_speeds"]
 
 _log = logging.getLogger(__name__)
-_MAX_EVENTS = 20000
 _MAX_COMMANDS = 16
-_STAMP_SLACK_S = 1e-6
 _DECODE = {r2.TYPE_NAMES[c]: c for c in (r2.JointState, r2.Range, r2.BatteryState)}
 _CMD_TOPIC = mf.dds_topic(mf.MOTORS_CMD)
 
@@ -76,8 +75,7 @@ class XrceLink:
         self._timeouts = (read_timeout_s, write_timeout_s)
         self._stop_grace_s = stop_grace_s
         self._cond = threading.Condition()
-        self._events: deque[SensorEvent] = deque()
-        self._latest: dict[str, float] = {}
+        self._queue = SensorQueue(self._cond)
         self._commands: deque[tuple[float, float, float]] = deque()
         self._stop_req = threading.Event()
         self._thread: threading.Thread | None = None
@@ -113,16 +111,10 @@ class XrceLink:
             port.wake()
 
     def poll(self) -> list[SensorEvent]:
-        with self._cond:
-            out = list(self._events)
-            self._events.clear()
-        return out
+        return self._queue.poll()
 
     def wait_for_stamp(self, topic: str, stamp_s: float, timeout_s: float) -> bool:
-        topic = topic.lstrip("/")
-        with self._cond:
-            return self._cond.wait_for(lambda: self._latest.get(topic, -math.inf) >= stamp_s - _STAMP_SLACK_S,
-                                       timeout_s)
+        return self._queue.wait_for_stamp(topic.lstrip("/"), stamp_s, timeout_s)
 
     def wait_connected(self, timeout_s: float, joint_states: bool = False) -> bool:  # noqa: ARG002
         with self._cond:
@@ -252,12 +244,7 @@ class XrceLink:
         with self._cond:
             self._last_rx = now
             for e in events:
-                if len(self._events) >= _MAX_EVENTS:
-                    self._events.popleft()
-                    self._n["events_dropped"] += 1
-                self._events.append(e)
-            self._latest[topic] = stamp
-            self._cond.notify_all()
+                self._n["events_dropped"] += self._queue.put(e, stamped=e.topic == topic)
 
     def _command_bytes(self, agent: xs.XrceAgent, now: float) -> bytes:
         out = []
