@@ -44,7 +44,6 @@ import logging
 import math
 import threading
 import time
-from collections import deque
 from dataclasses import dataclass, field, fields
 from typing import Any, Callable
 
@@ -52,7 +51,7 @@ from pmpc.wire import ros_msgs as rm
 from pmpc.wire import rosserial_session as rs
 from pmpc.wire.ros_names import resolve_name, same_name
 
-from onboard.sensor_queue import SensorEvent, SensorQueue
+from onboard.link_queues import Command, CommandQueue, SensorEvent, SensorQueue
 from onboard.serial_io import PORT_ERRORS, SerialPort
 
 __all__ = ["Core2Link", "SensorEvent", "LinkStatus", "CMD_VEL", "CONFIG_SERVICE", "SUBSCRIPTIONS"]
@@ -74,7 +73,6 @@ SUBSCRIPTIONS: tuple[tuple[str, type[rm.RosMessage]], ...] = (
     ("/pose", rm.PoseStamped),
     ("/battery", rm.BatteryState),
 )
-_MAX_COMMANDS = 16
 _CONFIG_ATTEMPTS = 3    # answers other than SUCCESS before giving up (timeouts retry forever)
 _CONFIG_RETRY_S = 0.5
 #: After the robot file's baud: 0.14-0.16 (rosserial-mbed's CORE2 override), 0.9-0.13, June 2019.
@@ -125,13 +123,6 @@ class _Counters:
     commands_sent: int = 0
     dropped_commands: int = 0
     events_dropped: int = 0
-
-
-@dataclass(slots=True)
-class _Command:
-    t: float
-    linear_x: float
-    angular_z: float
 
 
 @dataclass(slots=True)
@@ -212,7 +203,7 @@ class Core2Link:
         self._cond = threading.Condition()
         self._shared = _Shared()
         self._queue = SensorQueue(self._cond)
-        self._commands: deque[_Command] = deque()
+        self._commands = CommandQueue()
         self._stop_req = threading.Event()
         self._accepting = True
         self._thread: threading.Thread | None = None
@@ -241,10 +232,7 @@ class Core2Link:
                 if not (math.isfinite(lin) and math.isfinite(ang)):
                     _log.warning("cmd_vel (%r, %r) is not finite: dropped", linear_x, angular_z)
                 return
-            if len(self._commands) >= _MAX_COMMANDS:
-                self._commands.popleft()
-                self._shared.counters.dropped_commands += 1
-            self._commands.append(_Command(self.clock(), lin, ang))
+            self._shared.counters.dropped_commands += self._commands.append(Command(self.clock(), lin, ang))
             port = self._port
         if port is not None:
             port.wake()
@@ -269,7 +257,7 @@ class Core2Link:
         """Send zero speed (flushed) and TX_STOP, close the port, join the thread."""
         with self._cond:
             if final_speed_zero and self._accepting and self._shared.port_open:
-                self._commands.append(_Command(self.clock(), 0.0, 0.0))
+                self._commands.append(Command(self.clock(), 0.0, 0.0))
             self._accepting = False
             port = self._port
         self._stop_req.set()
@@ -523,15 +511,9 @@ class Core2Link:
         out: list[bytes] = []
         with self._cond:
             c = self._shared.counters
-            while self._commands:
-                cmd = self._commands[0]
-                if now - cmd.t > self._command_hold_s:
-                    self._commands.popleft()
-                    c.dropped_commands += 1
-                    continue
-                if not session.can_publish(CMD_VEL):
-                    break
-                self._commands.popleft()
+            cmds, c_expired = self._commands.take(now, self._command_hold_s, session.can_publish(CMD_VEL))
+            c.dropped_commands += c_expired
+            for cmd in cmds:
                 twist = rm.Twist(linear=rm.Vector3(x=cmd.linear_x), angular=rm.Vector3(z=cmd.angular_z))
                 out.append(session.publish(CMD_VEL, twist))
                 c.commands_sent += 1

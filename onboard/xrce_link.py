@@ -29,7 +29,6 @@ import logging
 import math
 import threading
 import time
-from collections import deque
 from typing import Any, Callable
 
 from pmpc.wire import microros_firmware as mf
@@ -38,13 +37,12 @@ from pmpc.wire import ros_msgs as rm
 from pmpc.wire import xrce_session as xs
 
 from onboard.core2_link import LinkStatus
-from onboard.sensor_queue import SensorEvent, SensorQueue
+from onboard.link_queues import Command, CommandQueue, SensorEvent, SensorQueue
 from onboard.serial_io import PORT_ERRORS, SerialPort
 
 __all__ = ["XrceLink", "wheel_speeds"]
 
 _log = logging.getLogger(__name__)
-_MAX_COMMANDS = 16
 _DECODE = {r2.TYPE_NAMES[c]: c for c in (r2.JointState, r2.Range, r2.BatteryState)}
 _CMD_TOPIC = mf.dds_topic(mf.MOTORS_CMD)
 
@@ -76,7 +74,7 @@ class XrceLink:
         self._stop_grace_s = stop_grace_s
         self._cond = threading.Condition()
         self._queue = SensorQueue(self._cond)
-        self._commands: deque[tuple[float, float, float]] = deque()
+        self._commands = CommandQueue()
         self._stop_req = threading.Event()
         self._thread: threading.Thread | None = None
         self._port: SerialPort | None = None
@@ -102,10 +100,7 @@ class XrceLink:
             if not (self._port_open and math.isfinite(lin) and math.isfinite(ang)) or self._stop_req.is_set():
                 self._n["dropped_commands"] += 1
                 return
-            if len(self._commands) >= _MAX_COMMANDS:
-                self._commands.popleft()
-                self._n["dropped_commands"] += 1
-            self._commands.append((self.clock(), lin, ang))
+            self._n["dropped_commands"] += self._commands.append(Command(self.clock(), lin, ang))
             port = self._port
         if port is not None:
             port.wake()
@@ -123,7 +118,7 @@ class XrceLink:
     def stop(self, final_speed_zero: bool = True, timeout_s: float = 3.0) -> None:
         with self._cond:
             if final_speed_zero and self._port_open:
-                self._commands.append((self.clock(), 0.0, 0.0))
+                self._commands.append(Command(self.clock(), 0.0, 0.0))
             port = self._port
         self._stop_req.set()
         if port is not None:
@@ -249,16 +244,10 @@ class XrceLink:
     def _command_bytes(self, agent: xs.XrceAgent, now: float) -> bytes:
         out = []
         with self._cond:
-            while self._commands:
-                t, lin, ang = self._commands[0]
-                if now - t > self._command_hold_s:
-                    self._commands.popleft()
-                    self._n["dropped_commands"] += 1
-                    continue
-                if not self._connected:
-                    break
-                self._commands.popleft()
-                speeds = wheel_speeds(lin, ang, self._r, self._track)
+            cmds, expired = self._commands.take(now, self._command_hold_s, self._connected)
+            self._n["dropped_commands"] += expired
+            for cmd in cmds:
+                speeds = wheel_speeds(cmd.linear_x, cmd.angular_z, self._r, self._track)
                 out.append(agent.publish(_CMD_TOPIC, r2.encode(r2.Float32MultiArray(speeds)), now))
                 self._n["commands_sent"] += 1
         return b"".join(out)

@@ -36,7 +36,7 @@ from pmpc.wire.rosbot_firmware import DEFAULT_FIRMWARE, PROFILES, FirmwareProfil
 
 from plant_sim.firmware import Firmware
 
-__all__ = ["Board", "PUBLISHED_TOPICS", "profile_of", "CMD_VEL", "CONFIG_SERVICE"]
+__all__ = ["Board", "BoardHooks", "PUBLISHED_TOPICS", "profile_of", "CMD_VEL", "CONFIG_SERVICE"]
 
 CMD_VEL = "cmd_vel"
 CONFIG_SERVICE = "config"
@@ -61,19 +61,17 @@ def published_topics(profile: FirmwareProfile) -> tuple[tuple[str, str, type[rm.
 PUBLISHED_TOPICS = published_topics(PROFILES[DEFAULT_FIRMWARE])
 
 
-class Board:
-    """Firmware + rosserial session for one robot; bytes in, bytes out via ``send``.
+class BoardHooks:
+    """What the simulator sets on every emulated board, whatever its firmware's protocol.
 
-    ``on_command(linear_x, angular_z)`` and ``on_connection(bool)`` let the
-    simulator drive its clock and trace. ``accept_commands=False`` (a leader
-    the simulator scripts) still announces cmd_vel but does not obey it.
+    ``on_command(linear_x, angular_z)`` and ``on_connection(bool)`` drive the
+    simulator's clock and trace; ``accept_commands=False`` (a leader the
+    simulator scripts) still receives commands but does not obey them.
     """
 
-    def __init__(self, name: str, firmware: Firmware, send: Callable[[bytes], None],
-                 accept_commands: bool = True):
+    def __init__(self, name: str, firmware: Firmware, send: Callable[[bytes], None], accept_commands: bool):
         self.name = name
         self.firmware = firmware
-        self.profile = profile_of(firmware.cfg)
         self.send = send
         self.accept_commands = accept_commands
         self.on_command: Callable[[float, float], None] = lambda lin, ang: None
@@ -84,6 +82,20 @@ class Board:
         #: ``(t_ms, due) -> due``: lets :mod:`plant_sim.faults` alter what the board publishes.
         self.message_hook: Callable[[int, list], list] | None = None
         self.t_ms = 0
+
+
+class Board(BoardHooks):
+    """Firmware + rosserial session for one robot; bytes in, bytes out via ``send``.
+
+    ``on_command(linear_x, angular_z)`` and ``on_connection(bool)`` let the
+    simulator drive its clock and trace. ``accept_commands=False`` (a leader
+    the simulator scripts) still announces cmd_vel but does not obey it.
+    """
+
+    def __init__(self, name: str, firmware: Firmware, send: Callable[[bytes], None],
+                 accept_commands: bool = True):
+        BoardHooks.__init__(self, name, firmware, send, accept_commands)
+        self.profile = profile_of(firmware.cfg)
         self.frames_in = 0
         self._name_by_key = {key: name for key, name, _cls in published_topics(self.profile)}
         self._config_name = next((a.name for a in self.profile.subscribers if a.key == "config"), None)

@@ -36,6 +36,7 @@ from pmpc.wire import ros2_msgs as r2
 from pmpc.wire import xrce_messages as xm
 from pmpc.wire import xrce_session as xs
 
+from plant_sim.board import BoardHooks
 from plant_sim.firmware import Firmware
 
 __all__ = ["MicroRosBoard"]
@@ -83,23 +84,14 @@ class _Plan:
 _PLAN = _Plan()
 
 
-class MicroRosBoard:
+class MicroRosBoard(BoardHooks):
     """Firmware + XRCE client for one robot; the same simulator-facing API as :class:`plant_sim.board.Board`."""
 
     def __init__(self, name: str, firmware: Firmware, send: Callable[[bytes], None],
                  accept_commands: bool = True, wall: Callable[[], float] | None = None):
         import time
 
-        self.name = name
-        self.firmware = firmware
-        self.send = send
-        self.accept_commands = accept_commands
-        self.on_command: Callable[[float, float], None] = lambda lin, ang: None
-        self.on_connection: Callable[[bool], None] = lambda up: None
-        self.on_event: Callable[[str, str], None] = lambda what, detail: None
-        self.may_publish_on_sync: Callable[[], bool] = lambda: True
-        self.message_hook: Callable[[int, list], list] | None = None
-        self.t_ms = 0
+        BoardHooks.__init__(self, name, firmware, send, accept_commands)
         self.resets = 0
         self._wall = wall or time.monotonic
         self._r = float(firmware.cfg.wheel_diameter_m) / 2.0
