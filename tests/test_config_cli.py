@@ -16,10 +16,10 @@ ALL = [str(p) for p in sorted(Path(bundled("robots/rosbot2.yaml")).parents[1].gl
 
 
 def test_check_all_bundled_ok(capsys: pytest.CaptureFixture[str]) -> None:
-    assert len(ALL) == 12  # rosbot2-fw2019.yaml: the June 2019 firmware
+    assert len(ALL) == 14  # rosbot2-fw2019, -fw016 and -microros: the other firmware builds
     assert main(["config", "check", *ALL]) == 0
     out = capsys.readouterr().out.splitlines()
-    assert out == [line for line in out if line.startswith("ok: ")] and len(out) == 12
+    assert out == [line for line in out if line.startswith("ok: ")] and len(out) == 14
     assert f"ok: {bundled('fleets/platoon4-robot.yaml')} (fleet, platoon4-robot: 4 rosbot2 robots, robot scale, " \
            f"d_safe 0.5 m)" in out
 
@@ -81,7 +81,7 @@ def test_subprocess_exit_codes(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("value, reason", [
-    ('"0.7"', "firmware: must be one of 0.13, 2019-06, 0.9; got '0.7' (line 4)"),
+    ('"0.7"', "firmware: must be one of 0.13, 2019-06, 0.9, 0.16, micro-ros-0.x; got '0.7' (line 4)"),
     ("0.13", 'firmware: write it as a string: firmware: "0.13" (YAML reads 0.13 as a number) (line 4)'),
 ])
 def test_the_firmware_field_is_validated(tmp_path: Path, capsys: pytest.CaptureFixture[str], value, reason) -> None:
