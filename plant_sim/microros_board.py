@@ -176,7 +176,8 @@ class MicroRosBoard(BoardHooks):
                 self._pings = 0
                 self._next_at = now + mf.PING_PERIOD_MS / 1000.0
         elif isinstance(ev, xs.SessionStatus) and self.state == "init" and self._step == 0:
-            self._create_next(now) if ev.status == xm.STATUS_OK else None
+            if ev.status == xm.STATUS_OK:
+                self._create_next(now)
         elif isinstance(ev, xs.CreateStatus) and ev.request_id == self._waiting_rid:
             self._create_next(now)
         elif isinstance(ev, xs.TimeReply) and self.state == "sync":

@@ -296,8 +296,11 @@ class PubSubBin:
     def decode(cls, data: bytes) -> "PubSubBin":
         r = CdrReader(data)
         name = _get_opt(r, "str")
-        if r.get("bool"):
-            r.get("u16")   # partition/group data are not used by this firmware: only the flags are read
+        if r.get("bool"):   # qos (xrce_types.c): optional partitions, optional group data; not kept
+            if r.get("bool"):
+                r.strings()
+            if r.get("bool"):
+                r.octets()
         return cls(name)
 
 

@@ -424,9 +424,6 @@ class XrceAgent(_Endpoint):
         self._events.append(SessionCreated(p.client_key, p.session_id))
         return self._send(xm.STREAM_NONE, [xm.StatusAgent().submessage()])
 
-    def _reply_stream(self, msg: xm.Message) -> int:
-        return msg.stream_id if msg.stream_id != xm.STREAM_NONE else xm.STREAM_NONE
-
     def _create(self, msg: xm.Message, p: xm.Create, now: float) -> bytes:
         status = xm.STATUS_OK
         try:
@@ -438,7 +435,7 @@ class XrceAgent(_Endpoint):
             self.entities[p.object_id] = entity
             self._events.append(EntityCreated(entity))
         reply = xm.Status(p.request_id, p.object_id, status).submessage()
-        return self._send(self._reply_stream(msg), [reply], now)
+        return self._send(msg.stream_id, [reply], now)   # STATUS on the request's stream
 
     def _entity(self, p: xm.Create) -> Entity:
         kind, rep = p.object_id.kind, p.representation
@@ -468,7 +465,7 @@ class XrceAgent(_Endpoint):
             return out
         self.entities.pop(p.object_id, None)
         self._reads.pop(p.object_id, None)
-        return self._send(self._reply_stream(msg), [reply], now)
+        return self._send(msg.stream_id, [reply], now)   # STATUS on the request's stream
 
     def _sample(self, p: xm.WriteData) -> None:
         writer = self.entities.get(p.object_id)
