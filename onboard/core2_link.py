@@ -189,6 +189,8 @@ class Core2Link:
         self.baud = int(baud)
         #: Bauds tried until the board answers: the robot file's, then the ROSbot builds' ones.
         self._bauds = tuple(dict.fromkeys((self.baud, *HUNT_BAUDS)))
+        #: The baud the port is opened at (``baud`` stays the robot file's, for messages).
+        self.port_baud = self.baud
         self._baud_wait_s = baud_wait_s
         self._baud_found = False
         self.enable_joint_states = enable_joint_states
@@ -305,21 +307,21 @@ class Core2Link:
         """No frame yet at this baud: move to the next candidate (True: retry at once)."""
         if self._baud_found or self._stop_req.is_set() or len(self._bauds) < 2:
             return False
-        i = self._bauds.index(self.baud) if self.baud in self._bauds else -1
-        self.baud = self._bauds[(i + 1) % len(self._bauds)]
-        _log.info("no answer from the board yet: trying %d baud", self.baud)
+        i = self._bauds.index(self.port_baud)
+        self.port_baud = self._bauds[(i + 1) % len(self._bauds)]
+        _log.info("no answer from the board yet: trying %d baud", self.port_baud)
         return True
 
     def _open(self) -> SerialPort | None:
         try:
-            port = SerialPort(self.port, self.baud, self._read_timeout_s, self._write_timeout_s)
+            port = SerialPort(self.port, self.port_baud, self._read_timeout_s, self._write_timeout_s)
         except PORT_ERRORS as exc:
             self._error("open_failures", f"cannot open {self.port}: {exc}", quiet=True)
             return None
         with self._cond:
             self._port = port
             self._shared.port_open = True
-        _log.info("opened %s at %d baud", self.port, self.baud)
+        _log.info("opened %s at %d baud", self.port, self.port_baud)
         return port
 
     def _serve_guarded(self, port: SerialPort) -> bool:
@@ -366,9 +368,10 @@ class Core2Link:
             now = self.clock()
             if not self._baud_found and session.parser.stats.as_dict()["frames"]:
                 self._baud_found = True
-                (_log.info if self.baud == self._bauds[0] else _log.warning)(
-                    "the board answers at %d baud%s", self.baud, "" if self.baud == self._bauds[0] else
-                    f", not the robot file's {self._bauds[0]}: set serial_baud: {self.baud}")
+                found = self.port_baud
+                (_log.info if found == self.baud else _log.warning)(
+                    "the board answers at %d baud%s", found, "" if found == self.baud else
+                    f", not the robot file's {self.baud}: set serial_baud: {found}")
             elif not self._baud_found and now - opened_at > self._baud_wait_s and not self._stop_req.is_set():
                 return   # nothing readable at this baud: _run tries the next one
             if self._stop_req.is_set():

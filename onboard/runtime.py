@@ -93,6 +93,9 @@ class Runtime:
         """One line: which board we wait for, what we saw so far, the mode we are in."""
         st = self.link.status()
         where = f"CORE2 board on {self.link.port} at {self.link.baud} baud"
+        trying = getattr(self.link, "port_baud", self.link.baud)
+        if trying != self.link.baud:   # the link hunts for the board's baud
+            where += f" (no answer there; now trying {trying})"
         if not st.port_open:
             why = f"port not open ({st.last_error or 'opening'})"
         elif st.connected:
