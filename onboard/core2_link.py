@@ -180,7 +180,7 @@ class Core2Link:
         read_timeout_s: float = 0.05,
         write_timeout_s: float = 0.5,
         stop_grace_s: float = 0.5,
-        baud_wait_s: float = 1.5,
+        baud_wait_s: float = 3.0,
     ) -> None:
         lo, hi = (float(v) for v in reopen_backoff_s)
         if not 0 < lo <= hi:
@@ -296,6 +296,8 @@ class Core2Link:
                 if self._next_baud():
                     hunting = True   # a baud change is not a reopen
                     continue
+            elif self.port_baud != self.baud and self._next_baud():
+                continue             # that baud cannot be set here (qemu-user: no custom bauds): the next
             if self._stop_req.wait(delay):
                 break
             delay = min(2.0 * delay, self._backoff[1])
@@ -316,6 +318,9 @@ class Core2Link:
         try:
             port = SerialPort(self.port, self.port_baud, self._read_timeout_s, self._write_timeout_s)
         except PORT_ERRORS as exc:
+            if self.port_baud != self.baud:   # a baud being tried, not the robot file's: not an error
+                _log.info("cannot open %s at %d baud: %s", self.port, self.port_baud, exc)
+                return None
             self._error("open_failures", f"cannot open {self.port}: {exc}", quiet=True)
             return None
         with self._cond:
