@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 import os
+import time
 from typing import Any, Callable
 
 from pmpc.wire import microros_firmware as mf
@@ -89,8 +90,6 @@ class MicroRosBoard(BoardHooks):
 
     def __init__(self, name: str, firmware: Firmware, send: Callable[[bytes], None],
                  accept_commands: bool = True, wall: Callable[[], float] | None = None):
-        import time
-
         BoardHooks.__init__(self, name, firmware, send, accept_commands)
         self.resets = 0
         self._wall = wall or time.monotonic
