@@ -69,14 +69,15 @@ def _read_lines(proc: subprocess.Popen, n: int, timeout_s: float) -> list[str]:
 def test_silent_board_is_reported_every_second_and_a_signal_stops_the_wait(fleet2, silent_pty, sig):
     proc = _onboard(fleet2, silent_pty)
     try:
+        first = _read_lines(proc, 1, 30.0)   # the process's start (imports) is not part of the cadence
         t0 = time.monotonic()
-        lines = [ln for ln in _read_lines(proc, 3, 20.0) if "waiting for the CORE2 board" in ln]
+        lines = [ln for ln in first + _read_lines(proc, 2, 20.0) if "waiting for the CORE2 board" in ln]
         spread = time.monotonic() - t0
         assert len(lines) == 3, lines
         assert f"on {silent_pty} at 500000 baud: no answer to" in lines[0]
         assert "still trying (not driving until it answers)" in lines[0]
         assert lines[0].startswith("r2: ")
-        assert spread < 10.0  # about one a second (3 lines ~3 s), generous on a shared machine
+        assert spread < 10.0  # about one a second (lines 1 to 3 ~2 s), generous on a shared machine
         t_sig = time.monotonic()
         proc.send_signal(sig)
         proc.communicate(timeout=20)
