@@ -44,7 +44,6 @@ import logging
 import math
 import threading
 import time
-from collections import deque
 from dataclasses import dataclass, field, fields
 from typing import Any, Callable
 
@@ -52,6 +51,7 @@ from pmpc.wire import ros_msgs as rm
 from pmpc.wire import rosserial_session as rs
 from pmpc.wire.ros_names import resolve_name, same_name
 
+from onboard.link_queues import Command, CommandQueue, SensorEvent, SensorQueue
 from onboard.serial_io import PORT_ERRORS, SerialPort, hung_up
 
 __all__ = ["Core2Link", "SensorEvent", "LinkStatus", "CMD_VEL", "CONFIG_SERVICE", "SUBSCRIPTIONS"]
@@ -73,26 +73,10 @@ SUBSCRIPTIONS: tuple[tuple[str, type[rm.RosMessage]], ...] = (
     ("/pose", rm.PoseStamped),
     ("/battery", rm.BatteryState),
 )
-_STAMP_SLACK_S = 1e-6   # stamps are whole ns; callers compute k * 0.1 in floats
-_MAX_EVENTS = 20000     # about 5 min of every board topic if nobody polls
-_MAX_COMMANDS = 16
 _CONFIG_ATTEMPTS = 3    # answers other than SUCCESS before giving up (timeouts retry forever)
 _CONFIG_RETRY_S = 0.5
-
-
-@dataclass(frozen=True, slots=True)
-class SensorEvent:
-    """One board message: topic without the leading ``/``, header stamp (s), message.
-
-    Messages without a header (``velocity``) carry the latest stamp received
-    before them (NaN before any). ``rx_s`` is when the link read it (the
-    link's clock).
-    """
-
-    topic: str
-    stamp_s: float
-    msg: Any
-    rx_s: float = math.nan
+#: After the robot file's baud: 0.14-0.16 (rosserial-mbed's CORE2 override), 0.9-0.13, June 2019.
+HUNT_BAUDS = (525000, 500000, 230400)
 
 
 @dataclass(frozen=True, slots=True)
@@ -142,13 +126,6 @@ class _Counters:
 
 
 @dataclass(slots=True)
-class _Command:
-    t: float
-    linear_x: float
-    angular_z: float
-
-
-@dataclass(slots=True)
 class _ConfigCall:
     """When to (re)send ``EJSM 1``: after each connection, until the board says SUCCESS."""
 
@@ -186,6 +163,9 @@ class Core2Link:
     timers (tests shorten them; the defaults suit the stock firmware).
     """
 
+    #: The topic whose stamp closes a lockstep period (the board publishes it last).
+    period_topic = "pose"
+
     def __init__(
         self,
         port: str,
@@ -200,12 +180,19 @@ class Core2Link:
         read_timeout_s: float = 0.05,
         write_timeout_s: float = 0.5,
         stop_grace_s: float = 0.5,
+        baud_wait_s: float = 3.0,
     ) -> None:
         lo, hi = (float(v) for v in reopen_backoff_s)
         if not 0 < lo <= hi:
             raise ValueError(f"reopen_backoff_s must be (first, max) with 0 < first <= max, got {reopen_backoff_s!r}")
         self.port = port
         self.baud = int(baud)
+        #: Bauds tried until the board answers: the robot file's, then the ROSbot builds' ones.
+        self._bauds = tuple(dict.fromkeys((self.baud, *HUNT_BAUDS)))
+        #: The baud the port is opened at (``baud`` stays the robot file's, for messages).
+        self.port_baud = self.baud
+        self._baud_wait_s = baud_wait_s
+        self._baud_found = False
         self.enable_joint_states = enable_joint_states
         self.clock = clock
         self._backoff = (lo, hi)
@@ -217,9 +204,8 @@ class Core2Link:
         self._stop_grace_s = stop_grace_s
         self._cond = threading.Condition()
         self._shared = _Shared()
-        self._events: deque[SensorEvent] = deque()
-        self._latest: dict[str, float] = {}
-        self._commands: deque[_Command] = deque()
+        self._queue = SensorQueue(self._cond)
+        self._commands = CommandQueue()
         self._stop_req = threading.Event()
         self._accepting = True
         self._thread: threading.Thread | None = None
@@ -248,27 +234,18 @@ class Core2Link:
                 if not (math.isfinite(lin) and math.isfinite(ang)):
                     _log.warning("cmd_vel (%r, %r) is not finite: dropped", linear_x, angular_z)
                 return
-            if len(self._commands) >= _MAX_COMMANDS:
-                self._commands.popleft()
-                self._shared.counters.dropped_commands += 1
-            self._commands.append(_Command(self.clock(), lin, ang))
+            self._shared.counters.dropped_commands += self._commands.append(Command(self.clock(), lin, ang))
             port = self._port
         if port is not None:
             port.wake()
 
     def poll(self) -> list[SensorEvent]:
         """Every message received since the last poll, oldest first (never blocks)."""
-        with self._cond:
-            out = list(self._events)
-            self._events.clear()
-        return out
+        return self._queue.poll()
 
     def wait_for_stamp(self, topic: str, stamp_s: float, timeout_s: float) -> bool:
         """Block until ``topic``'s latest stamp is >= ``stamp_s`` (events stay queued)."""
-        topic = resolve_name(topic).lstrip("/")
-        with self._cond:
-            return self._cond.wait_for(
-                lambda: self._latest.get(topic, -math.inf) >= stamp_s - _STAMP_SLACK_S, timeout_s)
+        return self._queue.wait_for_stamp(resolve_name(topic).lstrip("/"), stamp_s, timeout_s)
 
     def wait_connected(self, timeout_s: float, joint_states: bool = False) -> bool:
         """Block until the session is connected (and, if asked, EJSM 1 was acknowledged)."""
@@ -282,7 +259,7 @@ class Core2Link:
         """Send zero speed (flushed) and TX_STOP, close the port, join the thread."""
         with self._cond:
             if final_speed_zero and self._accepting and self._shared.port_open:
-                self._commands.append(_Command(self.clock(), 0.0, 0.0))
+                self._commands.append(Command(self.clock(), 0.0, 0.0))
             self._accepting = False
             port = self._port
         self._stop_req.set()
@@ -307,15 +284,20 @@ class Core2Link:
 
     def _run(self) -> None:
         delay = self._backoff[0]
-        opened = False
+        opened = hunting = False
         while not self._stop_req.is_set():
             port = self._open()
             if port is not None:
-                if opened:
+                if opened and not hunting:
                     self._bump("reopens")
-                opened = True
+                opened, hunting = True, False
                 if self._serve_guarded(port):
                     delay = self._backoff[0]
+                if self._next_baud():
+                    hunting = True   # a baud change is not a reopen
+                    continue
+            elif self.port_baud != self.baud and self._next_baud():
+                continue             # that baud cannot be set here (qemu-user: no custom bauds): the next
             if self._stop_req.wait(delay):
                 break
             delay = min(2.0 * delay, self._backoff[1])
@@ -323,16 +305,28 @@ class Core2Link:
             self._accepting = False
             self._commands.clear()
 
+    def _next_baud(self) -> bool:
+        """No frame yet at this baud: move to the next candidate (True: retry at once)."""
+        if self._baud_found or self._stop_req.is_set() or len(self._bauds) < 2:
+            return False
+        i = self._bauds.index(self.port_baud)
+        self.port_baud = self._bauds[(i + 1) % len(self._bauds)]
+        _log.info("no answer from the board yet: trying %d baud", self.port_baud)
+        return True
+
     def _open(self) -> SerialPort | None:
         try:
-            port = SerialPort(self.port, self.baud, self._read_timeout_s, self._write_timeout_s)
+            port = SerialPort(self.port, self.port_baud, self._read_timeout_s, self._write_timeout_s)
         except PORT_ERRORS as exc:
+            if self.port_baud != self.baud:   # a baud being tried, not the robot file's: not an error
+                _log.info("cannot open %s at %d baud: %s", self.port, self.port_baud, exc)
+                return None
             self._error("open_failures", f"cannot open {self.port}: {exc}", quiet=True)
             return None
         with self._cond:
             self._port = port
             self._shared.port_open = True
-        _log.info("opened %s at %d baud", self.port, self.baud)
+        _log.info("opened %s at %d baud", self.port, self.port_baud)
         return port
 
     def _serve_guarded(self, port: SerialPort) -> bool:
@@ -379,8 +373,17 @@ class Core2Link:
         self._bump("topic_requests")
         port.write(session.connect(self.clock()))
         stop_deadline: float | None = None
+        opened_at = self.clock()
         while True:
             now = self.clock()
+            if not self._baud_found and session.parser.stats.as_dict()["frames"]:
+                self._baud_found = True
+                found = self.port_baud
+                (_log.info if found == self.baud else _log.warning)(
+                    "the board answers at %d baud%s", found, "" if found == self.baud else
+                    f", not the robot file's {self.baud}: set serial_baud: {found}")
+            elif not self._baud_found and now - opened_at > self._baud_wait_s and not self._stop_req.is_set():
+                return   # nothing readable at this baud: _run tries the next one
             if self._stop_req.is_set():
                 stop_deadline = now + self._stop_grace_s if stop_deadline is None else stop_deadline
                 if self._finish_if_done(port, session, now, stop_deadline):
@@ -451,13 +454,8 @@ class Core2Link:
             if topic == "joint_states" and not self._shared.joint_states_enabled:
                 # It flows: EJSM was acknowledged, or the board has no config service (June 2019).
                 self._shared.joint_states_enabled = True
-            if len(self._events) >= _MAX_EVENTS:
-                self._events.popleft()
+            if self._queue.put(SensorEvent(topic, self._last_stamp, msg, now), header is not None):
                 self._shared.counters.events_dropped += 1
-            self._events.append(SensorEvent(topic, self._last_stamp, msg, now))
-            if header is not None:
-                self._latest[topic] = self._last_stamp
-            self._cond.notify_all()
 
     def _on_connection(self, session: rs.HostSession, up: bool, reason: str) -> bytes:
         with self._cond:
@@ -526,15 +524,9 @@ class Core2Link:
         out: list[bytes] = []
         with self._cond:
             c = self._shared.counters
-            while self._commands:
-                cmd = self._commands[0]
-                if now - cmd.t > self._command_hold_s:
-                    self._commands.popleft()
-                    c.dropped_commands += 1
-                    continue
-                if not session.can_publish(CMD_VEL):
-                    break
-                self._commands.popleft()
+            cmds, c_expired = self._commands.take(now, self._command_hold_s, session.can_publish(CMD_VEL))
+            c.dropped_commands += c_expired
+            for cmd in cmds:
                 twist = rm.Twist(linear=rm.Vector3(x=cmd.linear_x), angular=rm.Vector3(z=cmd.angular_z))
                 out.append(session.publish(CMD_VEL, twist))
                 c.commands_sent += 1

@@ -37,7 +37,7 @@ Examples:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from pmpc_app.demo.run import SCENARIOS
+    from pmpc_app.demo.run import ROBOT_FILES, SCENARIOS
     from pmpc.dualstep import DEFAULT_SOLVER, SOLVER_NAMES
 
     parser.add_argument("--vehicles", "-V", type=int, default=4, help="robots in the platoon (default 4)")
@@ -69,6 +69,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--kill-coordinator-at", type=float, metavar="S",
                         help="with --coordinators 2: SIGKILL the primary shard at S simulated seconds "
                              "and report the failover")
+    parser.add_argument("--firmware", choices=tuple(ROBOT_FILES), default="0.13",
+                        help="the emulated CORE2 firmware: ROS 1 rosserial 0.13.1 (default) or 0.16.2, "
+                             "or the ROS 2 micro-ROS firmware (Micro XRCE-DDS)")
 
 
 #: Limits of the values the demo hands on to its child processes (the
@@ -183,7 +186,7 @@ def run(args: argparse.Namespace) -> int:
                            robot_cpu_factor=args.robot_cpu_factor, robot_cpu=args.robot_cpu,
                            duration_s=args.duration, seed=args.seed,
                            progress=not args.quiet, coordinators=args.coordinators,
-                           kill_coordinator_at_s=args.kill_coordinator_at)
+                           kill_coordinator_at_s=args.kill_coordinator_at, firmware=args.firmware)
         metrics = run_demo(opts)
         print(summary_text(metrics))
         runs.append(load_run(folder))
