@@ -135,6 +135,7 @@ class Fusion:
                 self.P[2, 2] = 1.0
         self.t = t0
         self.a_cmd = 0.0
+        self._next_cmd: tuple[float, float] | None = None  # (from when, acceleration), see set_command
         self.last_gap_t = t0 if gap0 is not None else -math.inf
         self.health = {name: SensorHealth() for name in cfg.mounts}
         self._outliers = 0
@@ -161,12 +162,33 @@ class Fusion:
             self.P[3, 3] = 0.2**2
 
     # --- model --------------------------------------------------------------
-    def set_command(self, accel: float) -> None:
-        """The acceleration being commanded from now on (the filter's input)."""
-        self.a_cmd = float(accel)
+    def set_command(self, accel: float, t: float | None = None) -> None:
+        """The acceleration commanded from ``t`` on (from the filter's time if omitted).
+
+        A real-time loop commands at the board's extrapolated "now", which is
+        ahead of the last reading the filter has taken in; the readings that
+        arrive next are stamped in between. Predicting the filter to "now" to
+        apply the command made those readings look older than the state and
+        skewed the speed (spikes of up to 6.8 m/s after the start-up hold), so
+        the command waits inside the filter until its time comes.
+        """
+        if t is None or t <= self.t:
+            self.a_cmd, self._next_cmd = float(accel), None
+            return
+        if self._next_cmd is not None:
+            self.a_cmd = self._next_cmd[1]  # an earlier command never reached: it has been in force
+        self._next_cmd = (float(t), float(accel))
 
     def predict(self, t: float) -> None:
-        """Advance the state to time ``t`` (no-op for a time in the past)."""
+        """Advance the state to time ``t`` (no-op for a time in the past), switching to a
+        pending command at its time."""
+        if self._next_cmd is not None and self._next_cmd[0] < t:
+            t_cmd, accel = self._next_cmd
+            self._predict(t_cmd)
+            self.a_cmd, self._next_cmd = accel, None
+        self._predict(t)
+
+    def _predict(self, t: float) -> None:
         dt = t - self.t
         if dt <= 0:
             return
@@ -324,10 +346,10 @@ class Fusion:
     def estimate(self, t: float | None = None) -> Estimate:
         """The state predicted to ``t`` (now if omitted), without changing the filter."""
         if t is not None and t > self.t:
-            saved = (self.x.copy(), self.P.copy(), self.t)
+            saved = (self.x.copy(), self.P.copy(), self.t, self.a_cmd, self._next_cmd)
             self.predict(t)
             est = self._estimate()
-            self.x, self.P, self.t = saved
+            self.x, self.P, self.t, self.a_cmd, self._next_cmd = saved
             return est
         return self._estimate()
 

@@ -186,7 +186,7 @@ class OnboardService:
         self._modes: tuple[str, ...] | None = None   # last relayed modes ...
         self._modes_k = -1                           # ... and the step they came with
         self._speed_seeded = False
-        self._t_board_seen = 0.0
+        self._stamps_seen = 0            # distinct board stamps so far (2: the board's clock runs)
         self._t_board_wall = time.monotonic()
 
     # --- one period -------------------------------------------------------------
@@ -243,16 +243,30 @@ class OnboardService:
         Using the latest stamp alone froze time whenever the board went quiet
         (pty unplugged, firmware hung): the fusion never aged its estimate, so a
         blind follower kept "seeing" its last gap and drove on in pmpc mode.
+        Until the board's clock has been seen to advance (two distinct stamps)
+        there is nothing to extrapolate from: before its first message the
+        wall time since this process started is no board time at all, and a
+        board that sent its state once and holds (the world waits for every
+        robot's first command) is at that stamp. Extrapolating then ran the
+        filter 0.7 s ahead of the readings that followed, which came out as
+        speed spikes of up to 6.8 m/s and start-up brakes.
         """
-        if self.t_board != self._t_board_seen:
-            self._t_board_seen, self._t_board_wall = self.t_board, time.monotonic()
+        if self._stamps_seen < 2:
+            return self.t_board
         return self.t_board + max(0.0, time.monotonic() - self._t_board_wall)
+
+    def _note_stamp(self, stamp_s: float) -> None:
+        """Take in a board stamp: the latest one and when it came (for :meth:`_board_now`)."""
+        if self._stamps_seen and stamp_s <= self.t_board:
+            return
+        self.t_board, self._t_board_wall = stamp_s, time.monotonic()
+        self._stamps_seen = min(self._stamps_seen + 1, 2)
 
     def _sense(self) -> None:
         events, self._stash = self._stash + self.link.poll(), []
         for ev in events:
             if ev.stamp_s == ev.stamp_s:  # not NaN (velocity carries the last stamp)
-                self.t_board = max(self.t_board, ev.stamp_s)
+                self._note_stamp(ev.stamp_s)
             if ev.topic == "velocity" and not self._speed_seeded:
                 self._speed_seeded = True  # the board's odometry speed: the first period's speed
                 self.fusion.seed_speed(float(ev.msg.linear.x))
@@ -381,9 +395,11 @@ class OnboardService:
     def tick(self) -> TickRecord:
         """Run one period: sense, solve, supervise, command."""
         self._sense()
-        t = self.periods * self.cfg.dt if self.cfg.clock == "lockstep" else self._board_now()
-        self.fusion.predict(t)
-        est = self.fusion.estimate()
+        lockstep = self.cfg.clock == "lockstep"
+        t = self.periods * self.cfg.dt if lockstep else self._board_now()
+        if lockstep:
+            self.fusion.predict(t)   # the period-closing pose came: every reading up to t is in
+        est = self.fusion.estimate(t)
         if self.periods == 0:
             self.shaper.reset(est.v)
         v_set = self.v_set(est, t)
@@ -394,7 +410,8 @@ class OnboardService:
                                       closing_mps=closing, speed_mps=est.v, ahead=ahead)
         cap = self.supervisor.safe_speed(est.gap, est.v_ahead, ahead) if self.cfg.speed_cap else None
         v_cmd = self._command(mode, accel, est, t, cap)
-        self.fusion.set_command(float(np.clip((v_cmd - est.v) / self.cfg.dt, -self.cfg.ramp, self.cfg.ramp)))
+        self.fusion.set_command(float(np.clip((v_cmd - est.v) / self.cfg.dt, -self.cfg.ramp, self.cfg.ramp)),
+                                None if lockstep else t)
         self.link.send_velocity(v_cmd)
         self.last_v_cmd = v_cmd
         rec = TickRecord(self.k, t, mode.value, outcome.status.value, est.gap, est.std_gap, est.v, accel,

@@ -1,0 +1,113 @@
+"""A follower's first seconds in real time, replayed against a fake board and a fake clock.
+
+The pattern is the simulator's real-time start (and a robot's whose stack
+comes up before its neighbours'): the board sends its state stamped 0 as
+soon as the host syncs, then holds while the world waits for every robot's
+first command, then streams readings stamped from the start of time.
+"""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from onboard.fallback import AutotracController
+from onboard.fusion import Fusion
+from onboard.service import OnboardService, ServiceConfig
+from onboard.supervisor import Supervisor, SupervisorConfig
+from tests.test_onboard_fusion import FRONT, MOUNT_L, RADIUS, cfg
+
+V0 = 0.78625
+GAP0 = 0.75
+
+
+class FakeClock:
+    """``time`` as the service uses it, advanced by the test."""
+
+    def __init__(self) -> None:
+        self.now = 1000.0
+
+    def monotonic(self) -> float:
+        return self.now
+
+    def time(self) -> float:
+        return self.now
+
+    def sleep(self, s: float) -> None:
+        self.now += max(0.0, s)
+
+
+class FakeBoard:
+    """Delivers what a board would have sent up to the wall time the test sets."""
+
+    def __init__(self, clock: FakeClock, hold_s: float, v: float = V0, gap=lambda t: GAP0) -> None:
+        self.clock, self.hold_s, self.v, self.gap = clock, hold_s, v, gap
+        self.start = clock.now + 0.05          # the stamp-0 state comes 50 ms after the stack starts
+        self.sent_until = -1.0                 # board time of the last message delivered
+        self.commands: list[float] = []
+
+    def _messages(self, t: float) -> list:
+        wheel = self.v * t / RADIUS
+        rng = self.gap(t) + FRONT - MOUNT_L.x_m
+        vel = SimpleNamespace(linear=SimpleNamespace(x=self.v))
+        out = [SimpleNamespace(topic="joint_states", stamp_s=t, msg=SimpleNamespace(position=[wheel] * 4)),
+               SimpleNamespace(topic="velocity", stamp_s=t, msg=vel)]
+        if round(t * 1000) % 100 == 0:
+            out += [SimpleNamespace(topic=f"range/{s}", stamp_s=t, msg=SimpleNamespace(range=rng))
+                    for s in ("fl", "fr")]
+        return out
+
+    def poll(self) -> list:
+        wall = self.clock.now - self.start
+        if wall < 0:
+            return []
+        board_t = 0.0 if wall < self.hold_s else wall - self.hold_s   # the world held at 0, then runs
+        out = []
+        for ms in range(0, int(round(board_t * 1000)) + 1, 50):      # 20 Hz
+            t = ms / 1000.0
+            if t > self.sent_until:
+                out += self._messages(t)
+                self.sent_until = t
+        return out
+
+    def send_velocity(self, linear_x: float, angular_z: float = 0.0) -> None:
+        self.commands.append(linear_x)
+
+
+def _follower(board: FakeBoard) -> OnboardService:
+    from pmpc.control.qp import PlatoonParams, build_qp
+
+    qp = build_qp(PlatoonParams(2).scaled(1 / 20).soft())
+    scfg = ServiceConfig(dt=0.1, max_speed=1.0, ramp=1.5, clock="realtime")
+    return OnboardService(scfg, board, Fusion(cfg(), t0=0.0), Supervisor(SupervisorConfig(hard_min_gap_m=0.3)),
+                          AutotracController(0.65, V0, d_platoon=0.5, d_stop=0.35), None,
+                          qp.robot_slice(1), lambda t: V0, False)
+
+
+def _run(monkeypatch, board: FakeBoard, clock: FakeClock, seconds: float) -> list:
+    import onboard.service as service
+
+    monkeypatch.setattr(service, "time", clock)
+    svc = _follower(board)
+    recs = []
+    while clock.now - board.start < seconds:
+        svc.wait_period()
+        clock.now += 0.004                    # the loop's own work
+        rec = svc.tick()
+        if clock.now >= board.start:          # once the board has spoken
+            recs.append(rec)
+    return recs
+
+
+@pytest.mark.parametrize("hold_s", [0.0, 0.7, 2.0])
+def test_the_real_time_start_gives_no_speed_beyond_the_robots(monkeypatch, hold_s):
+    """Found in every real-time demo: the fused speeds spiked to 1.0-6.8 m/s in the first
+    second and the followers braked; a robot driving steadily at 0.79 m/s is estimated so."""
+    clock = FakeClock()
+    board = FakeBoard(clock, hold_s)
+    recs = _run(monkeypatch, board, clock, hold_s + 3.0)
+    v = np.array([r.v for r in recs])
+    assert np.max(np.abs(v - V0)) < 0.05, v
+    assert all(r.mode != "brake" for r in recs), [(r.t, r.mode) for r in recs]
