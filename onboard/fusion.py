@@ -74,6 +74,8 @@ class FusionConfig:
     outliers_to_reset: int = 3        # this many gated-out valid readings in a row re-anchor the gap
     beyond_range_std_m: float = 0.05  # how firmly "nothing in range" pins the gap at the reach
     failing_after: int = 5            # consecutive rejected readings: sensor failing
+    opening_mps: float = 1.0          # fastest a gap opens (the robot ahead at the cap, we standing)
+    far_window_s: float = 0.15        # "no target" this soon after a reading may mean it just left the range
 
     @classmethod
     def from_robot(cls, robot, leader: bool = False, **kw) -> "FusionConfig":
@@ -139,6 +141,7 @@ class Fusion:
         self.last_gap_t = t0 if gap0 is not None else -math.inf
         self.health = {name: SensorHealth() for name in cfg.mounts}
         self._outliers = 0
+        self._last_seen = (-math.inf, -math.inf)   # (time, gap) of the last valid reading, used or gated out
         self._odo_zero: float | None = None
         self._odo_var = (2 * math.pi / cfg.ticks_per_rev * cfg.wheel_radius_m) ** 2 / 12.0 + 1e-8
 
@@ -254,6 +257,7 @@ class Fusion:
             H = np.array([0.0, 0.0, 1.0, 0.0])
             gate = math.isfinite(self.last_gap_t) and (t - self.last_gap_t) < self.cfg.lost_after_s
             z = range_to_gap(r, mount, self.cfg.front_x_m)
+            self._last_seen = (t, z)
             if self._update(H, z, mount.noise_m**2, gate):
                 health.accepted += 1
                 health.consecutive_rejected = 0
@@ -273,7 +277,7 @@ class Fusion:
                 self.last_gap_t = t
                 return True
             reason = "outlier"
-        elif reason == "no target" and self._beyond_range_consistent(mount):
+        elif reason == "no target" and self._beyond_range_consistent(mount, t):
             self._clear_road(mount)
             health.accepted += 1
             health.consecutive_rejected = 0
@@ -297,7 +301,7 @@ class Fusion:
         self.P[3, 3] = 0.3 ** 2
         self._outliers = 0
 
-    def _beyond_range_consistent(self, mount: RangeMount) -> bool:
+    def _beyond_range_consistent(self, mount: RangeMount, t: float) -> bool:
         """Whether "nothing in range" agrees with where we expect the robot ahead.
 
         A follower that fell back (braked, restarted) sees its robot ahead
@@ -309,6 +313,17 @@ class Fusion:
         readings, so a test on it would end up believing a stuck sensor; the
         mean only leaves the range when the readings before showed the robot
         ahead pulling away.
+
+        Nor is "no target" a contradiction right after a valid reading near
+        the reach (taken in or gated out as an outlier: either way something
+        was there): a gap that can have opened past the reach since then (at
+        ``opening_mps``, within ``far_window_s``) means the robot ahead has
+        just left the range. The filter's mean lags such a departure when its
+        belief of the robot ahead's speed is low (a standing follower, a
+        re-anchored gap): a follower at 0.82 m kept that gap for 1.5 s while
+        the true one grew to 2.5 m, lost its sensing and braked instead of
+        closing up. Only the first moments count, so a sensor stuck at "no
+        target" behind a close robot is still refused.
         """
         if not math.isfinite(self.last_gap_t):
             # Never had a gap: no belief for "no target" to contradict. A stack
@@ -317,14 +332,26 @@ class Fusion:
             # (found by the fault tests: r3 restarted 1.9 s after a kill, r2
             # already 1 m ahead).
             return True
-        reach = range_to_gap(mount.max_m, mount, self.cfg.front_x_m)
-        return float(self.x[2]) >= reach - self.cfg.range_margin_m
+        c = self.cfg
+        reach = range_to_gap(mount.max_m, mount, c.front_x_m) - c.range_margin_m
+        seen_t, seen_gap = self._last_seen
+        since = t - seen_t
+        just_left = since <= c.far_window_s and seen_gap + c.opening_mps * since >= reach
+        return just_left or float(self.x[2]) >= reach
 
     def _clear_road(self, mount: RangeMount) -> None:
-        """One-sided update: the gap is at least the sensor's reach."""
+        """The robot ahead is beyond the sensor's reach: the gap is held at the reach.
+
+        The reach is all that is known (the gap is at least that); carrying
+        the last estimate of the robot ahead's speed on instead would invent
+        room that may not be there (it may have stopped just out of range).
+        Held at the reach, the gap the plan and the fallback see is far more
+        than ``d_safe`` plus the headway, so both close it at the follow
+        speed, and the first reading back inside the range is next to it.
+        """
         reach = range_to_gap(mount.max_m, mount, self.cfg.front_x_m)
         H = np.array([0.0, 0.0, 1.0, 0.0])
-        self._update(H, max(float(self.x[2]), reach), self.cfg.beyond_range_std_m ** 2, gate=False)
+        self._update(H, reach, self.cfg.beyond_range_std_m ** 2, gate=False)
 
     @staticmethod
     def _reject_reason(r: float, mount: RangeMount) -> str | None:

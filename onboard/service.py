@@ -38,7 +38,7 @@ import numpy as np
 from onboard.command import CommandShaper, Plan
 from onboard.fallback import AutotracController
 from onboard.fusion import Fusion
-from onboard.supervisor import AHEAD_UNKNOWN, LinkStatus, Mode, Supervisor
+from onboard.supervisor import AHEAD_STARTING, AHEAD_UNKNOWN, LinkStatus, Mode, Supervisor
 
 __all__ = ["StepOutcome", "StepClient", "ServiceConfig", "OnboardService", "TickRecord", "round_cpu_ms"]
 
@@ -185,6 +185,7 @@ class OnboardService:
         self._cap_preview: list[float] | None = None  # the leader's cap rows' bounds this period
         self._modes: tuple[str, ...] | None = None   # last relayed modes ...
         self._modes_k = -1                           # ... and the step they came with
+        self._ahead_known = False                    # a step result has told the robot ahead's mode
         self._speed_seeded = False
         self._stamps_seen = 0            # distinct board stamps so far (2: the board's clock runs)
         self._t_board_wall = time.monotonic()
@@ -289,15 +290,24 @@ class OnboardService:
 
     def _ahead_mode(self, outcome: StepOutcome) -> str:
         """The robot ahead's mode: from this step's result, or a recent one (a late
-        step keeps it for ``modes_valid_steps``), else unknown (treated as off the plan)."""
+        step keeps it for ``modes_valid_steps``), else unknown (treated as off the plan).
+
+        Until a step result has told a mode (``absent`` or no result only), the
+        robot ahead is starting up, not gone: :data:`AHEAD_STARTING`.
+        """
         if self.leader:
             return "none"
         if outcome.modes is not None:
             self._modes, self._modes_k = outcome.modes, self.k
         i = self.slice.index - 1
         if self._modes is None or self.k - self._modes_k > self.cfg.modes_valid_steps or i >= len(self._modes):
-            return AHEAD_UNKNOWN
-        return self._modes[i]
+            mode = AHEAD_UNKNOWN
+        else:
+            mode = self._modes[i]
+        if mode in (AHEAD_UNKNOWN, "absent"):
+            return mode if self._ahead_known else AHEAD_STARTING
+        self._ahead_known = True
+        return mode
 
     def v_set(self, est, t: float) -> float:
         """This period's speed set-point of the robot's own cost.

@@ -24,7 +24,12 @@ version 3), so one period is the reaction time. One that drives its
 fallback, brakes, or has dropped out of the protocol (killed, restarting)
 may brake without telling anyone: we see it only through our range sensors
 (10 Hz readings, the filter's gate), measured at ~0.25-0.3 s before our
-brake command, so the cap assumes ``blind_reaction_s``.
+brake command, so the cap assumes ``blind_reaction_s``. A robot ahead whose
+mode no step result has told yet (:data:`AHEAD_STARTING`: the platoon is
+starting and it has not contributed) is not one that dropped out: it drives
+as it was provisioned and starts announcing its mode with its first
+contribution, so it counts as announcing; assuming the worst for it capped
+and braked the followers in the first second of every real-time run.
 """
 
 from __future__ import annotations
@@ -34,7 +39,7 @@ import logging
 from collections import Counter
 from dataclasses import dataclass, field
 
-__all__ = ["Mode", "LinkStatus", "SupervisorConfig", "Supervisor", "Transition", "AHEAD_UNKNOWN"]
+__all__ = ["Mode", "LinkStatus", "SupervisorConfig", "Supervisor", "Transition", "AHEAD_UNKNOWN", "AHEAD_STARTING"]
 
 log = logging.getLogger("pmpc.onboard.supervisor")
 
@@ -47,6 +52,13 @@ class Mode(str, enum.Enum):
 
 #: The robot ahead's mode when no step result said it (coordinator unreachable, late).
 AHEAD_UNKNOWN = "unknown"
+
+#: The robot ahead's mode before any step result has told it: it is starting up with
+#: the rest of the platoon, driving what it senses, not a robot that dropped out.
+AHEAD_STARTING = "starting"
+
+#: Modes of the robot ahead that announce a brake within a step (one period to react).
+ANNOUNCING = (Mode.PMPC.value, AHEAD_STARTING)
 
 
 class LinkStatus(str, enum.Enum):
@@ -159,7 +171,7 @@ class Supervisor:
 
         Solves ``v t_r + v^2 / (2 a) = gap - floor + v_ahead^2 / (2 a)`` for
         ``v``, with ``t_r`` one period for a robot ahead that drives the plan
-        and ``blind_reaction_s`` for any other (see the module docstring).
+        (or is starting) and ``blind_reaction_s`` for any other (see the module docstring).
         Found by the fault tests: a robot ahead killed at 0.7 m/s rolled on for
         the firmware watchdog's 1 s and then braked; the follower, whose
         supervisor assumed a reaction of one period, started braking 0.25 s
@@ -169,7 +181,7 @@ class Supervisor:
             return None
         c = self.cfg
         a = c.brake_decel_mps2
-        t_r = c.reaction_s if ahead == Mode.PMPC.value else c.blind_reaction_s
+        t_r = c.reaction_s if ahead in ANNOUNCING else c.blind_reaction_s
         va = max(0.0, v_ahead or 0.0)
         room = gap - c.hard_min_gap_m - c.cap_margin_m + va * va / (2 * a)
         if room <= 0.0:

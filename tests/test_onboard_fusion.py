@@ -200,3 +200,24 @@ def test_a_stack_started_with_nothing_in_range_sees_a_clear_road():
         f.update_range(0.1 * k, "fl", 0.6 + (FRONT - MOUNT_L.x_m))
         f.update_range(0.1 * k, "fr", 0.6 + (FRONT - MOUNT_R.x_m))
     assert abs(f.estimate().gap - 0.6) < 0.02
+
+
+
+def test_a_robot_ahead_leaving_the_range_is_far_not_lost():
+    """Found in the real-time demos: a standing follower whose robot ahead drove off from
+    0.80 m saw one reading gated out and then "no target"; it froze its gap at 0.80 m, lost
+    its sensing and braked while the true gap grew to 2.5 m. Beyond the reach it is "far"."""
+    f = Fusion(cfg(), t0=0.0, v0=0.0, gap0=0.80)
+    reach = range_to_gap(MOUNT_L.max_m, MOUNT_L, FRONT)
+    for ms in range(0, 3001, 50):
+        t = ms / 1000.0
+        f.update_wheels(t, [0.0] * 4)
+        if ms % 100 == 0:
+            gap = 0.80 + 0.65 * t
+            r = gap + FRONT - MOUNT_L.x_m
+            for name in ("fl", "fr"):
+                f.update_range(t, name, r if r <= MOUNT_L.max_m else 8.19)
+            est = f.estimate()
+            assert est.sensing_ok, (t, gap, est)
+            if gap > reach + 0.1:   # far: at the reach, the one thing known, never more
+                assert abs(est.gap - reach) < 0.03 and est.std_gap < 0.08, (t, gap, est)

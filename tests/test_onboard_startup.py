@@ -111,3 +111,23 @@ def test_the_real_time_start_gives_no_speed_beyond_the_robots(monkeypatch, hold_
     v = np.array([r.v for r in recs])
     assert np.max(np.abs(v - V0)) < 0.05, v
     assert all(r.mode != "brake" for r in recs), [(r.t, r.mode) for r in recs]
+
+
+def test_a_robot_ahead_not_yet_heard_of_is_starting_and_one_that_left_is_absent():
+    """Before any step result has told the robot ahead's mode it is starting (capped as a robot
+    that announces its brakes), not absent; once it has been heard of, absent means gone."""
+    from onboard.service import StepOutcome
+    from onboard.supervisor import LinkStatus
+
+    svc = _follower(FakeBoard(FakeClock(), 0.0))
+    seen = []
+    for modes in [None, ("pmpc", "absent"), ("absent", "pmpc"), ("fallback", "fallback"), ("absent", "pmpc")]:
+        svc.k += 1
+        seen.append(svc._ahead_mode(StepOutcome(LinkStatus.DEGRADED, modes=modes)))
+    assert seen == ["starting", "pmpc", "absent", "fallback", "absent"]
+    svc = _follower(FakeBoard(FakeClock(), 0.0))
+    svc.k = 1
+    assert svc._ahead_mode(StepOutcome(LinkStatus.DEGRADED, modes=("absent", "fallback"))) == "starting"
+    sup = Supervisor(SupervisorConfig(hard_min_gap_m=0.3))
+    assert sup.safe_speed(0.75, 0.786, "starting") == pytest.approx(sup.safe_speed(0.75, 0.786, "pmpc"))
+    assert sup.safe_speed(0.75, 0.786, "absent") < sup.safe_speed(0.75, 0.786, "starting") - 0.05
