@@ -238,9 +238,13 @@ class Fusion:
         if angles.size == 0 or not np.all(np.isfinite(angles)):
             return
         dist = float(np.mean(angles)) * self.cfg.wheel_radius_m
-        if self._odo_zero is None:
-            self._odo_zero = dist - self.x[0]
         self.predict(t)
+        if self._odo_zero is None:
+            # The wheels' zero is where the filter puts us at the reading's time. Taken
+            # before predicting, it made a first reading that comes after the filter's
+            # start (joint_states are enabled after the first state, or the world had
+            # been rolling) say we had not moved since: a speed dip and then a spike.
+            self._odo_zero = dist - self.x[0]
         H = np.zeros(len(self.x))
         H[0] = 1.0
         self._update(H, dist - self._odo_zero, self._odo_var, gate=False)

@@ -131,3 +131,16 @@ def test_a_robot_ahead_not_yet_heard_of_is_starting_and_one_that_left_is_absent(
     sup = Supervisor(SupervisorConfig(hard_min_gap_m=0.3))
     assert sup.safe_speed(0.75, 0.786, "starting") == pytest.approx(sup.safe_speed(0.75, 0.786, "pmpc"))
     assert sup.safe_speed(0.75, 0.786, "absent") < sup.safe_speed(0.75, 0.786, "starting") - 0.05
+
+
+def test_a_first_wheel_reading_after_the_start_gives_no_speed_dip():
+    """The wheels' first reading comes 40 ms after the board's first state (joint_states
+    are enabled by the host's config call): we have been moving all along."""
+    f = Fusion(cfg(), t0=0.0)
+    f.seed_speed(V0)
+    speeds = []
+    for ms in range(40, 1001, 50):
+        t = ms / 1000.0
+        f.update_wheels(t, [V0 * t / RADIUS] * 4)
+        speeds.append(f.estimate().v)
+    assert max(abs(v - V0) for v in speeds) < 0.02, speeds
