@@ -18,13 +18,22 @@ import numpy as np
 from pmpc_app.demo.plan_limits import clipped_inputs
 from pmpc_app.demo.string_stability import steady_window, trace_string_stability
 
-__all__ = ["load_onboard_trace", "compute_metrics", "round_cpu", "WINDOWS", "MOVING_MPS"]
+__all__ = ["load_onboard_trace", "compute_metrics", "round_cpu", "gap_excess_after", "leader_slows_at",
+           "brakes_before_leader", "WINDOWS", "MOVING_MPS"]
 
 #: A follower slower than this is standing, and its time gap is not defined.
 MOVING_MPS = 0.05
 
 #: At most this fast counts as standing (the run's end).
 STANDING_MPS = 0.02
+
+#: The leader "slows" once its speed falls below this fraction of its speed at the start of
+#: the gap-excess window (the brake, the tram's slow section, the mission's closing stop; a
+#: sinusoid's swing of +-15 % is not slowing).
+SLOWING_FRACTION = 0.75
+
+#: Gap excess is scored from this long after the start (the platoon forms before).
+EXCESS_AFTER_S = 5.0
 
 #: What each figure of ``metrics.json`` is taken over (written into it as ``windows``).
 WINDOWS = {
@@ -48,6 +57,11 @@ WINDOWS = {
     "standing_at_end": f"every robot slower than {STANDING_MPS} m/s at the last simulator sample "
                        "(the mission ends at the scenario's duration and the platoon stops before the run does)",
     "worst_step": "the coordinator's slowest step (wall clock); its parts add up to wall_ms",
+    "gap_excess_m": f"from {EXCESS_AFTER_S:g} s after the start until the leader slows (its speed below "
+                    f"{SLOWING_FRACTION:g} x its speed then), every follower: true gap - (d_safe + headway x "
+                    "its speed), from the simulator's trace; the largest is how far the platoon came apart",
+    "brake_before_leader": "the start until the leader slows (as for gap_excess_m), per follower: the periods "
+                           "it spent in brake and the first of them",
     "robot_round_cpu_ms": "whole run, per robot, the rounds it answered: its PMPC client's CPU time on its "
                           "own thread per round (parse, validate, decrypt, decode, project, answer), a step's "
                           "first round and its later rounds apart; not stretched by --robot-cpu-factor",
@@ -100,6 +114,60 @@ def _quantiles(values: list[float]) -> dict | None:
     return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)), "count": int(a.size)}
 
 
+def leader_slows_at(trace, after_s: float = EXCESS_AFTER_S) -> float | None:
+    """When the leader slows (see :data:`SLOWING_FRACTION`), from ``after_s`` on; the last sample's
+    time if it never does; None when the trace ends before ``after_s`` or the leader stands then."""
+    t, v = trace.t, trace.v
+    if not t.size or t[-1] < after_s:
+        return None
+    k0 = int(np.searchsorted(t, after_s))
+    v0 = float(v[k0, 0])
+    if v0 <= MOVING_MPS:
+        return None
+    slow = np.nonzero(v[k0:, 0] < SLOWING_FRACTION * v0)[0]
+    return float(t[k0 + slow[0]]) if slow.size else float(t[-1])
+
+
+def gap_excess_after(trace, d_safe, headway, after_s: float = EXCESS_AFTER_S) -> dict | None:
+    """The largest gap excess over the followers, ``gap - (d_safe + headway x v)``, from ``after_s``
+    until the leader slows, from the simulator's trace (true gaps and speeds).
+
+    ``d_safe`` and ``headway`` are one value for every follower or one per follower. A follower
+    that fell behind shows as a large excess: the platoon came apart; one that holds its gap, as
+    about zero. None without such a window.
+    """
+    end = leader_slows_at(trace, after_s)
+    followers = trace.v.shape[1] - 1 if trace.v.ndim == 2 else 0
+    if end is None or followers < 1:
+        return None
+    d = np.broadcast_to(np.asarray(d_safe, dtype=float), (followers,))
+    h = np.broadcast_to(np.asarray(headway, dtype=float), (followers,))
+    win = (trace.t >= after_s) & (trace.t < end)
+    if not win.any():
+        return None
+    excess = trace.gap[win] - (d + h * trace.v[win, 1:])
+    k, i = np.unravel_index(int(np.argmax(excess)), excess.shape)
+    return {
+        "max_m": float(excess[k, i]),
+        "robot": trace.robots[i + 1],
+        "t_s": float(trace.t[win][k]),
+        "per_robot": {trace.robots[j + 1]: float(excess[:, j].max()) for j in range(followers)},
+        "window_s": [after_s, end],
+    }
+
+
+def brakes_before_leader(onboard: dict[str, list[dict]], robots: list[str], until_s: float | None,
+                         dt: float) -> dict:
+    """Per follower, its time in brake before ``until_s`` (the leader slows) and when it began."""
+    out = {}
+    for name in robots[1:]:
+        early = [float(r["t"]) for r in onboard.get(name, [])
+                 if r.get("mode") == "brake" and (until_s is None or float(r["t"]) < until_s)]
+        out[name] = {"periods": len(early), "s": round(dt * len(early), 3),
+                     "first_t_s": min(early) if early else None}
+    return out
+
+
 def round_cpu(onboard: dict[str, list[dict]]) -> dict:
     """Per robot: median and p99 of its CPU time per round (ms), first rounds and later apart.
 
@@ -118,8 +186,10 @@ def round_cpu(onboard: dict[str, list[dict]]) -> dict:
 
 def compute_metrics(trace, onboard: dict[str, list[dict]], *, scenario: str, controller: str,
                     key_bits: int | None, wall_s: float, d_safe: float, dt: float,
-                    ramp_mps2: float = 1.5, mission_end_s: float | None = None) -> dict:
-    """The ``metrics.json`` document of a run."""
+                    ramp_mps2: float = 1.5, mission_end_s: float | None = None,
+                    headway=0.0, d_safe_each=None) -> dict:
+    """The ``metrics.json`` document of a run (``headway``, ``d_safe_each``: one value, or one per
+    follower, for the gap excess; ``d_safe_each`` defaults to ``d_safe``)."""
     robots = trace.robots
     leader_rows = onboard.get(robots[0], []) if robots else []
     iterations = [int(r.get("rounds", 0)) for r in leader_rows]
@@ -135,6 +205,8 @@ def compute_metrics(trace, onboard: dict[str, list[dict]], *, scenario: str, con
         "vehicles": len(robots),
         "collisions": {"count": len(trace.collisions), "list": trace.collisions},
         "min_gap_m": min_gap,
+        "gap_excess_m": gap_excess_after(trace, d_safe if d_safe_each is None else d_safe_each, headway),
+        "brake_before_leader": brakes_before_leader(onboard, list(robots), leader_slows_at(trace), dt),
         "min_gap_at": where,
         "d_safe_m": d_safe,
         "gap_below_d_safe_minus_2cm": bool(min_gap is not None and min_gap < d_safe - 0.02),
@@ -156,7 +228,12 @@ def compute_metrics(trace, onboard: dict[str, list[dict]], *, scenario: str, con
         "iterations_total": int(sum(iterations)),
         "iterations_max": int(max(iterations)) if iterations else 0,
         "step_latency_ms": _latency(onboard),
-        "robot_round_cpu_ms": round_cpu(onboard),
+        "gap_excess_m": f"from {EXCESS_AFTER_S:g} s after the start until the leader slows (its speed below "
+                    f"{SLOWING_FRACTION:g} x its speed then), every follower: true gap - (d_safe + headway x "
+                    "its speed), from the simulator's trace; the largest is how far the platoon came apart",
+    "brake_before_leader": "the start until the leader slows (as for gap_excess_m), per follower: the periods "
+                           "it spent in brake and the first of them",
+    "robot_round_cpu_ms": round_cpu(onboard),
         "simulated_s": float(trace.t[-1]) if trace.t.size else 0.0,
         "standing_at_end": bool(trace.v.size and np.all(np.abs(trace.v[-1]) < STANDING_MPS)),
         "wall_s": round(wall_s, 2),

@@ -252,6 +252,18 @@ def _modes_text(m: dict) -> str:
     return text + (f"; brake: {brake}" if brake else "")
 
 
+def spacing_text(m: dict) -> str | None:
+    """The gap excess after the platoon formed, and who braked before the leader did."""
+    ex = m.get("gap_excess_m")
+    if not ex:
+        return None
+    early = {k: v for k, v in (m.get("brake_before_leader") or {}).items() if v["periods"]}
+    first = ", ".join(f"{k} {v['s']:.1f}s from {v['first_t_s']:.2f}s" for k, v in early.items())
+    lo, hi = ex["window_s"]
+    return (f"  largest gap excess {lo:g}-{hi:.1f} s: {ex['max_m']:.3f} m ({ex['robot']} at {ex['t_s']:.1f} s); "
+            f"brake before the leader slows: {first or 'none'}")
+
+
 def _steps_text(m: dict) -> str:
     if m["controller"] != "pmpc":
         return "  no encrypted steps (decentralised: no coordinator, no rounds)"
@@ -296,6 +308,7 @@ def summary_text(m: dict) -> str:
         f"{m['controller']} / {m['scenario']} / {m['vehicles']} robots: {m['collisions']['count']} collisions, "
         f"min gap {m['min_gap_m']:.3f} m (d_safe {m['d_safe_m']:.3f} m)",
         f"  time gap medians: {tg}",
+        *([spacing_text(m)] if spacing_text(m) else []),
         _steps_text(m) + _lockstep_note(m),
         *([round_cpu_text(m)] if round_cpu_text(m) else []),
         f"  {_modes_text(m)}; {m['simulated_s']:.1f} s simulated in {m['wall_s']:.1f} s wall" + worst,

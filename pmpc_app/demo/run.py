@@ -354,6 +354,12 @@ def worst_coordinator_step(log: Path, start_step: int | None = None, times: dict
             "compute_ms": w["compute_ms"], "wait_ms": w["wait_ms"], "other_ms": round(other, 2)}
 
 
+def _follower_spacing(fleet) -> dict:
+    """Each follower's ``d_safe`` and headway (its own parameters), for the gap excess."""
+    params = [fleet.params_of(i) for i in range(1, fleet.vehicles)]
+    return {"d_safe_each": [p.d_safe_m for p in params], "headway": [p.headway_s for p in params]}
+
+
 def _score(opts: DemoOptions, out: Path, fleet, wall: float, mission_s: float | None = None) -> dict:
     from plant_sim.trace import load_trace
 
@@ -366,7 +372,8 @@ def _score(opts: DemoOptions, out: Path, fleet, wall: float, mission_s: float | 
                               key_bits=opts.key_bits if opts.controller == "pmpc" else None, wall_s=wall,
                               d_safe=fleet.controller.d_safe_m, dt=fleet.controller.dt_s,
                               ramp_mps2=fleet.robot.ramp_mps2,
-                              mission_end_s=mission_s if opts.end_with_stop else None)
+                              mission_end_s=mission_s if opts.end_with_stop else None,
+                              **_follower_spacing(fleet))
     metrics["realtime"] = opts.realtime
     metrics["deadline_ms"] = step_deadlines_ms(opts)
     if opts.controller == "pmpc" and not opts.realtime:

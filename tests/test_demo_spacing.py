@@ -1,0 +1,41 @@
+"""The spacing metrics of a demo run: gap excess after the start, brakes before the leader's."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from pmpc_app.demo.metrics import brakes_before_leader, gap_excess_after, leader_slows_at
+
+
+def _trace(behind_m: float = 0.0):
+    """Leader at 0.65 m/s braking at 10 s; r2 holds d_safe + h v; r3 is ``behind_m`` farther back."""
+    t = np.arange(0.0, 15.0, 0.01)
+    v_lead = np.where(t < 10.0, 0.65, np.maximum(0.0, 0.65 - 1.5 * (t - 10.0)))
+    v = np.stack([v_lead, v_lead, v_lead], axis=1)
+    hold = 0.5 + 0.1 * v_lead
+    gap = np.stack([hold, hold + behind_m * (t > 6.0)], axis=1)
+    return SimpleNamespace(t=t, v=v, gap=gap, robots=["r1", "r2", "r3"])
+
+
+def test_a_platoon_that_holds_its_gaps_has_no_excess_and_one_that_came_apart_has():
+    assert leader_slows_at(_trace()) == pytest.approx(10.11, abs=0.01)
+    held = gap_excess_after(_trace(), 0.5, 0.1)
+    assert abs(held["max_m"]) < 1e-9 and held["window_s"][0] == 5.0
+    apart = gap_excess_after(_trace(2.0), [0.5, 0.5], [0.1, 0.1])
+    assert apart["max_m"] == pytest.approx(2.0) and apart["robot"] == "r3"
+    assert apart["per_robot"]["r2"] == pytest.approx(0.0, abs=1e-9)
+    # the brake itself is not scored: the gaps the leader's stop leaves are no coming apart
+    tr = _trace()
+    tr.gap[t_brake := tr.t > 10.5, 1] += 3.0
+    assert gap_excess_after(tr, 0.5, 0.1)["max_m"] < 1e-9 and t_brake.any()
+
+
+def test_a_brake_before_the_leader_slows_is_counted_and_one_after_is_not():
+    rows = {"r2": [{"t": 0.3, "mode": "brake"}, {"t": 0.4, "mode": "fallback"}, {"t": 10.5, "mode": "brake"}],
+            "r3": [{"t": 10.6, "mode": "brake"}]}
+    got = brakes_before_leader(rows, ["r1", "r2", "r3"], 10.1, 0.1)
+    assert got["r2"] == {"periods": 1, "s": 0.1, "first_t_s": 0.3}
+    assert got["r3"]["periods"] == 0 and got["r3"]["first_t_s"] is None
