@@ -183,8 +183,10 @@ class OnboardService:
         self.last_v_cmd = 0.0
         self._stash: list = []   # board messages read while aligning to the board's clock
         self._cap_preview: list[float] | None = None  # the leader's cap rows' bounds this period
-        self._modes: tuple[str, ...] | None = None   # last relayed modes ...
-        self._modes_k = -1                           # ... and the step they came with
+        self._modes_k = -1                           # the step of the last relayed modes
+        self._ahead_relayed: str | None = None       # the robot ahead's mode in them
+        self._ahead_last: int | None = None          # the last step that relayed a mode of it, not absent
+        self._ahead_mode_last = AHEAD_UNKNOWN        # ... and that mode
         self._ahead_known = False                    # a step result has told the robot ahead's mode
         self._speed_seeded = False
         self._stamps_seen = 0            # distinct board stamps so far (2: the board's clock runs)
@@ -293,20 +295,28 @@ class OnboardService:
         step keeps it for ``modes_valid_steps``), else unknown (treated as off the plan).
 
         Until a step result has told a mode (``absent`` or no result only), the
-        robot ahead is starting up, not gone: :data:`AHEAD_STARTING`.
+        robot ahead is starting up, not gone: :data:`AHEAD_STARTING`. Once known,
+        ``absent`` in one step result is a contribution that missed the deadline
+        as often as a robot that dropped out: the mode it last stated holds for
+        ``modes_valid_steps`` like a late step's, and only then is it absent.
         """
         if self.leader:
             return "none"
-        if outcome.modes is not None:
-            self._modes, self._modes_k = outcome.modes, self.k
         i = self.slice.index - 1
-        if self._modes is None or self.k - self._modes_k > self.cfg.modes_valid_steps or i >= len(self._modes):
+        if outcome.modes is not None and i < len(outcome.modes):
+            self._modes_k, self._ahead_relayed = self.k, outcome.modes[i]
+            if self._ahead_relayed != "absent":
+                self._ahead_last = self.k
+        if self._ahead_relayed is None or self.k - self._modes_k > self.cfg.modes_valid_steps:
             mode = AHEAD_UNKNOWN
+        elif self._ahead_relayed == "absent" and self._ahead_last is not None \
+                and self.k - self._ahead_last <= self.cfg.modes_valid_steps:
+            mode = self._ahead_mode_last
         else:
-            mode = self._modes[i]
+            mode = self._ahead_relayed
         if mode in (AHEAD_UNKNOWN, "absent"):
             return mode if self._ahead_known else AHEAD_STARTING
-        self._ahead_known = True
+        self._ahead_known, self._ahead_mode_last = True, mode
         return mode
 
     def v_set(self, est, t: float) -> float:
@@ -356,9 +366,20 @@ class OnboardService:
     @staticmethod
     def _supervised_link(outcome: StepOutcome) -> LinkStatus:
         """What the supervisor should make of a step: a late mu is still a fresh plan, if at
-        least one round of this step made it (else it is the previous step's mu)."""
+        least one round of this step made it (else it is the previous step's mu).
+
+        A degraded step (a robot's contribution or answer missed the deadline, or it
+        dropped) counts as a late one: the coordinator sends the last ``mu`` it has,
+        which plans this robot's inputs from its own fresh state as a late step's
+        does. Handing every robot to its fallback at once made one late contribution
+        cost the whole platoon half a second off the plan (the 5 good steps back); a
+        robot that stays away makes every step degraded, and the late steps in a row
+        hand over after ``max_consecutive_late`` as before.
+        """
         if outcome.status is LinkStatus.LATE and outcome.mu is not None and outcome.rounds > 0:
             return LinkStatus.OK
+        if outcome.status is LinkStatus.DEGRADED and outcome.mu is not None:
+            return LinkStatus.LATE
         return outcome.status
 
     def _command(self, mode: Mode, accel: float | None, est, t: float, cap: float | None = None) -> float:

@@ -115,16 +115,18 @@ def test_the_real_time_start_gives_no_speed_beyond_the_robots(monkeypatch, hold_
 
 def test_a_robot_ahead_not_yet_heard_of_is_starting_and_one_that_left_is_absent():
     """Before any step result has told the robot ahead's mode it is starting (capped as a robot
-    that announces its brakes), not absent; once it has been heard of, absent means gone."""
+    that announces its brakes), not absent. Once heard of, one step without its contribution
+    (late) keeps its last mode for ``modes_valid_steps``; a robot that stays away is absent."""
     from onboard.service import StepOutcome
     from onboard.supervisor import LinkStatus
 
     svc = _follower(FakeBoard(FakeClock(), 0.0))
     seen = []
-    for modes in [None, ("pmpc", "absent"), ("absent", "pmpc"), ("fallback", "fallback"), ("absent", "pmpc")]:
+    gone = ("absent", "pmpc")
+    for modes in [None, ("pmpc", "absent"), gone, ("fallback", "fallback"), gone, gone, gone, None, ("pmpc", "x")]:
         svc.k += 1
         seen.append(svc._ahead_mode(StepOutcome(LinkStatus.DEGRADED, modes=modes)))
-    assert seen == ["starting", "pmpc", "absent", "fallback", "absent"]
+    assert seen == ["starting", "pmpc", "pmpc", "fallback", "fallback", "fallback", "absent", "absent", "pmpc"]
     svc = _follower(FakeBoard(FakeClock(), 0.0))
     svc.k = 1
     assert svc._ahead_mode(StepOutcome(LinkStatus.DEGRADED, modes=("absent", "fallback"))) == "starting"
@@ -144,3 +146,21 @@ def test_a_first_wheel_reading_after_the_start_gives_no_speed_dip():
         f.update_wheels(t, [V0 * t / RADIUS] * 4)
         speeds.append(f.estimate().v)
     assert max(abs(v - V0) for v in speeds) < 0.02, speeds
+
+
+def test_one_degraded_step_keeps_the_plan_and_a_robot_that_stays_away_hands_over():
+    """One contribution that missed the deadline made the coordinator close the step degraded and
+    put every follower in its fallback for 0.5 s; it now counts as a late step."""
+    from onboard.service import StepOutcome
+    from onboard.supervisor import LinkStatus, Mode
+
+    mu = np.zeros(3)
+    ok, degraded = StepOutcome(LinkStatus.OK, mu=mu, rounds=3), StepOutcome(LinkStatus.DEGRADED, mu=mu)
+    sup = Supervisor(SupervisorConfig(hard_min_gap_m=0.3))
+    modes = []
+    for k, out in enumerate([ok] * 6 + [degraded] + [ok] + [degraded] * 3):
+        link = OnboardService._supervised_link(out)
+        modes.append(sup.update(0.1 * k, 0.6, 0.01, True, link, speed_mps=0.65).value)
+    assert modes[5:8] == ["pmpc", "pmpc", "pmpc"]
+    assert modes[8:] == ["pmpc", "fallback", "fallback"]
+    assert OnboardService._supervised_link(StepOutcome(LinkStatus.DEGRADED)) is LinkStatus.DEGRADED
