@@ -39,3 +39,20 @@ def test_a_brake_before_the_leader_slows_is_counted_and_one_after_is_not():
     got = brakes_before_leader(rows, ["r1", "r2", "r3"], 10.1, 0.1)
     assert got["r2"] == {"periods": 1, "s": 0.1, "first_t_s": 0.3}
     assert got["r3"]["periods"] == 0 and got["r3"]["first_t_s"] is None
+
+
+def test_metrics_json_and_the_summary_carry_them():
+    from pmpc_app.demo.metrics import compute_metrics
+    from pmpc_app.demo.report import summary_text
+
+    tr = _trace(1.0)
+    tr.x = np.cumsum(tr.v, axis=0) * 0.01
+    tr.collisions = []
+    rows = {"r1": [], "r2": [{"t": 0.3, "mode": "brake", "k": 3, "link": "ok"}], "r3": []}
+    m = compute_metrics(tr, rows, scenario="brake", controller="pmpc", key_bits=1024, wall_s=1.0,
+                        d_safe=0.5, dt=0.1, headway=[0.1, 0.1], d_safe_each=[0.5, 0.5])
+    assert m["gap_excess_m"]["max_m"] == pytest.approx(1.0) and m["gap_excess_m"]["robot"] == "r3"
+    assert m["brake_before_leader"]["r2"]["first_t_s"] == 0.3
+    assert isinstance(m["windows"]["gap_excess_m"], str)
+    text = summary_text(m)
+    assert "largest gap excess 5-10.1 s: 1.000 m (r3 at 6.0 s)" in text and "r2 0.1s from 0.30s" in text

@@ -228,12 +228,7 @@ def compute_metrics(trace, onboard: dict[str, list[dict]], *, scenario: str, con
         "iterations_total": int(sum(iterations)),
         "iterations_max": int(max(iterations)) if iterations else 0,
         "step_latency_ms": _latency(onboard),
-        "gap_excess_m": f"from {EXCESS_AFTER_S:g} s after the start until the leader slows (its speed below "
-                    f"{SLOWING_FRACTION:g} x its speed then), every follower: true gap - (d_safe + headway x "
-                    "its speed), from the simulator's trace; the largest is how far the platoon came apart",
-    "brake_before_leader": "the start until the leader slows (as for gap_excess_m), per follower: the periods "
-                           "it spent in brake and the first of them",
-    "robot_round_cpu_ms": round_cpu(onboard),
+        "robot_round_cpu_ms": round_cpu(onboard),
         "simulated_s": float(trace.t[-1]) if trace.t.size else 0.0,
         "standing_at_end": bool(trace.v.size and np.all(np.abs(trace.v[-1]) < STANDING_MPS)),
         "wall_s": round(wall_s, 2),
