@@ -144,6 +144,7 @@ class CoordinatorService:
         self._server = await asyncio.start_server(self._accept, self.host, self.port)
         host, port = self._server.sockets[0].getsockname()[:2]
         self.port = port
+        freeze_start_up("coordinator")  # the bundles' tables: out of every full collection's walk
         log.info("event=listening address=%s:%d fleets=%s", host, port, ",".join(self.runners))
         return host, port
 
@@ -193,6 +194,7 @@ class CoordinatorService:
         changed = await asyncio.to_thread(runner.rekey, fleet)
         runner.swap_keys()  # at once if between steps, else when the current step closes
         names = [runner._names[i] for i in changed]
+        freeze_start_up("coordinator re-key")
         log.info("event=rekey_loaded fleet=%s robots=%s", fleet.fleet_id, ",".join(names) or "-")
         return names
 

@@ -18,6 +18,7 @@ from onboard.fallback import AutotracController
 from onboard.fusion import Fusion, FusionConfig
 from onboard.service import OnboardService, ServiceConfig
 from onboard.supervisor import Supervisor, SupervisorConfig
+from pmpc.gc_freeze import freeze_start_up
 
 __all__ = ["Runtime", "build_runtime", "HARD_MIN_FRACTION", "mission_end", "MISSION_END_DECEL_MPS2"]
 
@@ -56,6 +57,7 @@ class Runtime:
         """
         self._join_coordinator_first(say, every_s)
         self.link.start()
+        freeze_start_up("onboard")  # the store, the model and the client's tables: no full-GC walks
         t0 = next_say = time.monotonic()
         next_say += every_s
         while not self._stop.is_set():
