@@ -40,6 +40,7 @@ from coordinator import audit
 from coordinator.bundle import FleetBundle
 from coordinator.fleet import FleetRunner, StepMetrics
 from pmpc.crypto.tls import TlsIdentityError, peer_identity
+from pmpc.gc_freeze import freeze_start_up
 from pmpc.crypto.validate import validate_ciphertext
 from pmpc.wire.messages import (CONNECTION_CLOSED, NEED_DATA, Bye, Contribution, CoordinatorSide, Error,
                                 Join, Late, LocalProtocolError, RemoteProtocolError, RoundAnswer,
