@@ -85,6 +85,9 @@ class ServiceConfig:
     lockstep_wait_s: float = 30.0    # lockstep: how long to wait for the period-closing message
     speed_cap: bool = True           # the supervisor's RSS speed cap (off for the plain AUTOTRAC baseline)
     modes_valid_steps: int = 2       # a relayed mode of the robot ahead is trusted this many steps
+    #: A robot ahead not yet heard of counts as starting for at most this many periods of this
+    #: process: with no step result for that long (no coordinator) nobody announces a brake.
+    starting_periods: int = 30
     #: A follower's set-point is its own speed plus ``follow_margin`` (never above its
     #: provisioned one) while the gap is within ``follow_within_m``; ``None``: the fixed
     #: provisioned set-point (the thesis). See :meth:`OnboardService.v_set`.
@@ -295,7 +298,9 @@ class OnboardService:
         step keeps it for ``modes_valid_steps``), else unknown (treated as off the plan).
 
         Until a step result has told a mode (``absent`` or no result only), the
-        robot ahead is starting up, not gone: :data:`AHEAD_STARTING`. Once known,
+        robot ahead is starting up, not gone: :data:`AHEAD_STARTING`, for at most
+        ``starting_periods`` (without any result for that long, no one announces
+        a brake and the robot ahead is what the results say: unknown). Once known,
         ``absent`` in one step result is a contribution that missed the deadline
         as often as a robot that dropped out: the mode it last stated holds for
         ``modes_valid_steps`` like a late step's, and only then is it absent.
@@ -315,7 +320,8 @@ class OnboardService:
         else:
             mode = self._ahead_relayed
         if mode in (AHEAD_UNKNOWN, "absent"):
-            return mode if self._ahead_known else AHEAD_STARTING
+            starting = not self._ahead_known and self.periods < self.cfg.starting_periods
+            return AHEAD_STARTING if starting else mode
         self._ahead_known, self._ahead_mode_last = True, mode
         return mode
 

@@ -130,6 +130,10 @@ def test_a_robot_ahead_not_yet_heard_of_is_starting_and_one_that_left_is_absent(
     svc = _follower(FakeBoard(FakeClock(), 0.0))
     svc.k = 1
     assert svc._ahead_mode(StepOutcome(LinkStatus.DEGRADED, modes=("absent", "fallback"))) == "starting"
+    svc.periods = svc.cfg.starting_periods   # no result has told it for 3 s: no one announces anything
+    assert svc._ahead_mode(StepOutcome(LinkStatus.UNREACHABLE)) == "absent"
+    svc.k += 5
+    assert svc._ahead_mode(StepOutcome(LinkStatus.UNREACHABLE)) == "unknown"
     sup = Supervisor(SupervisorConfig(hard_min_gap_m=0.3))
     assert sup.safe_speed(0.75, 0.786, "starting") == pytest.approx(sup.safe_speed(0.75, 0.786, "pmpc"))
     assert sup.safe_speed(0.75, 0.786, "absent") < sup.safe_speed(0.75, 0.786, "starting") - 0.05
