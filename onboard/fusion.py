@@ -37,6 +37,9 @@ import numpy as np
 
 __all__ = ["RangeMount", "FusionConfig", "Fusion", "Estimate", "SensorHealth", "range_to_gap"]
 
+#: Commands kept waiting for their time at most (10 s of 0.1 s periods without a reading).
+MAX_PENDING_COMMANDS = 100
+
 
 @dataclass(frozen=True)
 class RangeMount:
@@ -137,7 +140,7 @@ class Fusion:
                 self.P[2, 2] = 1.0
         self.t = t0
         self.a_cmd = 0.0
-        self._next_cmd: tuple[float, float] | None = None  # (from when, acceleration), see set_command
+        self._cmds: list[tuple[float, float]] = []  # (from when, acceleration) still ahead, see set_command
         self.last_gap_t = t0 if gap0 is not None else -math.inf
         self.health = {name: SensorHealth() for name in cfg.mounts}
         self._outliers = 0
@@ -174,21 +177,23 @@ class Fusion:
         apply the command made those readings look older than the state and
         skewed the speed (spikes of up to 6.8 m/s after the start-up hold), so
         the command waits inside the filter until its time comes.
+        The commands wait in time order: with the board silent for a while
+        (no readings) the filter dead-reckons through each at its own time.
         """
         if t is None or t <= self.t:
-            self.a_cmd, self._next_cmd = float(accel), None
+            self.a_cmd, self._cmds = float(accel), []
             return
-        if self._next_cmd is not None:
-            self.a_cmd = self._next_cmd[1]  # an earlier command never reached: it has been in force
-        self._next_cmd = (float(t), float(accel))
+        self._cmds.append((float(t), float(accel)))
+        if len(self._cmds) > MAX_PENDING_COMMANDS:  # silent for long: no reading that old is coming
+            self.predict(self._cmds[1][0])
 
     def predict(self, t: float) -> None:
-        """Advance the state to time ``t`` (no-op for a time in the past), switching to a
+        """Advance the state to time ``t`` (no-op for a time in the past), switching to each
         pending command at its time."""
-        if self._next_cmd is not None and self._next_cmd[0] < t:
-            t_cmd, accel = self._next_cmd
+        while self._cmds and self._cmds[0][0] < t:
+            t_cmd, accel = self._cmds.pop(0)
             self._predict(t_cmd)
-            self.a_cmd, self._next_cmd = accel, None
+            self.a_cmd = accel
         self._predict(t)
 
     def _predict(self, t: float) -> None:
@@ -377,10 +382,10 @@ class Fusion:
     def estimate(self, t: float | None = None) -> Estimate:
         """The state predicted to ``t`` (now if omitted), without changing the filter."""
         if t is not None and t > self.t:
-            saved = (self.x.copy(), self.P.copy(), self.t, self.a_cmd, self._next_cmd)
+            saved = (self.x.copy(), self.P.copy(), self.t, self.a_cmd, list(self._cmds))
             self.predict(t)
             est = self._estimate()
-            self.x, self.P, self.t, self.a_cmd, self._next_cmd = saved
+            self.x, self.P, self.t, self.a_cmd, self._cmds = saved
             return est
         return self._estimate()
 

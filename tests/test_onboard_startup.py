@@ -42,8 +42,9 @@ class FakeClock:
 class FakeBoard:
     """Delivers what a board would have sent up to the wall time the test sets."""
 
-    def __init__(self, clock: FakeClock, hold_s: float, v: float = V0, gap=lambda t: GAP0) -> None:
-        self.clock, self.hold_s, self.v, self.gap = clock, hold_s, v, gap
+    def __init__(self, clock: FakeClock, hold_s: float, v: float = V0, gap=lambda t: GAP0,
+                 silent: tuple[float, float] = (0.0, 0.0)) -> None:
+        self.clock, self.hold_s, self.v, self.gap, self.silent = clock, hold_s, v, gap, silent
         self.start = clock.now + 0.05          # the stamp-0 state comes 50 ms after the stack starts
         self.sent_until = -1.0                 # board time of the last message delivered
         self.commands: list[float] = []
@@ -68,7 +69,8 @@ class FakeBoard:
         for ms in range(0, int(round(board_t * 1000)) + 1, 50):      # 20 Hz
             t = ms / 1000.0
             if t > self.sent_until:
-                out += self._messages(t)
+                if not self.silent[0] <= t < self.silent[1]:   # a silent board's messages are lost
+                    out += self._messages(t)
                 self.sent_until = t
         return out
 
@@ -168,3 +170,17 @@ def test_one_degraded_step_keeps_the_plan_and_a_robot_that_stays_away_hands_over
     assert modes[5:8] == ["pmpc", "pmpc", "pmpc"]
     assert modes[8:] == ["pmpc", "fallback", "fallback"]
     assert OnboardService._supervised_link(StepOutcome(LinkStatus.DEGRADED)) is LinkStatus.DEGRADED
+
+
+def test_a_silent_board_is_dead_reckoned_through_the_commands_not_swung(monkeypatch):
+    """Found by the serial fault tests: with the pty closed for 1 s the follower braked (its
+    sensing lost), and every command was applied from its last reading on: the fused speed
+    swung between -1.2 and 2.9 m/s. The commands now take effect at their own times."""
+    clock = FakeClock()
+    board = FakeBoard(clock, 0.0, silent=(2.0, 3.0))
+    recs = _run(monkeypatch, board, clock, 4.0)
+    quiet = [r for r in recs if 2.0 <= r.t < 3.0]
+    assert quiet and any(r.mode == "brake" for r in quiet)     # blind: it must not drive on
+    v = [r.v for r in quiet]
+    assert all(-0.05 <= x <= V0 + 0.05 for x in v), v
+    assert all(b <= a + 1e-6 for a, b in zip(v, v[1:])), v     # braking: the speed only falls
