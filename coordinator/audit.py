@@ -160,25 +160,10 @@ def _program_text_ids(objects: list[Any]) -> set[int]:
 _OPAQUE = (types.CodeType, types.FunctionType, types.ModuleType, type)
 
 
-def _all_tracked_objects() -> list:
-    """Every object the collector tracks, those frozen at start-up included.
-
-    :func:`gc.get_objects` leaves out the permanent generation, where the
-    coordinator freezes what it loaded (``pmpc.gc_freeze``): the walk would
-    not see the bundle's tables. Unfreezing for the listing and freezing
-    again keeps them (and what came since) out of the collector's walks.
-    """
-    gc.unfreeze()
-    try:
-        return gc.get_objects()
-    finally:
-        gc.freeze()
-
-
 def walk_heap(counts: dict[str, int] | None = None) -> Iterator[tuple[str, Any]]:
     """Yield ``("float", bytes)``, ``("int", int)``, ``("ints", list)``, ``("text", bytes)``
     or ``("blob", bytes)``."""
-    objects = _all_tracked_objects()
+    objects = gc.get_objects()
     objects.extend(f for f in sys._current_frames().values())
     skip = _program_text_ids(objects)
     seen: set[int] = set()

@@ -40,7 +40,6 @@ from coordinator import audit
 from coordinator.bundle import FleetBundle
 from coordinator.fleet import FleetRunner, StepMetrics
 from pmpc.crypto.tls import TlsIdentityError, peer_identity
-from pmpc.gc_freeze import freeze_start_up
 from pmpc.crypto.validate import validate_ciphertext
 from pmpc.wire.messages import (CONNECTION_CLOSED, NEED_DATA, Bye, Contribution, CoordinatorSide, Error,
                                 Join, Late, LocalProtocolError, RemoteProtocolError, RoundAnswer,
@@ -145,7 +144,6 @@ class CoordinatorService:
         self._server = await asyncio.start_server(self._accept, self.host, self.port)
         host, port = self._server.sockets[0].getsockname()[:2]
         self.port = port
-        freeze_start_up("coordinator")  # the bundles' tables: out of every full collection's walk
         log.info("event=listening address=%s:%d fleets=%s", host, port, ",".join(self.runners))
         return host, port
 
@@ -195,7 +193,6 @@ class CoordinatorService:
         changed = await asyncio.to_thread(runner.rekey, fleet)
         runner.swap_keys()  # at once if between steps, else when the current step closes
         names = [runner._names[i] for i in changed]
-        freeze_start_up("coordinator re-key")
         log.info("event=rekey_loaded fleet=%s robots=%s", fleet.fleet_id, ",".join(names) or "-")
         return names
 

@@ -1,12 +1,11 @@
 """Keep the garbage collector's full collections off the control loop's deadline.
 
-A long-running process of this project (a robot's onboard stack, the
-coordinator) loads once what it keeps for its life: numpy, gmpy2 and the
-other modules, the key store or the bundle, the model's tables. CPython's
+A robot's onboard stack loads once what it keeps for its life: numpy, gmpy2 and
+the other modules, its key store, the model's tables. CPython's
 full (generation 2) collection walks every tracked object each time it runs:
 measured at 20-26 ms of CPU per full collection in a robot's process
-(~39,000 tracked objects, most of them from the imports) and 7-10 ms in the
-coordinator's, during which every thread of the process waits. One such
+(~39,000 tracked objects, most of them from the imports), during which
+every thread of the process waits. One such
 pause inside a step is a contribution or an answer that misses the step's
 deadline. What a step allocates is short-lived and freed by reference
 counting; the collector has nothing to find among the start-up objects.
@@ -30,8 +29,9 @@ log = logging.getLogger("pmpc.gc")
 def freeze_start_up(what: str) -> float:
     """Collect once, then freeze every object alive now; returns the collection's ms.
 
-    Call it when the process has loaded what it keeps (before its loop
-    runs), and again after it loads more for good (a re-keyed bundle).
+    Call it when the process has loaded what it keeps, before its loop runs.
+    Not in the coordinator: its privacy audit walks the collector's objects,
+    and cyclic garbage frozen at start-up would linger there.
     """
     t0 = time.perf_counter()
     gc.collect()

@@ -24,16 +24,3 @@ def test_objects_alive_at_start_up_are_out_of_every_walk_and_later_ones_are_not(
     finally:
         gc.unfreeze()
 
-
-def test_the_coordinators_privacy_audit_still_walks_the_frozen_objects():
-    """The audit's heap walk must see the bundle's tables, which the coordinator freezes."""
-    from coordinator.audit import _all_tracked_objects
-
-    kept = [[7]]
-    try:
-        freeze_start_up("test")
-        assert not any(o is kept for o in gc.get_objects())
-        assert any(o is kept for o in _all_tracked_objects())
-        assert gc.get_freeze_count() >= 1                   # and frozen again afterwards
-    finally:
-        gc.unfreeze()
