@@ -357,6 +357,8 @@ def test_no_secret_appears_anywhere_the_coordinator_can_look(world, capture):
             return len(how) - len("text b''") <= 4
         if how.startswith("bytes "):
             return sum(b != 0 for b in bytes.fromhex(how.split()[1])) <= 2
+        if how == "float32 value":  # what matched is x to float32 precision: a state of exactly 0.75 m
+            return len(repr(float(np.float32(x)))) <= 4   # is program text's 0.75 at that precision
         return len(repr(x)) <= 4
 
     values = {x for x, _ in masked}
