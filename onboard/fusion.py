@@ -37,6 +37,9 @@ import numpy as np
 
 __all__ = ["RangeMount", "FusionConfig", "Fusion", "Estimate", "SensorHealth", "range_to_gap"]
 
+#: Commands kept waiting for their time at most (10 s of 0.1 s periods without a reading).
+MAX_PENDING_COMMANDS = 100
+
 
 @dataclass(frozen=True)
 class RangeMount:
@@ -74,6 +77,8 @@ class FusionConfig:
     outliers_to_reset: int = 3        # this many gated-out valid readings in a row re-anchor the gap
     beyond_range_std_m: float = 0.05  # how firmly "nothing in range" pins the gap at the reach
     failing_after: int = 5            # consecutive rejected readings: sensor failing
+    opening_mps: float = 1.0          # fastest a gap opens (the robot ahead at the cap, we standing)
+    far_window_s: float = 0.15        # "no target" this soon after a reading may mean it just left the range
 
     @classmethod
     def from_robot(cls, robot, leader: bool = False, **kw) -> "FusionConfig":
@@ -135,9 +140,11 @@ class Fusion:
                 self.P[2, 2] = 1.0
         self.t = t0
         self.a_cmd = 0.0
+        self._cmds: list[tuple[float, float]] = []  # (from when, acceleration) still ahead, see set_command
         self.last_gap_t = t0 if gap0 is not None else -math.inf
         self.health = {name: SensorHealth() for name in cfg.mounts}
         self._outliers = 0
+        self._last_seen = (-math.inf, -math.inf)   # (time, gap) of the last valid reading, used or gated out
         self._odo_zero: float | None = None
         self._odo_var = (2 * math.pi / cfg.ticks_per_rev * cfg.wheel_radius_m) ** 2 / 12.0 + 1e-8
 
@@ -161,12 +168,35 @@ class Fusion:
             self.P[3, 3] = 0.2**2
 
     # --- model --------------------------------------------------------------
-    def set_command(self, accel: float) -> None:
-        """The acceleration being commanded from now on (the filter's input)."""
-        self.a_cmd = float(accel)
+    def set_command(self, accel: float, t: float | None = None) -> None:
+        """The acceleration commanded from ``t`` on (from the filter's time if omitted).
+
+        A real-time loop commands at the board's extrapolated "now", which is
+        ahead of the last reading the filter has taken in; the readings that
+        arrive next are stamped in between. Predicting the filter to "now" to
+        apply the command made those readings look older than the state and
+        skewed the speed (spikes of up to 6.8 m/s after the start-up hold), so
+        the command waits inside the filter until its time comes.
+        The commands wait in time order: with the board silent for a while
+        (no readings) the filter dead-reckons through each at its own time.
+        """
+        if t is None or t <= self.t:
+            self.a_cmd, self._cmds = float(accel), []
+            return
+        self._cmds.append((float(t), float(accel)))
+        if len(self._cmds) > MAX_PENDING_COMMANDS:  # silent for long: no reading that old is coming
+            self.predict(self._cmds[1][0])
 
     def predict(self, t: float) -> None:
-        """Advance the state to time ``t`` (no-op for a time in the past)."""
+        """Advance the state to time ``t`` (no-op for a time in the past), switching to each
+        pending command at its time."""
+        while self._cmds and self._cmds[0][0] < t:
+            t_cmd, accel = self._cmds.pop(0)
+            self._predict(t_cmd)
+            self.a_cmd = accel
+        self._predict(t)
+
+    def _predict(self, t: float) -> None:
         dt = t - self.t
         if dt <= 0:
             return
@@ -213,9 +243,13 @@ class Fusion:
         if angles.size == 0 or not np.all(np.isfinite(angles)):
             return
         dist = float(np.mean(angles)) * self.cfg.wheel_radius_m
-        if self._odo_zero is None:
-            self._odo_zero = dist - self.x[0]
         self.predict(t)
+        if self._odo_zero is None:
+            # The wheels' zero is where the filter puts us at the reading's time. Taken
+            # before predicting, it made a first reading that comes after the filter's
+            # start (joint_states are enabled after the first state, or the world had
+            # been rolling) say we had not moved since: a speed dip and then a spike.
+            self._odo_zero = dist - self.x[0]
         H = np.zeros(len(self.x))
         H[0] = 1.0
         self._update(H, dist - self._odo_zero, self._odo_var, gate=False)
@@ -232,6 +266,7 @@ class Fusion:
             H = np.array([0.0, 0.0, 1.0, 0.0])
             gate = math.isfinite(self.last_gap_t) and (t - self.last_gap_t) < self.cfg.lost_after_s
             z = range_to_gap(r, mount, self.cfg.front_x_m)
+            self._last_seen = (t, z)
             if self._update(H, z, mount.noise_m**2, gate):
                 health.accepted += 1
                 health.consecutive_rejected = 0
@@ -251,7 +286,7 @@ class Fusion:
                 self.last_gap_t = t
                 return True
             reason = "outlier"
-        elif reason == "no target" and self._beyond_range_consistent(mount):
+        elif reason == "no target" and self._beyond_range_consistent(mount, t):
             self._clear_road(mount)
             health.accepted += 1
             health.consecutive_rejected = 0
@@ -275,7 +310,7 @@ class Fusion:
         self.P[3, 3] = 0.3 ** 2
         self._outliers = 0
 
-    def _beyond_range_consistent(self, mount: RangeMount) -> bool:
+    def _beyond_range_consistent(self, mount: RangeMount, t: float) -> bool:
         """Whether "nothing in range" agrees with where we expect the robot ahead.
 
         A follower that fell back (braked, restarted) sees its robot ahead
@@ -287,6 +322,17 @@ class Fusion:
         readings, so a test on it would end up believing a stuck sensor; the
         mean only leaves the range when the readings before showed the robot
         ahead pulling away.
+
+        Nor is "no target" a contradiction right after a valid reading near
+        the reach (taken in or gated out as an outlier: either way something
+        was there): a gap that can have opened past the reach since then (at
+        ``opening_mps``, within ``far_window_s``) means the robot ahead has
+        just left the range. The filter's mean lags such a departure when its
+        belief of the robot ahead's speed is low (a standing follower, a
+        re-anchored gap): a follower at 0.82 m kept that gap for 1.5 s while
+        the true one grew to 2.5 m, lost its sensing and braked instead of
+        closing up. Only the first moments count, so a sensor stuck at "no
+        target" behind a close robot is still refused.
         """
         if not math.isfinite(self.last_gap_t):
             # Never had a gap: no belief for "no target" to contradict. A stack
@@ -295,14 +341,26 @@ class Fusion:
             # (found by the fault tests: r3 restarted 1.9 s after a kill, r2
             # already 1 m ahead).
             return True
-        reach = range_to_gap(mount.max_m, mount, self.cfg.front_x_m)
-        return float(self.x[2]) >= reach - self.cfg.range_margin_m
+        c = self.cfg
+        reach = range_to_gap(mount.max_m, mount, c.front_x_m) - c.range_margin_m
+        seen_t, seen_gap = self._last_seen
+        since = t - seen_t
+        just_left = since <= c.far_window_s and seen_gap + c.opening_mps * since >= reach
+        return just_left or float(self.x[2]) >= reach
 
     def _clear_road(self, mount: RangeMount) -> None:
-        """One-sided update: the gap is at least the sensor's reach."""
+        """The robot ahead is beyond the sensor's reach: the gap is held at the reach.
+
+        The reach is all that is known (the gap is at least that); carrying
+        the last estimate of the robot ahead's speed on instead would invent
+        room that may not be there (it may have stopped just out of range).
+        Held at the reach, the gap the plan and the fallback see is far more
+        than ``d_safe`` plus the headway, so both close it at the follow
+        speed, and the first reading back inside the range is next to it.
+        """
         reach = range_to_gap(mount.max_m, mount, self.cfg.front_x_m)
         H = np.array([0.0, 0.0, 1.0, 0.0])
-        self._update(H, max(float(self.x[2]), reach), self.cfg.beyond_range_std_m ** 2, gate=False)
+        self._update(H, reach, self.cfg.beyond_range_std_m ** 2, gate=False)
 
     @staticmethod
     def _reject_reason(r: float, mount: RangeMount) -> str | None:
@@ -324,10 +382,10 @@ class Fusion:
     def estimate(self, t: float | None = None) -> Estimate:
         """The state predicted to ``t`` (now if omitted), without changing the filter."""
         if t is not None and t > self.t:
-            saved = (self.x.copy(), self.P.copy(), self.t)
+            saved = (self.x.copy(), self.P.copy(), self.t, self.a_cmd, list(self._cmds))
             self.predict(t)
             est = self._estimate()
-            self.x, self.P, self.t = saved
+            self.x, self.P, self.t, self.a_cmd, self._cmds = saved
             return est
         return self._estimate()
 

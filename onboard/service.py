@@ -38,7 +38,7 @@ import numpy as np
 from onboard.command import CommandShaper, Plan
 from onboard.fallback import AutotracController
 from onboard.fusion import Fusion
-from onboard.supervisor import AHEAD_UNKNOWN, LinkStatus, Mode, Supervisor
+from onboard.supervisor import AHEAD_STARTING, AHEAD_UNKNOWN, LinkStatus, Mode, Supervisor
 
 __all__ = ["StepOutcome", "StepClient", "ServiceConfig", "OnboardService", "TickRecord", "round_cpu_ms"]
 
@@ -85,6 +85,9 @@ class ServiceConfig:
     lockstep_wait_s: float = 30.0    # lockstep: how long to wait for the period-closing message
     speed_cap: bool = True           # the supervisor's RSS speed cap (off for the plain AUTOTRAC baseline)
     modes_valid_steps: int = 2       # a relayed mode of the robot ahead is trusted this many steps
+    #: A robot ahead not yet heard of counts as starting for at most this many periods of this
+    #: process: with no step result for that long (no coordinator) nobody announces a brake.
+    starting_periods: int = 30
     #: A follower's set-point is its own speed plus ``follow_margin`` (never above its
     #: provisioned one) while the gap is within ``follow_within_m``; ``None``: the fixed
     #: provisioned set-point (the thesis). See :meth:`OnboardService.v_set`.
@@ -183,12 +186,15 @@ class OnboardService:
         self.last_v_cmd = 0.0
         self._stash: list = []   # board messages read while aligning to the board's clock
         self._cap_preview: list[float] | None = None  # the leader's cap rows' bounds this period
-        self._modes: tuple[str, ...] | None = None   # last relayed modes ...
-        self._modes_k = -1                           # ... and the step they came with
+        self._modes_k = -1                           # the step of the last relayed modes
+        self._ahead_relayed: str | None = None       # the robot ahead's mode in them
+        self._ahead_last: int | None = None          # the last step that relayed a mode of it, not absent
+        self._ahead_mode_last = AHEAD_UNKNOWN        # ... and that mode
+        self._ahead_known = False                    # a step result has told the robot ahead's mode
         self._speed_seeded = False
         #: The board topic whose stamp closes a lockstep period (rosserial: pose; micro-ROS: joint_states).
         self._period_topic = getattr(self.link, "period_topic", "pose")
-        self._t_board_seen = 0.0
+        self._stamps_seen = 0            # distinct board stamps so far (2: the board's clock runs)
         self._t_board_wall = time.monotonic()
 
     # --- one period -------------------------------------------------------------
@@ -245,16 +251,30 @@ class OnboardService:
         Using the latest stamp alone froze time whenever the board went quiet
         (pty unplugged, firmware hung): the fusion never aged its estimate, so a
         blind follower kept "seeing" its last gap and drove on in pmpc mode.
+        Until the board's clock has been seen to advance (two distinct stamps)
+        there is nothing to extrapolate from: before its first message the
+        wall time since this process started is no board time at all, and a
+        board that sent its state once and holds (the world waits for every
+        robot's first command) is at that stamp. Extrapolating then ran the
+        filter 0.7 s ahead of the readings that followed, which came out as
+        speed spikes of up to 6.8 m/s and start-up brakes.
         """
-        if self.t_board != self._t_board_seen:
-            self._t_board_seen, self._t_board_wall = self.t_board, time.monotonic()
+        if self._stamps_seen < 2:
+            return self.t_board
         return self.t_board + max(0.0, time.monotonic() - self._t_board_wall)
+
+    def _note_stamp(self, stamp_s: float) -> None:
+        """Take in a board stamp: the latest one and when it came (for :meth:`_board_now`)."""
+        if self._stamps_seen and stamp_s <= self.t_board:
+            return
+        self.t_board, self._t_board_wall = stamp_s, time.monotonic()
+        self._stamps_seen = min(self._stamps_seen + 1, 2)
 
     def _sense(self) -> None:
         events, self._stash = self._stash + self.link.poll(), []
         for ev in events:
             if ev.stamp_s == ev.stamp_s:  # not NaN (velocity carries the last stamp)
-                self.t_board = max(self.t_board, ev.stamp_s)
+                self._note_stamp(ev.stamp_s)
             if ev.topic == "velocity" and not self._speed_seeded:
                 self._speed_seeded = True  # the board's odometry speed: the first period's speed
                 self.fusion.seed_speed(float(ev.msg.linear.x))
@@ -277,15 +297,35 @@ class OnboardService:
 
     def _ahead_mode(self, outcome: StepOutcome) -> str:
         """The robot ahead's mode: from this step's result, or a recent one (a late
-        step keeps it for ``modes_valid_steps``), else unknown (treated as off the plan)."""
+        step keeps it for ``modes_valid_steps``), else unknown (treated as off the plan).
+
+        Until a step result has told a mode (``absent`` or no result only), the
+        robot ahead is starting up, not gone: :data:`AHEAD_STARTING`, for at most
+        ``starting_periods`` (without any result for that long, no one announces
+        a brake and the robot ahead is what the results say: unknown). Once known,
+        ``absent`` in one step result is a contribution that missed the deadline
+        as often as a robot that dropped out: the mode it last stated holds for
+        ``modes_valid_steps`` like a late step's, and only then is it absent.
+        """
         if self.leader:
             return "none"
-        if outcome.modes is not None:
-            self._modes, self._modes_k = outcome.modes, self.k
         i = self.slice.index - 1
-        if self._modes is None or self.k - self._modes_k > self.cfg.modes_valid_steps or i >= len(self._modes):
-            return AHEAD_UNKNOWN
-        return self._modes[i]
+        if outcome.modes is not None and i < len(outcome.modes):
+            self._modes_k, self._ahead_relayed = self.k, outcome.modes[i]
+            if self._ahead_relayed != "absent":
+                self._ahead_last = self.k
+        if self._ahead_relayed is None or self.k - self._modes_k > self.cfg.modes_valid_steps:
+            mode = AHEAD_UNKNOWN
+        elif self._ahead_relayed == "absent" and self._ahead_last is not None \
+                and self.k - self._ahead_last <= self.cfg.modes_valid_steps:
+            mode = self._ahead_mode_last
+        else:
+            mode = self._ahead_relayed
+        if mode in (AHEAD_UNKNOWN, "absent"):
+            starting = not self._ahead_known and self.periods < self.cfg.starting_periods
+            return AHEAD_STARTING if starting else mode
+        self._ahead_known, self._ahead_mode_last = True, mode
+        return mode
 
     def v_set(self, est, t: float) -> float:
         """This period's speed set-point of the robot's own cost.
@@ -334,9 +374,20 @@ class OnboardService:
     @staticmethod
     def _supervised_link(outcome: StepOutcome) -> LinkStatus:
         """What the supervisor should make of a step: a late mu is still a fresh plan, if at
-        least one round of this step made it (else it is the previous step's mu)."""
+        least one round of this step made it (else it is the previous step's mu).
+
+        A degraded step (a robot's contribution or answer missed the deadline, or it
+        dropped) counts as a late one: the coordinator sends the last ``mu`` it has,
+        which plans this robot's inputs from its own fresh state as a late step's
+        does. Handing every robot to its fallback at once made one late contribution
+        cost the whole platoon half a second off the plan (the 5 good steps back); a
+        robot that stays away makes every step degraded, and the late steps in a row
+        hand over after ``max_consecutive_late`` as before.
+        """
         if outcome.status is LinkStatus.LATE and outcome.mu is not None and outcome.rounds > 0:
             return LinkStatus.OK
+        if outcome.status is LinkStatus.DEGRADED and outcome.mu is not None:
+            return LinkStatus.LATE
         return outcome.status
 
     def _command(self, mode: Mode, accel: float | None, est, t: float, cap: float | None = None) -> float:
@@ -383,9 +434,11 @@ class OnboardService:
     def tick(self) -> TickRecord:
         """Run one period: sense, solve, supervise, command."""
         self._sense()
-        t = self.periods * self.cfg.dt if self.cfg.clock == "lockstep" else self._board_now()
-        self.fusion.predict(t)
-        est = self.fusion.estimate()
+        lockstep = self.cfg.clock == "lockstep"
+        t = self.periods * self.cfg.dt if lockstep else self._board_now()
+        if lockstep:
+            self.fusion.predict(t)   # the period-closing pose came: every reading up to t is in
+        est = self.fusion.estimate(t)
         if self.periods == 0:
             self.shaper.reset(est.v)
         v_set = self.v_set(est, t)
@@ -396,7 +449,8 @@ class OnboardService:
                                       closing_mps=closing, speed_mps=est.v, ahead=ahead)
         cap = self.supervisor.safe_speed(est.gap, est.v_ahead, ahead) if self.cfg.speed_cap else None
         v_cmd = self._command(mode, accel, est, t, cap)
-        self.fusion.set_command(float(np.clip((v_cmd - est.v) / self.cfg.dt, -self.cfg.ramp, self.cfg.ramp)))
+        self.fusion.set_command(float(np.clip((v_cmd - est.v) / self.cfg.dt, -self.cfg.ramp, self.cfg.ramp)),
+                                None if lockstep else t)
         self.link.send_velocity(v_cmd)
         self.last_v_cmd = v_cmd
         rec = TickRecord(self.k, t, mode.value, outcome.status.value, est.gap, est.std_gap, est.v, accel,

@@ -25,7 +25,7 @@ def _metrics(**kw):
     m = {"deadline_misses": 3, "robot_steps": 2400, "simulated_s": 60.0,
          "fallback_s": {"r1": 0.4, "r2": 0.5, "r3": 0.6, "r4": 0.7}, "min_gap_m": 0.49, "d_safe_m": 0.5,
          "step_latency_ms": {"p99": 70.0, "median": 40.0}, "collisions": {"count": 0}, "wall_s": 75.0,
-         "gap_excess_after_5s": {"max_m": 0.1}, "time_gap_s": [{"robot": "r2", "p90": 0.9}],
+         "gap_excess_m": {"max_m": 0.1}, "time_gap_s": [{"robot": "r2", "p90": 0.9}],
          "robot_cpu": {"r1": _cpu(0.4, 0.2), "r2": _cpu(0.45, 0.25)}}
     m.update(kw)
     return m
@@ -47,7 +47,7 @@ def test_each_target_fails_on_its_own():
         "min gap": _metrics(min_gap_m=0.479),
         "p99": _metrics(step_latency_ms={"p99": 80.5, "median": 40.0}),
         "no collision": _metrics(collisions={"count": 1}),
-        "gap excess": _metrics(gap_excess_after_5s={"max_m": 0.16}),
+        "gap excess": _metrics(gap_excess_m={"max_m": 0.16}),
         "board core per robot": _metrics(robot_cpu={"r1": _cpu(0.51, 0.2)}),
         "busiest thread": _metrics(robot_cpu={"r1": _cpu(0.4, 0.31)}),
     }
@@ -78,8 +78,8 @@ def test_gap_excess_counts_from_5_s_until_the_leader_slows():
     t = np.arange(0, 20, 0.1)
     v = np.column_stack([np.where(t < 12, 1.0, 0.2), np.full_like(t, 1.0)])
     gap = np.where(t < 5, 3.0, np.where(t < 12, 0.8, 2.0))[:, None]      # 0.2 m too far in the window
-    e = gap_excess_after(_Trace(t, v, gap), 5.0, d_safe=0.5, headway_s=0.1)
-    assert abs(e["max_m"] - 0.2) < 1e-9 and 11.9 <= e["until_s"] <= 12.1
+    e = gap_excess_after(_Trace(t, v, gap), 0.5, 0.1, after_s=5.0)
+    assert abs(e["max_m"] - 0.2) < 1e-9 and 11.9 <= e["window_s"][1] <= 12.1
 
 
 def test_the_table_script_formats_the_bench_json(tmp_path):

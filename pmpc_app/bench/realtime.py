@@ -89,7 +89,7 @@ def _score(case: Case, m: dict) -> dict:
     late_pct = 100.0 * late / robot_steps if robot_steps else None
     p99 = m["step_latency_ms"]["p99"]
     gap_floor = case.min_gap_floor_m or m["d_safe_m"] - case.gap_below_d_safe_max_m
-    excess = (m.get("gap_excess_after_5s") or {}).get("max_m")
+    excess = (m.get("gap_excess_m") or {}).get("max_m")
     cpu = {r: c["budget"] for r, c in (m.get("robot_cpu") or {}).items()}
     checks = {
         "no collision": m["collisions"]["count"] == 0,

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from pmpc_app.demo.metrics import compute_metrics, gap_excess_after, load_onboard_trace
+from pmpc_app.demo.metrics import compute_metrics, load_onboard_trace
 from pmpc_app.demo.processes import ProcessSet, pmpc_command
 from pmpc.dualstep import DEFAULT_SOLVER
 from pmpc.errors import UserError
@@ -418,6 +418,12 @@ def worst_coordinator_step(log: Path, start_step: int | None = None, times: dict
             "compute_ms": w["compute_ms"], "wait_ms": w["wait_ms"], "other_ms": round(other, 2)}
 
 
+def _follower_spacing(fleet) -> dict:
+    """Each follower's ``d_safe`` and headway (its own parameters), for the gap excess."""
+    params = [fleet.params_of(i) for i in range(1, fleet.vehicles)]
+    return {"d_safe_each": [p.d_safe_m for p in params], "headway": [p.headway_s for p in params]}
+
+
 def _score(opts: DemoOptions, out: Path, fleet, wall: float, mission_s: float | None = None, tier=None) -> dict:
     from plant_sim.trace import load_trace
 
@@ -430,7 +436,8 @@ def _score(opts: DemoOptions, out: Path, fleet, wall: float, mission_s: float | 
                               key_bits=opts.key_bits if opts.controller == "pmpc" else None, wall_s=wall,
                               d_safe=fleet.controller.d_safe_m, dt=fleet.controller.dt_s,
                               ramp_mps2=fleet.robot.ramp_mps2,
-                              mission_end_s=mission_s if opts.end_with_stop else None)
+                              mission_end_s=mission_s if opts.end_with_stop else None,
+                              **_follower_spacing(fleet))
     metrics["realtime"] = opts.realtime
     metrics["deadline_ms"] = step_deadlines_ms(opts)
     if opts.controller == "pmpc" and not opts.realtime:
@@ -440,8 +447,6 @@ def _score(opts: DemoOptions, out: Path, fleet, wall: float, mission_s: float | 
                                                   "while the world waits, so this is no deadline test)")
     metrics["robot_cpu_factor"] = opts.robot_cpu_factor
     metrics["robot_cpu"] = robot_cpu_reports(out, trace.robots)
-    metrics["gap_excess_after_5s"] = gap_excess_after(trace, 5.0, d_safe=fleet.controller.d_safe_m,
-                                                      headway_s=fleet.controller.headway_s or 0.1)
     metrics["max_iter_per_step"] = opts.max_iter_per_step
     metrics["solver"] = opts.solver if opts.controller == "pmpc" else None
     firsts = [rows[0]["k"] for rows in onboard.values() if rows]
