@@ -103,6 +103,9 @@ def _show(file: str) -> int:
     cfg = load_any(file)  # ConfigError is a UserError: the CLI prints its issues, exit 2
     kind = "robot" if isinstance(cfg, RobotConfig) else "fleet" if isinstance(cfg, FleetConfig) else "scenario"
     data = _drop_none({"kind": kind, **dataclasses.asdict(cfg)})
+    for robot in (data, data.get("robot")):  # a CPU profile's name is its `profile:` key in YAML
+        if isinstance(robot, dict) and isinstance(robot.get("cpu"), dict):
+            robot["cpu"] = {"profile": robot["cpu"].pop("name"), **robot["cpu"]}
     print(f"# {file}: validated {kind}, SI units" + (" (its robot file shown inline)" if kind == "fleet" else ""))
     print(yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=100), end="")
     return 0
