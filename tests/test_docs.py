@@ -26,10 +26,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 
-#: Documents written alongside this one that a merge brings in; a link to one of them may
-#: dangle until then. Empty this once they are in the repository.
-PENDING = {"docs/robot-cpu.md", "docs/control-startup.md", "docs/threat-model-randomness.md",
-           "docs/coordinators.md", "docs/firmware.md"}
+#: Documents a link may name before they are in the repository (none).
+PENDING: set[str] = set()
 
 TOP = ("onboard", "coordinator", "plant_sim", "hw_config", "pmpc", "pmpc_app", "tests", "docs", "deploy",
        "scripts", ".ci")
