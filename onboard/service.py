@@ -462,9 +462,9 @@ class OnboardService:
         return rec
 
     def run(self, periods: int | None = None) -> None:
-        """Run until ``stop()`` (or ``periods`` periods); the last command is zero speed."""
+        """Run until ``stop()`` (or ``periods`` periods of the world); the last command is zero speed."""
         try:
-            while not self.stopping and (periods is None or self.periods < periods):
+            while not self.stopping and (periods is None or not self._ran(periods)):
                 if not self.wait_period():
                     if not self.stopping:
                         log.warning("no period-closing message from the board within %.1f s",
@@ -473,6 +473,24 @@ class OnboardService:
                 self.tick()
         finally:
             self.link.send_velocity(0.0)
+
+    def _ran(self, periods: int) -> bool:
+        """Whether ``periods`` periods of the world have passed (real time: on the board's clock).
+
+        In real time a robot that connects early counts periods while the
+        world still holds at stamp 0 for the robots not yet there (up to
+        seconds when they start slowly, as on an emulated board); counting
+        its own periods alone then ended it seconds before the others, in
+        the middle of the platoon's closing stop, and handed them to their
+        fallback. The board's clock is the world's: the run ends when it
+        reaches ``periods`` x dt. A board whose clock never ran ends the run
+        after ``periods`` periods as before.
+        """
+        if self.periods < periods:
+            return False
+        if self.cfg.clock == "lockstep" or self._stamps_seen < 2:
+            return True
+        return self._board_now() >= (periods - 0.5) * self.cfg.dt
 
     def stop(self) -> None:
         self.stopping = True

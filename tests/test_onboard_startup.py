@@ -184,3 +184,19 @@ def test_a_silent_board_is_dead_reckoned_through_the_commands_not_swung(monkeypa
     v = [r.v for r in quiet]
     assert all(-0.05 <= x <= V0 + 0.05 for x in v), v
     assert all(b <= a + 1e-6 for a, b in zip(v, v[1:])), v     # braking: the speed only falls
+
+
+def test_a_run_lasts_its_periods_of_the_world_not_its_own(monkeypatch):
+    """A robot up before its neighbours counted periods while the world held at stamp 0 for
+    them, and stopped that much before the others, in the middle of the closing stop (seen as
+    3 s on an emulated board): the others drove the rest of it on their fallback."""
+    import onboard.service as service
+
+    clock = FakeClock()
+    monkeypatch.setattr(service, "time", clock)
+    board = FakeBoard(clock, hold_s=1.0)
+    svc = _follower(board)
+    svc.run(20)
+    assert svc.t_board >= 1.9, svc.t_board          # 20 periods of the world, after its hold
+    assert svc.periods >= 28, svc.periods
+    assert board.commands[-1] == 0.0                # and it ends with a stop command
