@@ -57,6 +57,8 @@ TABLES: tuple[Table, ...] = (
     Table("network", "scripts/bench_tables.py network", ("docs/data/network.json",)),
     Table("fusion", "scripts/bench_tables.py fusion", ("docs/data/fusion.json",)),
     Table("sim", "scripts/bench_tables.py sim", ("docs/data/sim.json",)),
+    Table("realtime-board", "scripts/realtime_table.py", ("docs/data/realtime-board.json",)),
+    Table("realtime-host", "scripts/realtime_table.py", ("docs/data/realtime-host.json",)),
     Table("replication", "scripts/replicate_tables.py iterations", ("docs/data/replication.json",)),
     Table("budget", "scripts/replicate_tables.py budget", ("docs/data/replication.json",)),
     Table("scenarios", "scripts/scenario_table.py --from", ("docs/data/scenarios.json",)),
