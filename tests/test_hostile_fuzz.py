@@ -5,8 +5,9 @@ cases) and ``test_wire_messages.py`` (20k): mutations of *real* frames from
 the seed corpora in ``tests/corpus/`` (regenerate with
 ``python tests/corpus/make_corpus.py``), so the fuzzer lives near valid
 input where the parsers branch most. Per parser: 100k seeded random
-mutation cases (cheap, ``random.Random``) plus 20k hypothesis cases over
-the same corpus; ``PMPC_FUZZ_SCALE`` scales both.
+mutation cases (cheap, ``random.Random``) plus 10k hypothesis cases over
+the same corpus (hypothesis's shrinking is what they add; the volume is the
+mutation run's); ``PMPC_FUZZ_SCALE`` scales both.
 
 Properties: the rosserial parser never raises, stays within its buffer
 bound, and every frame it yields is a valid frame present in the input;
@@ -106,7 +107,7 @@ def test_ros_corpus_random_mutations() -> None:
 
 
 @pytest.mark.slow
-@settings(max_examples=fuzz_examples(20_000), database=None)
+@settings(max_examples=fuzz_examples(10_000), database=None)
 @given(seed=st.sampled_from(ROS_SEEDS), rnd=st.randoms(use_true_random=False), split=st.integers(0, 10**6))
 def test_ros_corpus_hypothesis(seed: bytes, rnd: random.Random, split: int) -> None:
     data = _mutate(seed, rnd, ROS_SEEDS, "<H")
@@ -192,7 +193,7 @@ def test_message_corpus_random_mutations() -> None:
 
 
 @pytest.mark.slow
-@settings(max_examples=fuzz_examples(20_000), database=None)
+@settings(max_examples=fuzz_examples(10_000), database=None)
 @given(seed=st.sampled_from(MSG_SEEDS), rnd=st.randoms(use_true_random=False),
        chunk=st.sampled_from([1, 3, 64, 1 << 20]), to_coordinator=st.booleans())
 def test_message_corpus_hypothesis(seed: bytes, rnd: random.Random, chunk: int, to_coordinator: bool) -> None:
