@@ -249,6 +249,7 @@ def run_demo(opts: DemoOptions) -> dict:
                         "coordinator", "serve", "--bundle", str(work / "fleet" / "coordinator"),
                         "--listen", f"127.0.0.1:{port}", *serve_args))
                     _wait_listening(procs, coord, port)
+            cpu_args = _robot_cpu_args(opts)   # one robot file, read once for every robot
             for i, name in enumerate(robots):
                 o_args = ["onboard", "--robot", str(bundled(robot_file)),
                           "--keystore", str(work / "fleet" / "robots" / name), "--port", str(links / name),
@@ -257,7 +258,7 @@ def run_demo(opts: DemoOptions) -> dict:
                           "--status-interval", "0", "--robot-cpu-factor", str(opts.robot_cpu_factor),
                           # the log tells the run's story (connected, joined, mode changes, port closed)
                           "--log-level", "info",
-                          "--cpu-report", str(out / f"cpu-{name}.json"), *_robot_cpu_args(opts)]
+                          "--cpu-report", str(out / f"cpu-{name}.json"), *cpu_args]
                 if opts.own_randomness != "uniform":
                     o_args += ["--own-randomness", opts.own_randomness]
                 if opts.controller == "pmpc":
