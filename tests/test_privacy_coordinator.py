@@ -45,6 +45,7 @@ import struct
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Hashable, Mapping
 
 import msgpack
 import numpy as np
@@ -213,10 +214,11 @@ class Haystack:
         """``{value: [how it was found, ...]}`` for every value found (one pass per haystack)."""
         found: dict[float, list[str]] = {}
         vals = np.asarray(list(values), dtype=float)
-        for x in vals[np.isin(vals, self.floats)]:
+        floats = np.sort(self.floats)
+        for x in vals[_member(vals, floats)]:
             found.setdefault(float(x), []).append("float64 value")
         v32 = vals.astype(np.float32).astype(float)  # a float32 copy is dumped as float64
-        for x in vals[(v32 != vals) & np.isin(v32, self.floats)]:
+        for x in vals[(v32 != vals) & _member(v32, floats)]:
             found.setdefault(float(x), []).append("float32 value")
         for x in map(float, vals):
             for v in _fixed_points(x, sc) & self.ints:
@@ -230,23 +232,65 @@ class Haystack:
         return found
 
 
-def _find_bytes(data: bytes, encodings: dict[float, list[bytes]]) -> list[tuple[float, bytes]]:
+_PADDING = bytes.maketrans(bytes(range(256)), bytes(0 if b in (0, 255) else 1 for b in range(256)))
+_CHUNK: dict[bytes, int] = {}
+
+
+def _hash(words: np.ndarray, bits: int) -> np.ndarray:
+    """A ``bits``-bit multiplicative hash of 64-bit words (wrapping multiply, top bits)."""
+    return ((words * np.uint64(0x9E3779B97F4A7C15)) >> np.uint64(64 - bits)).astype(np.intp)
+
+
+def _member(values: np.ndarray, sorted_keys: np.ndarray) -> np.ndarray:
+    """``np.isin(values, sorted_keys)`` without sorting ``values``: the haystacks are tens
+    of MB and ``np.isin`` sorts them on every call. A few keys are compared directly;
+    for many, a hash table of the keys (16 slots per key) passes a few candidates and
+    a binary search among the keys confirms them."""
+    out = np.zeros(len(values), dtype=bool)
+    if len(sorted_keys) <= 8:
+        for k in sorted_keys:
+            out |= values == k
+        return out
+    if values.dtype == np.uint64:
+        bits = min(24, max(10, int(len(sorted_keys) * 16).bit_length()))
+        table = np.zeros(1 << bits, dtype=bool)
+        table[_hash(sorted_keys, bits)] = True
+        idx = np.flatnonzero(table[_hash(values, bits)])
+    else:
+        idx = np.arange(len(values))
+    cand = values[idx]
+    pos = np.minimum(np.searchsorted(sorted_keys, cand), len(sorted_keys) - 1)
+    out[idx[sorted_keys[pos] == cand]] = True
+    return out
+
+
+def _distinctive_chunk(enc: bytes) -> int:
+    """Offset of ``enc``'s 8-byte window with the fewest 0x00/0xff padding bytes (cached:
+    every scan indexes the same encodings)."""
+    k = _CHUNK.get(enc)
+    if k is None:
+        flags = enc.translate(_PADDING)
+        k = _CHUNK[enc] = max(range(len(enc) - 7), key=lambda i: flags.count(1, i, i + 8))
+    return k
+
+
+def _find_bytes(data: bytes, encodings: Mapping[Hashable, list[bytes]]) -> list[tuple[Hashable, bytes]]:
     """Occurrences of any encoding (all >= 8 bytes) in ``data``.
 
     Each encoding is indexed by its most distinctive 8-byte chunk (fewest
     0x00/0xff padding bytes); ``data`` is scanned as 8-byte windows at all
     eight alignments and every window hit is verified in full.
     """
-    by_chunk: dict[int, list[tuple[float, bytes, int]]] = {}
+    by_chunk: dict[int, list[tuple[Hashable, bytes, int]]] = {}
     for x, encs in encodings.items():
         for enc in encs:
-            k = max(range(len(enc) - 7), key=lambda i: sum(b not in (0, 255) for b in enc[i:i + 8]))
+            k = _distinctive_chunk(enc)
             by_chunk.setdefault(int.from_bytes(enc[k:k + 8], "little"), []).append((x, enc, k))
     keys = np.array(sorted(by_chunk), dtype=np.uint64)
     out = []
     for off in range(min(8, len(data))):
         windows = np.frombuffer(data, dtype="<u8", count=(len(data) - off) // 8, offset=off)
-        for idx in np.flatnonzero(np.isin(windows, keys)):
+        for idx in np.flatnonzero(_member(windows, keys)):
             pos = off + 8 * int(idx)
             out += [(x, enc) for x, enc, k in by_chunk[int(windows[idx])]
                     if pos >= k and data.startswith(enc, pos - k)]
@@ -533,11 +577,15 @@ def test_no_obfuscator_randomness_or_pair_key_reaches_the_coordinator(world, cap
     for what, k in keys.items():
         for form in _key_forms(k):
             needles[form] = what
+    assert min(map(len, needles)) >= 8
     leaks = []
     for hay in stacks:
         data = hay.binary + b"\0" + hay.text
-        leaks += [f"{what} in {hay.name}" for form, what in needles.items() if form in data]
+        leaks += [f"{needles[form]} in {hay.name}" for form, _ in _find_bytes(data, {f: [f] for f in needles})]
     assert not leaks, leaks[:20]
+    # Positive control: the same search finds a needle planted in a haystack.
+    planted = next(iter(needles))
+    assert _find_bytes(stacks[0].binary + b"junk" + planted, {planted: [planted]})
     # Positive controls: the same forms find what is there. A contribution ciphertext (as
     # big a number, public) is in the frames received, and r2's store holds its X25519 key.
     c = _contributions(per_robot)[-1][1].ciphertexts[-1]
