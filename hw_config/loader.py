@@ -32,6 +32,7 @@ from hw_config._check import Checker, join
 from hw_config._yaml import read_yaml
 from hw_config.cpu import CPU_PROFILES, cpu_from_mapping
 from hw_config.issues import ConfigError, ConfigIssue
+from hw_config.placement import Placement, placement_from_dict
 from hw_config.models import (
     LEADER_KINDS,
     ROBOT_PARAM_KEYS,
@@ -489,9 +490,13 @@ def load_scenario(path: str | Path) -> ScenarioConfig:
     return _load(path, "scenario")  # type: ignore[return-value]
 
 
-def load_any(path: str | Path) -> AnyConfig:
-    """Load any config file, choosing the kind from its top-level ``kind:`` key."""
-    return _load(path, None)
+def load_any(path: str | Path) -> AnyConfig | Placement:
+    """Load any config file, choosing the kind from its top-level ``kind:`` key
+    (a coordinator placement file too)."""
+    data, lines = read_yaml(path)
+    if isinstance(data, dict) and data.get("kind") == "placement":
+        return placement_from_dict(data, file=str(path), lines=lines)
+    return from_dict(data, file=str(path), base_dir=Path(path).parent, expect=None, lines=lines)
 
 
 def bundled(relpath: str) -> Path:

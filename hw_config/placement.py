@@ -61,6 +61,21 @@ class Placement:
     def server_name(self, fleet: str) -> str:
         return f"{fleet}.pmpc"
 
+    def to_dict(self) -> dict[str, Any]:
+        """The placement as its YAML file writes it (``placement_from_dict`` reads it back)."""
+        return {"kind": "placement", "router": {"listen": format_address(self.listen)},
+                "health": {"inter_ms": self.health.inter_ms, "fall": self.health.fall, "rise": self.health.rise},
+                "shards": {name: {"address": format_address(s.address), "http": format_address(s.http)}
+                           for name, s in self.shards.items()},
+                "fleets": {fleet: {"primary": primary, "standby": standby}
+                           for fleet, (primary, standby) in self.fleets.items()}}
+
+
+def format_address(address: tuple[str, int]) -> str:
+    """``HOST:PORT``, an IPv6 host in brackets (what :func:`parse_address` reads)."""
+    host, port = address
+    return f"[{host}]:{port}" if ":" in host else f"{host}:{port}"
+
 
 def parse_address(text: Any) -> tuple[str, int] | str:
     """``HOST:PORT`` as (host, port), or the reason it is not one."""

@@ -129,3 +129,23 @@ def test_provision_names_the_fleet_ca_fingerprint_as_keys_show_does(tmp_path: Pa
     assert main(["keys", "show", str(tmp_path / "f" / "coordinator")]) == 0
     shown = next(ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("fingerprint"))
     assert line.endswith("(fleet CA)") and line == shown
+
+
+PLACEMENT = Path(__file__).resolve().parents[1] / "deploy" / "placement.example.yaml"
+
+
+def test_a_placement_file_is_checked_and_shown_like_the_others(tmp_path: Path,
+                                                               capsys: pytest.CaptureFixture[str]) -> None:
+    from hw_config.placement import load_placement
+
+    assert main(["config", "check", str(PLACEMENT)]) == 0
+    assert capsys.readouterr().out == (f"ok: {PLACEMENT} (placement: router 0.0.0.0:7443, 2 shards, 2 fleets)\n")
+    assert main(["config", "show", str(PLACEMENT)]) == 0
+    shown = tmp_path / "shown.yaml"
+    shown.write_text(capsys.readouterr().out)
+    assert load_placement(shown) == load_placement(PLACEMENT)
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(PLACEMENT.read_text().replace("standby: s2}", "standby: s9}"))
+    assert main(["config", "check", str(bad)]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith(f"pmpc config: error: {bad}:") and "fleets.platoon4-robot.standby" in err[0]

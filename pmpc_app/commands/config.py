@@ -7,10 +7,11 @@ import sys
 from typing import Any
 
 NAME = "config"
-HELP = "validate robot/fleet/scenario YAML files, or show one normalised"
+HELP = "validate robot/fleet/scenario/placement YAML files, or show one normalised"
 DESCRIPTION = """\
-Validate robot, fleet and scenario YAML files (the kind comes from each file's
-top-level 'kind:' key), or print one as the programs see it.
+Validate robot, fleet, scenario and coordinator placement YAML files (the kind
+comes from each file's top-level 'kind:' key), or print one as the programs
+see it.
 
   pmpc config check hw_config/fleets/*.yaml     ok line per good file, every issue otherwise
   pmpc config show hw_config/fleets/platoon4-robot.yaml
@@ -20,8 +21,8 @@ top-level 'kind:' key), or print one as the programs see it.
 
 
 CHECK_DESCRIPTION = """\
-Validate robot, fleet and scenario YAML files (the kind comes from each file's
-top-level 'kind:' key; a fleet's robot file is checked with it). Prints an ok
+Validate robot, fleet, scenario and placement YAML files (the kind comes from
+each file's top-level 'kind:' key; a fleet's robot file is checked with it). Prints an ok
 line per good file and, for a bad one, every problem with file, key path,
 reason and line. Unknown keys, wrong types, out-of-range values, YAML
 anchors/aliases and duplicate keys are all errors. Exits 0 when every file
@@ -31,7 +32,7 @@ validates, 2 otherwise.
 """
 
 SHOW_DESCRIPTION = """\
-Print one robot, fleet or scenario file as the programs see it: validated,
+Print one robot, fleet, scenario or placement file as the programs see it: validated,
 normalised to SI units, defaults filled in, a fleet's robot file inline, as
 YAML (a shown robot or scenario loads back as the same configuration). Exits
 2, every problem listed, when the file does not validate.
@@ -46,15 +47,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     raw = argparse.RawDescriptionHelpFormatter
     check = sub.add_parser("check", help="validate files; exit 0 if all are good, 2 otherwise",
                            description=CHECK_DESCRIPTION, formatter_class=raw)
-    check.add_argument("files", nargs="+", metavar="FILE", help="robot, fleet or scenario YAML files")
+    check.add_argument("files", nargs="+", metavar="FILE", help="robot, fleet, scenario or placement YAML files")
     show = sub.add_parser("show", help="print the validated, normalised config (SI units) as YAML",
                           description=SHOW_DESCRIPTION, formatter_class=raw)
-    show.add_argument("file", metavar="FILE", help="a robot, fleet or scenario YAML file")
+    show.add_argument("file", metavar="FILE", help="a robot, fleet, scenario or placement YAML file")
 
 
 def _summary(cfg: Any) -> str:
     from hw_config import FleetConfig, RobotConfig
+    from hw_config.placement import Placement, format_address
 
+    if isinstance(cfg, Placement):
+        return (f"placement: router {format_address(cfg.listen)}, {len(cfg.shards)} shards, "
+                f"{len(cfg.fleets)} fleets")
     if isinstance(cfg, RobotConfig):
         return f"robot, {cfg.name}: {cfg.mass_kg:g} kg, max {cfg.max_speed_mps:g} m/s, {len(cfg.range_sensors)} range sensors"
     if isinstance(cfg, FleetConfig):
@@ -100,7 +105,13 @@ def _show(file: str) -> int:
 
     from hw_config import FleetConfig, RobotConfig, load_any
 
+    from hw_config.placement import Placement
+
     cfg = load_any(file)  # ConfigError is a UserError: the CLI prints its issues, exit 2
+    if isinstance(cfg, Placement):
+        print(f"# {file}: validated placement")
+        print(yaml.safe_dump(cfg.to_dict(), sort_keys=False, default_flow_style=None, width=100), end="")
+        return 0
     kind = "robot" if isinstance(cfg, RobotConfig) else "fleet" if isinstance(cfg, FleetConfig) else "scenario"
     data = _drop_none({"kind": kind, **dataclasses.asdict(cfg)})
     for robot in (data, data.get("robot")):  # a CPU profile's name is its `profile:` key in YAML
