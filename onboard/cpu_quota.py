@@ -1,5 +1,12 @@
 """Per-thread CPU quotas with cgroup v1's ``cpu`` controller: every thread held to 1/F of a core.
 
+Each thread's factor is its kind's (:func:`onboard.thread_cpu.thread_kind`):
+a thread that only does big-number work (the obfuscator refills) is held
+to the profile's crypto factor, every other thread (the control loop, the
+serial link, the client's event loop) to its Python factor; the client's
+big-number steps are stretched to the crypto factor on top by sleeping
+(:mod:`onboard.cpu_emulation`).
+
 Why per thread and not per process: the board has four cores and the
 robot's threads run in parallel on them; a process quota of 4/F would let
 one thread run F/4 times too fast while the others idle. One group per
@@ -34,7 +41,9 @@ import os
 import threading
 from pathlib import Path
 
-from onboard.thread_cpu import name_threads
+from typing import Callable
+
+from onboard.thread_cpu import name_threads, os_name
 
 __all__ = ["CGROUP_CPU_ROOT", "PERIOD_US", "ThreadQuotas", "quota_unavailable", "reap_stale", "quota_for"]
 
@@ -110,12 +119,24 @@ def _own_cgroup(root: Path) -> Path:
     return root
 
 
-class ThreadQuotas:
-    """Every thread of this process in its own group at quota ``period / factor``."""
+def _python_names() -> dict[int, str]:
+    """tid -> the OS name of every live Python thread (what its quota is chosen by)."""
+    return {t.native_id: os_name(t.name) for t in threading.enumerate() if t.native_id is not None}
 
-    def __init__(self, factor: float, *, root: Path = CGROUP_CPU_ROOT, scan_s: float = 0.5) -> None:
-        self.root, self.factor, self.scan_s = root, factor, scan_s
-        self.period_us, self.quota_us = quota_for(factor)
+
+class ThreadQuotas:
+    """Every thread of this process in its own group at quota ``period / factor``.
+
+    ``factor``: one factor for every thread, or a function of the thread's OS
+    name (``loop``, ``refill-0``, ...) giving its own.
+    """
+
+    def __init__(self, factor: float | Callable[[str], float], *, root: Path = CGROUP_CPU_ROOT,
+                 scan_s: float = 0.5) -> None:
+        self.root, self.scan_s = root, scan_s
+        self.factor_of: Callable[[str], float] = factor if callable(factor) else (lambda _name: float(factor))
+        #: tid -> (OS name, factor, period us, quota us) of every thread placed.
+        self.quotas: dict[int, tuple[str, float, int, int]] = {}
         reap_stale(root)
         self.home = _own_cgroup(root)
         self.top = root / f"{_PREFIX}{os.getpid()}"
@@ -127,14 +148,24 @@ class ThreadQuotas:
         self._thread = threading.Thread(target=self._scan, name="cpu-quota", daemon=True)
         self._thread.start()
 
-    def place(self, tid: int) -> None:
-        """Put thread ``tid`` in a group of its own (made with this quota)."""
+    def place(self, tid: int, name: str = "") -> None:
+        """Put thread ``tid`` (OS name ``name``) in a group of its own, at its kind's quota."""
+        factor = self.factor_of(name)
+        period, quota = quota_for(factor)
         group = self.top / f"t{tid}"
         group.mkdir(exist_ok=True)
-        (group / "cpu.cfs_period_us").write_text(str(self.period_us))
-        (group / "cpu.cfs_quota_us").write_text(str(self.quota_us))
+        # Lower the quota before a shorter period is set, or the kernel may refuse the pair.
+        (group / "cpu.cfs_quota_us").write_text("-1")
+        (group / "cpu.cfs_period_us").write_text(str(period))
+        (group / "cpu.cfs_quota_us").write_text(str(quota))
         (group / "tasks").write_text(str(tid))
         self.placed.add(tid)
+        self.quotas[tid] = (name, factor, period, quota)
+
+    def by_name(self) -> dict[str, dict]:
+        """OS name -> the factor and quota its thread was given (for the reports)."""
+        return {name: {"factor": round(f, 3), "period_us": per, "quota_us": q}
+                for name, f, per, q in sorted(self.quotas.values())}
 
     def place_all(self) -> None:
         """Place every thread not yet placed; drop groups of threads that ended."""
@@ -145,13 +176,15 @@ class ThreadQuotas:
             new = live - self.placed
             if new:
                 name_threads(new)
+            names = _python_names()
             for tid in sorted(new):
                 try:
-                    self.place(tid)
+                    self.place(tid, names.get(tid, ""))
                 except OSError as exc:  # the thread ended between listing and placing
                     log.debug("event=quota_place_failed tid=%d reason=%r", tid, exc)
             for tid in sorted(self.placed - live):
                 self.placed.discard(tid)
+                self.quotas.pop(tid, None)
                 try:
                     (self.top / f"t{tid}").rmdir()
                 except OSError:

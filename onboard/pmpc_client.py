@@ -25,10 +25,12 @@ keys, :mod:`onboard.rounds`), projection, stop test and restart share computed b
 ``robot_cpu_factor`` F > 1 stretches the robot's cryptographic work
 (encryption, decryption) by sleeping ``(F - 1)`` times its measured
 duration after each, to emulate the Tinker Board's slower CPU in real time.
-``latency_floor`` F > 1 (set under per-thread CPU quotas,
-:mod:`onboard.cpu_emulation`) makes each critical-path crypto step take at
-least F times its CPU time: a quota slows sustained work exactly but lets
-a burst shorter than its period through at host speed.
+``latency_floor`` F_c > 1 and ``python_floor`` F_py (set under per-thread
+CPU quotas, :mod:`onboard.cpu_emulation`) make each critical-path step take
+at least F_c times the CPU of its big-number work plus F_py times that of
+the Python around it: a quota slows sustained work exactly but lets a
+burst shorter than its period through at host speed, and this thread's
+quota is the Python one.
 
 ``python -m onboard.pmpc_client`` is a small line-oriented driver (JSON
 lines: state in on stdin, acceleration out on stdout) used by the
@@ -134,7 +136,7 @@ class PmpcClient:
                  robot_cpu_factor: float = 1.0, connect_timeout_s: float = 5.0, pool_size: int = 16,
                  backoff_s: tuple[float, float] = (0.1, 0.5), neighbour_randomness: str = "short-exponent",
                  state_dir: str | Path | None = None, own_randomness: str = "uniform",
-                 latency_floor: float = 1.0) -> None:
+                 latency_floor: float = 1.0, python_floor: float = 1.0) -> None:
         if robot_cpu_factor < 1.0:
             raise ValueError("robot_cpu_factor must be >= 1")
         if neighbour_randomness not in NEIGHBOUR_RANDOMNESS:
@@ -147,6 +149,8 @@ class PmpcClient:
         self.server_name = server_name or fleet_server_name(store.info.fleet_id)
         self.cpu_factor = float(robot_cpu_factor)
         self.latency_floor = float(latency_floor)
+        self.python_floor = float(python_floor)
+        self._validate_s = 0.0   # thread CPU of validating ciphertexts (big-number gcds)
         self.connect_timeout_s = connect_timeout_s
         self.backoff_s = backoff_s
         tls = store.tls_paths
@@ -226,6 +230,20 @@ class PmpcClient:
         for t in self._refillers:
             t.join(timeout=5)
         self.key.close()
+
+    @property
+    def bignum_cpu_s(self) -> float:
+        """Thread CPU seconds of big-number work on the client thread so far (the budget's
+        crypto-factor part of this thread, :func:`onboard.thread_cpu.budget`)."""
+        return self.rounds.bignum_s + self._validate_s
+
+    def pool_counts(self) -> dict[str, dict[str, int]]:
+        """Per pool (``own``, ``peer-<index>``): obfuscators taken, computed and missed so far."""
+        out = {"own": self.pool.counts()}
+        for idx, (_key, pool) in sorted(self.peer_keys.peers.items()):
+            if pool is not self.pool:
+                out[f"peer-{idx}"] = pool.counts()
+        return out
 
     # --- refill (off the critical path) -----------------------------------------------
     def _set_busy(self, busy: bool) -> None:
@@ -387,25 +405,32 @@ class PmpcClient:
                 # Idle until the next step: carry the trackers to the mu it will start from.
                 self.rounds.prepare(ev.mu)
 
-    async def _stretch(self, seconds: float, wall_s: float = 0.0) -> None:
-        """After crypto that took ``seconds`` of CPU (``wall_s`` of wall time): the sleep stretch,
-        or under quotas the rest of the board's time for it, if the quota let it through faster."""
+    async def _stretch(self, seconds: float, wall_s: float = 0.0, bignum_s: float | None = None) -> None:
+        """After a step that took ``seconds`` of CPU (``wall_s`` of wall time), ``bignum_s`` of it
+        big-number work (default: all): the sleep stretch, or under quotas the rest of the board's
+        time for it (big numbers at ``latency_floor``, the rest at ``python_floor``), if the
+        quota let it through faster."""
+        bn = seconds if bignum_s is None else min(seconds, bignum_s)
         if self.cpu_factor > 1.0:
             await asyncio.sleep((self.cpu_factor - 1.0) * seconds)
-        elif self.latency_floor > 1.0 and self.latency_floor * seconds > wall_s:
-            await asyncio.sleep(self.latency_floor * seconds - wall_s)
+            return
+        board_s = self.latency_floor * bn + max(1.0, self.python_floor) * (seconds - bn)
+        if self.latency_floor > 1.0 and board_s > wall_s:
+            await asyncio.sleep(board_s - wall_s)
 
     async def _answer(self, conn: _Conn, req: RoundRequest) -> None:
         t = time.perf_counter()
-        cpu0 = time.thread_time()
+        cpu0, bn0 = time.thread_time(), self.bignum_cpu_s
         own, lay = self.rounds.own_blocks, self.model.layout
         blobs = len(self.rounds.sealed_from) if req.round == 1 else 0
         if len(req.ciphertexts) != len(own) or len(req.y) != lay.n_mu or len(req.sealed) != blobs:
             conn.writer.write(error_frame("invalid_field", "round request does not match this robot's blocks"))
             raise _Refuse("round request does not match this robot's blocks")
         try:
+            v0 = time.thread_time()
             for c in req.ciphertexts:
                 validate_ciphertext(c, self.store.public_key)
+            self._validate_s += time.thread_time() - v0
             k = lay.quantize_y(req.y)
             if req.round == 1:  # the other contributors' sealed randomness: every round is tracked
                 self.rounds.receive_sealed(req.step, req.sealed)
@@ -420,7 +445,7 @@ class PmpcClient:
         # Stretch by the CPU time the crypto took on this thread, not wall time:
         # on a shared machine wall time already includes waiting for a core.
         crypto_cpu = time.thread_time() - cpu0
-        await self._stretch(crypto_cpu, time.perf_counter() - t)
+        await self._stretch(crypto_cpu, time.perf_counter() - t, self.bignum_cpu_s - bn0)
         cpu1 = time.thread_time()
         y = np.asarray(req.y)[self.rounds.own_rows]
         mu_prev = y if req.round == 1 or conn.mu_plus is None else conn.mu_plus
@@ -474,10 +499,10 @@ class PmpcClient:
             if k < conn.welcome.next_step or k <= conn.side.last_closed_step:
                 return StepOutcome(LinkStatus.LATE, latency_s=time.monotonic() - t0)
             self._set_busy(True)
-            te, cpu0 = time.perf_counter(), time.thread_time()
+            te, cpu0, bn0 = time.perf_counter(), time.thread_time(), self.bignum_cpu_s
             cts = self.rounds.encrypt_share(self.model.eta * share, k)
             timings["encrypt_s"] = time.perf_counter() - te
-            await self._stretch(time.thread_time() - cpu0, timings["encrypt_s"])
+            await self._stretch(time.thread_time() - cpu0, timings["encrypt_s"], self.bignum_cpu_s - bn0)
             conn.mu_plus, conn.robot_s, conn.round_cpu = None, 0.0, []
             try:
                 data = conn.side.send(Contribution(fleet_id=conn.welcome.fleet_id, step=k, width=self.width,

@@ -25,12 +25,18 @@ like a tampered ciphertext (:class:`pmpc.crypto.sealed.SealError`). Decoding
 checks every guard field, so an overflow or a tampered ciphertext raises
 :class:`pmpc.wire.packed.SlotOverflowError` instead of steering the robot.
 
+:attr:`RobotRounds.bignum_s` counts the thread CPU of the big-number steps
+(encryption, inversion, decryption, tracking): what the robot's CPU
+emulation holds to the board's big-number speed and counts at it, apart
+from the Python around them (:mod:`onboard.cpu_emulation`).
+
 Projection, stop test and restart share are :func:`pmpc.dualstep.robot_update`
 on the decoded ``mu~`` (the engine's solver loop calls it).
 """
 
 from __future__ import annotations
 
+import time
 from typing import Mapping, Sequence
 
 import gmpy2
@@ -106,6 +112,8 @@ class RobotRounds:
         self.sealed_out: tuple[bytes, ...] = ()
         self._own_t: dict[int, object] = {}  # own block -> inverse of own contributions' randomness
         self._step: object = None
+        #: Thread CPU seconds of big-number work so far (see the module docstring).
+        self.bignum_s = 0.0
 
     def set_sealer(self, sealer: Sealer | None) -> None:
         """Use ``sealer``'s pair keys from now on (at start, and after a neighbour was re-keyed)."""
@@ -152,6 +160,7 @@ class RobotRounds:
             blk = self.layout.blocks[b]
             key, pool = self._encryption_key(blk.owner)
             m = self.layout.encode_contribution(b, share[list(blk.rows)])
+            c0 = time.thread_time()
             obfuscator = pool.take()
             c = key.encrypt_with(m, obfuscator)
             out.append(PackedCiphertext(KIND_CONTRIB, b, self.index, key_fingerprint(key.n), int(c)))
@@ -165,9 +174,12 @@ class RobotRounds:
                 sealed.append(b"")
             elif self._seal_out and self.sealer.can_seal_to(blk.owner):
                 t_inv = gmpy2.invert(obfuscator, key.n2)
+                self.bignum_s += time.thread_time() - c0
                 sealed.append(self.sealer.seal(int(step), b, blk.owner, int(t_inv)))
+                continue
             else:
                 sealed.append(b"")
+            self.bignum_s += time.thread_time() - c0
         self.sealed_out = tuple(sealed)
         return out
 
@@ -203,8 +215,10 @@ class RobotRounds:
             k = self.layout.quantize_y(y)
         except PackedError:  # an out-of-range mu: the first round will say so
             return
+        c0 = time.thread_time()
         for tracker in self.trackers.values():
             tracker.prepare(k)
+        self.bignum_s += time.thread_time() - c0
 
     def new_step(self, step: object = None) -> None:
         """Results from now on belong to a new step (its contributions changed): resynchronise."""
@@ -230,12 +244,14 @@ class RobotRounds:
             # coordinator would want by leaving out round 1's sealed randomness.
             raise TrackingError(f"robot {self.index}: block {b}'s result came without the public "
                                 f"point or before its step's sealed randomness")
+        c0 = time.thread_time()
         if tracker is not None and y_ints is not None:
             m = tracker.decrypt(c, y_ints)
         elif self.layout.mode == "half":
             m = self.key.decrypt_half(c)
         else:
             m = self.key.decrypt_crt(c)
+        self.bignum_s += time.thread_time() - c0
         return self.layout.decode_result(b, int(m))
 
     def decrypt(self, results: Mapping[int, PackedCiphertext], y: Sequence[float] | None = None,

@@ -178,9 +178,9 @@ def _link(args, robot, silence_s: float):
 
 
 def build_runtime(args, robot, store, scenario, crypto_stretch: float | None = None,
-                  latency_floor: float = 1.0) -> Runtime:
+                  latency_floor: float = 1.0, python_floor: float = 1.0) -> Runtime:
     """The wired-up stack; ``args`` carries the CLI options of ``pmpc onboard``; ``crypto_stretch``
-    (default ``args.robot_cpu_factor``) and ``latency_floor`` are the CPU emulation's
+    (default ``args.robot_cpu_factor``), ``latency_floor`` and ``python_floor`` are the CPU emulation's
     (:class:`onboard.cpu_emulation.Emulation`)."""
     from pmpc.provision import robot_model
 
@@ -211,7 +211,8 @@ def build_runtime(args, robot, store, scenario, crypto_stretch: float | None = N
         client = PmpcClient(store, args.coordinator, server_name=args.server_name,
                             robot_cpu_factor=args.robot_cpu_factor if crypto_stretch is None else crypto_stretch,
                             neighbour_randomness=args.neighbour_randomness, state_dir=args.state_dir,
-                            own_randomness=getattr(args, "own_randomness", "uniform"), latency_floor=latency_floor)
+                            own_randomness=getattr(args, "own_randomness", "uniform"), latency_floor=latency_floor,
+                            python_floor=python_floor)
     speed_cap = None
     v_set = float(model.slice.v_set)
     if leader and scenario is not None:

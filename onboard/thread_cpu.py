@@ -18,12 +18,15 @@ import threading
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["ThreadTime", "thread_times", "name_threads", "os_name", "budget"]
+__all__ = ["ThreadTime", "thread_times", "name_threads", "os_name", "thread_kind", "budget"]
 
 _TICK_S = 1.0 / os.sysconf("SC_CLK_TCK")
 #: Python thread-name prefixes -> the short names the budget reports.
 _NAMES = (("MainThread", "loop"), ("core2-link", "serial"), ("pmpc-client", "client"),
           ("pmpc-refill-", "refill-"), ("cpu-quota", "cpu-quota"))
+#: OS-name prefixes of the threads that do big-number work only (GMP): the obfuscator
+#: refills and the CRT decryption's second half. Every other thread runs Python.
+CRYPTO_THREADS = ("refill-", "pmpc-crt")
 
 
 @dataclass(frozen=True)
@@ -76,22 +79,45 @@ def name_threads(only: set[int] | None = None) -> None:
             pass
 
 
-def budget(before: dict[int, ThreadTime], after: dict[int, ThreadTime], wall_s: float, factor: float) -> dict:
-    """Board cores per thread name between two samples: host CPU seconds x ``factor`` / wall.
+def thread_kind(name: str) -> str:
+    """``crypto`` for a thread that only does big-number work, else ``python``: which
+    of the profile's two slowdowns its CPU time is scaled by."""
+    return "crypto" if name.startswith(CRYPTO_THREADS) else "python"
 
-    Why times ``factor``: the board is ``factor`` times slower than this host,
-    so work that took ``c`` host CPU seconds takes ``factor * c`` seconds of
-    a board core, whatever the quota made the wall clock do. Threads with the
-    same name (none today) are summed; a thread born after ``before`` counts
-    from zero.
+
+def budget(before: dict[int, ThreadTime], after: dict[int, ThreadTime], wall_s: float, crypto_factor: float,
+           python_factor: float, bignum_s: dict[str, float] | None = None) -> dict:
+    """Board cores per thread name between two samples: board CPU seconds / wall seconds.
+
+    Why scaled per kind of work: the board is ``crypto_factor`` times slower
+    than this host at big-number arithmetic and ``python_factor`` times at
+    interpreting Python, so ``c`` host CPU seconds take ``factor * c`` seconds
+    of a board core, whatever the quota made the wall clock do. A crypto
+    thread (:func:`thread_kind`) is scaled by the crypto factor; a Python
+    thread by the Python factor, except the seconds of big-number work it
+    counted itself (``bignum_s``, by thread name: the client's encryptions,
+    tracking and any exponentiation), which are scaled by the crypto factor.
+    Threads with the same name (none today) are summed; a thread born after
+    ``before`` counts from zero.
     """
     per: dict[str, float] = {}
     for tid, t in after.items():
         used = t.cpu_s - (before[tid].cpu_s if tid in before else 0.0)
         per[t.name] = per.get(t.name, 0.0) + used
     wall = max(wall_s, 1e-9)
-    threads = {k: round(v * factor / wall, 4) for k, v in sorted(per.items())}
+    board_s, factors = {}, {}
+    for name, cpu in sorted(per.items()):
+        if thread_kind(name) == "crypto":
+            board_s[name], kind = cpu * crypto_factor, "crypto"
+        else:
+            bn = min(cpu, max(0.0, (bignum_s or {}).get(name, 0.0)))
+            board_s[name] = (cpu - bn) * python_factor + bn * crypto_factor
+            kind = "mixed" if bn > 0 else "python"
+        factors[name] = {"kind": kind, "factor": round(board_s[name] / cpu, 3) if cpu > 0 else
+                         (crypto_factor if kind == "crypto" else python_factor), "host_cpu_s": round(cpu, 3)}
+    threads = {k: round(v / wall, 4) for k, v in board_s.items()}
     busiest = max(threads.items(), key=lambda kv: kv[1], default=("-", 0.0))
-    return {"board_cores": round(sum(v * factor for v in per.values()) / wall, 4), "threads": threads,
+    return {"board_cores": round(sum(board_s.values()) / wall, 4), "threads": threads,
             "busiest_thread": busiest[0], "busiest_board_cores": busiest[1], "host_cpu_s": round(sum(per.values()), 3),
-            "wall_s": round(wall_s, 3), "factor": factor}
+            "wall_s": round(wall_s, 3), "crypto_factor": crypto_factor, "python_factor": python_factor,
+            "thread_factors": factors, "bignum_s": {k: round(v, 4) for k, v in (bignum_s or {}).items()}}

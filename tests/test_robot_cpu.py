@@ -17,7 +17,7 @@ from hw_config.cpu import CPU_PROFILES, REFERENCE_HALF_MS, parse_cpu_spec
 from hw_config.issues import ConfigError
 from onboard.cpu_emulation import derive
 from onboard.cpu_quota import CGROUP_CPU_ROOT, ThreadQuotas, quota_for, quota_unavailable, reap_stale
-from onboard.thread_cpu import budget, thread_times
+from onboard.thread_cpu import ThreadTime, budget, thread_times
 
 ROOT = Path(__file__).resolve().parent.parent
 ROBOT = ROOT / "hw_config" / "robots" / "rosbot2.yaml"
@@ -104,8 +104,47 @@ def test_thread_cpu_reader_sees_a_thread_burn_known_cpu():
             after = sample
         time.sleep(0.02)
     assert 0.2 <= after[tid].cpu_s <= 0.4 and after[tid].name == "burner"
-    b = budget(before, after, time.monotonic() - t0, factor=2.0)
+    b = budget(before, after, time.monotonic() - t0, crypto_factor=4.0, python_factor=2.0)
     assert b["busiest_thread"] == "burner" and b["threads"]["burner"] > 0.2
+    assert b["thread_factors"]["burner"]["kind"] == "python" and b["thread_factors"]["burner"]["factor"] == 2.0
+
+
+def _times(**cpu: float) -> dict[int, ThreadTime]:
+    return {i: ThreadTime(i, name, s) for i, (name, s) in enumerate(cpu.items())}
+
+
+def test_board_cores_use_each_threads_own_factor():
+    """Refill threads at the crypto factor, Python threads at the Python factor, the client's own
+    big-number seconds at the crypto factor and the rest of its seconds at the Python factor."""
+    before = _times(**{"loop": 1.0, "refill-0": 0.0, "client": 0.5})
+    after = _times(**{"loop": 1.2, "refill-0": 0.3, "client": 1.5, "serial": 0.1})   # serial born meanwhile
+    b = budget(before, after, 10.0, crypto_factor=8.0, python_factor=4.0, bignum_s={"client": 0.25})
+    assert b["threads"]["loop"] == pytest.approx(0.2 * 4.0 / 10)
+    assert b["threads"]["serial"] == pytest.approx(0.1 * 4.0 / 10)
+    assert b["threads"]["refill-0"] == pytest.approx(0.3 * 8.0 / 10)
+    assert b["threads"]["client"] == pytest.approx((0.75 * 4.0 + 0.25 * 8.0) / 10)
+    assert b["board_cores"] == pytest.approx(sum(b["threads"].values()), abs=1e-3)
+    kinds = {k: v["kind"] for k, v in b["thread_factors"].items()}
+    assert kinds == {"loop": "python", "serial": "python", "refill-0": "crypto", "client": "mixed"}
+    assert b["thread_factors"]["client"]["factor"] == pytest.approx(5.0)
+    assert (b["crypto_factor"], b["python_factor"], b["busiest_thread"]) == (8.0, 4.0, "client")
+    # a bogus count larger than the thread's CPU is clipped to it
+    b = budget(before, after, 10.0, 8.0, 4.0, {"client": 5.0})
+    assert b["threads"]["client"] == pytest.approx(1.0 * 8.0 / 10)
+
+
+def test_each_kind_of_thread_gets_its_own_factor():
+    from onboard.cpu_emulation import Emulation
+    from onboard.thread_cpu import thread_kind
+
+    assert [thread_kind(n) for n in ("refill-0", "refill-1", "pmpc-crt_0", "client", "loop", "serial")] == \
+        ["crypto"] * 3 + ["python"] * 3
+    emu = Emulation("tinker-board", 1.6, 14.0, 8.75, 4.3, 8.75, "cgroup")
+    assert emu.thread_factor("refill-1") == 8.75 and emu.thread_factor("client") == 4.3
+    assert (emu.latency_floor, emu.python_floor, emu.sleep_factor) == (8.75, 4.3, 1.0)
+    slept = Emulation("tinker-board", 1.6, 14.0, 8.75, 4.3, 8.75, "sleep")
+    assert (slept.latency_floor, slept.python_floor, slept.sleep_factor) == (1.0, 1.0, 8.75)
+    assert Emulation("host", 1.6, 1.6, 1.0, 1.0, 1.0, "none").thread_factor("refill-0") == 1.0
 
 
 # --- cgroup quotas (root with the v1 cpu controller only) --------------------------------------------
@@ -130,6 +169,36 @@ def test_a_busy_thread_under_a_quarter_quota_gets_well_under_half_a_core():
     finally:
         quotas.close()
     assert not quotas.top.exists()
+
+
+def _idle(stop: threading.Event) -> None:
+    stop.wait()
+
+
+@needs_cgroup
+def test_a_threads_quota_is_its_kinds():
+    """Read back from the kernel: a refill thread at the crypto factor, a Python thread at the Python one."""
+    from onboard.cpu_emulation import Emulation
+
+    emu = Emulation("tinker-board", 1.6, 14.0, 8.0, 4.0, 8.0, "cgroup")
+    stop = threading.Event()
+    threads = [threading.Thread(target=_idle, args=(stop,), name=n, daemon=True)
+               for n in ("pmpc-refill-0", "core2-link", "pmpc-client")]
+    for t in threads:
+        t.start()
+    quotas = ThreadQuotas(emu.thread_factor)
+    try:
+        read = {}
+        for t in threads:
+            group = quotas.top / f"t{t.native_id}"
+            read[t.name] = int((group / "cpu.cfs_quota_us").read_text()), int((group / "cpu.cfs_period_us").read_text())
+            assert str(t.native_id) in (group / "tasks").read_text().split()
+        assert read == {"pmpc-refill-0": (1250, 10_000), "core2-link": (2500, 10_000), "pmpc-client": (2500, 10_000)}
+        names = quotas.by_name()
+        assert names["refill-0"]["factor"] == 8.0 and names["serial"]["quota_us"] == 2500
+    finally:
+        stop.set()
+        quotas.close()
 
 
 _CHILD = textwrap.dedent("""
@@ -164,9 +233,11 @@ def test_without_cgroups_the_crypto_is_stretched_by_sleeping_and_said_so():
     emu, quotas = start_emulation(CPU_PROFILES["tinker-board"], prefer_cgroup=False)
     assert quotas is None and emu.host_half_ms > 0
     if emu.factor > 1.0:   # a host faster than the board
-        assert emu.method == "sleep" and emu.sleep_factor == emu.factor and "sleeping" in emu.line()
-        assert emu.latency_floor == 1.0
+        assert emu.method == "sleep" and emu.sleep_factor == emu.crypto_factor and "sleeping" in emu.line()
+        assert emu.latency_floor == 1.0 and emu.calibration == "own"
         assert emu.factor == pytest.approx(max(14.0 / emu.host_half_ms, 3.0 * REFERENCE_HALF_MS / emu.host_half_ms))
+    given, _ = start_emulation(CPU_PROFILES["tinker-board"], prefer_cgroup=False, host_ms=1.75)
+    assert (given.host_half_ms, given.crypto_factor, given.calibration) == (1.75, 8.0, "given")
     host, _ = start_emulation(CPU_PROFILES["host"])
     assert (host.method, host.factor, host.sleep_factor) == ("none", 1.0, 1.0)
     expert, _ = start_emulation(CPU_PROFILES["host"], expert_factor=5.0)
@@ -187,12 +258,16 @@ def test_under_quotas_a_crypto_step_takes_at_least_the_boards_time(monkeypatch):
 
     monkeypatch.setattr(client.asyncio, "sleep", fake_sleep)
 
-    def stretch(cpu_s: float, wall_s: float, factor: float = 1.0, floor: float = 1.0) -> list[float]:
+    def stretch(cpu_s: float, wall_s: float, factor: float = 1.0, floor: float = 1.0, py: float = 1.0,
+                bignum_s: float | None = None) -> list[float]:
         slept.clear()
-        asyncio.run(client.PmpcClient._stretch(SimpleNamespace(cpu_factor=factor, latency_floor=floor), cpu_s, wall_s))
+        ns = SimpleNamespace(cpu_factor=factor, latency_floor=floor, python_floor=py)
+        asyncio.run(client.PmpcClient._stretch(ns, cpu_s, wall_s, bignum_s))
         return list(slept)
 
     assert stretch(0.002, 0.005, floor=9.0) == [pytest.approx(0.013)]   # 9 x 2 ms of CPU, 5 ms already passed
     assert stretch(0.002, 0.030, floor=9.0) == []                       # the quota already held it that long
     assert stretch(0.002, 0.005, factor=5.0) == [pytest.approx(0.008)]  # the sleep method: (F - 1) x CPU
     assert stretch(0.002, 0.005) == []                                  # no emulation
+    # 1 ms of big numbers at x9 and 1 ms of Python at x4: 13 ms on the board, 5 ms already passed
+    assert stretch(0.002, 0.005, floor=9.0, py=4.0, bignum_s=0.001) == [pytest.approx(0.008)]

@@ -30,6 +30,7 @@ class ObfuscatorPool:
         self.target = target
         self.misses = 0
         self.taken = 0
+        self.computed = 0   # by fill() and the background thread; misses are counted apart
         self._items: deque = deque()
         self._cond = threading.Condition()
         self._thread: threading.Thread | None = None
@@ -45,6 +46,12 @@ class ObfuscatorPool:
             value = self.key.obfuscator()
             with self._cond:
                 self._items.append(value)
+                self.computed += 1
+
+    def counts(self) -> dict[str, int]:
+        """Taken, computed ahead (fill and refill) and missed (computed on the spot) so far."""
+        with self._cond:
+            return {"taken": self.taken, "computed": self.computed, "misses": self.misses, "held": len(self._items)}
 
     def take(self):
         """Pop one obfuscator (computing one now if the pool is empty)."""
@@ -86,3 +93,4 @@ class ObfuscatorPool:
             value = self.key.obfuscator()
             with self._cond:
                 self._items.append(value)
+                self.computed += 1

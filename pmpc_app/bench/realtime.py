@@ -114,7 +114,9 @@ def _score(case: Case, m: dict) -> dict:
             "robot_round_cpu_ms": m.get("robot_round_cpu_ms"),  # per robot, first / later rounds
             "gap_excess_m": excess, "time_gap_p90_s": {x["robot"]: x["p90"] for x in m.get("time_gap_s", [])},
             "board_cores": {r: {"avg": b["board_cores"], "busiest": b["busiest_thread"],
-                                "busiest_cores": b["busiest_board_cores"], "threads": b["threads"]}
+                                "busiest_cores": b["busiest_board_cores"], "threads": b["threads"],
+                                "thread_factors": b.get("thread_factors"),
+                                "obfuscators": (m.get("robot_cpu") or {})[r].get("obfuscators")}
                             for r, b in cpu.items()},
             "emulation": next(iter((m.get("robot_cpu") or {}).values()), {}).get("emulation")}
 
@@ -148,7 +150,8 @@ def _emulation_text(e: dict | None) -> str:
         return "-"
     if e["method"] == "none":
         return f"{e['profile']} (x1)"
-    return (f"{e['profile']} {e['board_half_ms']:g} ms / host {e['host_half_ms']:.2f} ms = x{e['factor']:.1f}, "
+    return (f"{e['profile']} {e['board_half_ms']:g} ms / host {e['host_half_ms']:.2f} ms = crypto "
+            f"x{e['crypto_factor']:.1f}, Python x{e['python_factor']:.1f}, "
             f"{e['method']}")
 
 

@@ -69,6 +69,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "board), host (none); calibrated against this host's half decryption, applied as "
                              "per-thread CPU quotas (cgroups, as root) or else by sleeping (default: host, no "
                              "emulation: on the robot its own computer is the real one)")
+    parser.add_argument("--robot-cpu-host-ms", type=float, metavar="MS",
+                        help="with --robot-cpu: this host's 2048-bit half-decryption time, measured once by the "
+                             "caller (the demo and the bench calibrate before starting their robots) instead of "
+                             "by this process at start")
     parser.add_argument("--robot-cpu-factor", type=float, default=1.0,
                         help="expert: stretch this robot's cryptographic work by F relative to this host, by "
                              "sleeping (overrides --robot-cpu)")
@@ -131,6 +135,9 @@ def run(args: argparse.Namespace) -> int:
         from hw_config.cpu import parse_cpu_spec
 
         parse_cpu_spec(args.robot_cpu)  # a mistake is found before anything is loaded
+    host_ms = args.robot_cpu_host_ms
+    if host_ms is not None and not (0.01 <= host_ms <= 10_000):
+        raise UserError(f"--robot-cpu-host-ms must be 0.01..10000 ms, got {host_ms:g}")
     if args.mission_end_s is not None and not 0.0 <= args.mission_end_s <= 1e7:
         raise UserError(f"--mission-end-s must be 0..1e7 seconds, got {args.mission_end_s}")
     from pmpc_app.commands._args import host_port, serial_port
@@ -152,8 +159,8 @@ def run(args: argparse.Namespace) -> int:
     emulation, quotas = _emulate(args, robot)
     try:
         rt = build_runtime(args, robot, store, scenario, crypto_stretch=emulation.sleep_factor,
-                           latency_floor=emulation.latency_floor)
-        return _serve(args, rt, store, emulation)
+                           latency_floor=emulation.latency_floor, python_floor=emulation.python_floor)
+        return _serve(args, rt, store, emulation, quotas)
     finally:
         if quotas is not None:
             quotas.close()
@@ -169,7 +176,7 @@ def _emulate(args, robot):
     # On the robot itself its computer is the real one: emulation only when asked (the demo and the
     # bench ask for the robot file's cpu: entry).
     profile = parse_cpu_spec(args.robot_cpu) if args.robot_cpu else CPU_PROFILES["host"]
-    emulation, quotas = start_emulation(profile, args.robot_cpu_factor)
+    emulation, quotas = start_emulation(profile, args.robot_cpu_factor, host_ms=args.robot_cpu_host_ms)
     if quotas is not None:
         atexit.register(quotas.close)
     if emulation.method != "none":
@@ -177,15 +184,39 @@ def _emulate(args, robot):
     return emulation, quotas
 
 
-def _write_cpu_report(path: str, emulation, before: dict, after: dict, wall_s: float) -> None:
+def _cpu_sample(rt) -> tuple[dict, float, dict]:
+    """(per-thread CPU from /proc, the client's big-number CPU, its pools' counts) now."""
+    from onboard.thread_cpu import thread_times
+
+    client = rt.client
+    return (thread_times(), 0.0 if client is None else client.bignum_cpu_s,
+            {} if client is None else client.pool_counts())
+
+
+def _write_cpu_report(path: str, emulation, quotas, before: tuple, after: tuple, wall_s: float,
+                      periods: int) -> None:
+    """cpu-<robot>.json: the emulation (factors, method, each thread's quota), the budget in board
+    cores with the factor used per thread, and the obfuscators taken and computed per step."""
     from onboard.thread_cpu import budget
 
-    doc = {"emulation": emulation.as_dict(), "budget": budget(before, after, wall_s, emulation.factor)}
+    emu = emulation.as_dict()
+    if quotas is not None:
+        emu["quotas"] = quotas.by_name()
+    bignum = {"client": after[1] - before[1]}
+    pools = {}
+    for name, now in after[2].items():
+        was = before[2].get(name, {})
+        d = {k: now[k] - was.get(k, 0) for k in ("taken", "computed", "misses")}
+        d["per_step"] = {k: round(v / periods, 3) for k, v in d.items()} if periods else {}
+        pools[name] = d
+    doc = {"emulation": emu, "budget": budget(before[0], after[0], wall_s, emulation.crypto_factor,
+                                              emulation.python_factor, bignum),
+           "obfuscators": pools, "periods": periods}
     Path(path).write_text(json.dumps(doc, indent=1) + "\n")
 
 
-def _serve(args, rt, store, emulation) -> int:
-    from onboard.thread_cpu import name_threads, thread_times
+def _serve(args, rt, store, emulation, quotas=None) -> int:
+    from onboard.thread_cpu import name_threads
 
     stopped_by: list[str] = []
 
@@ -221,10 +252,11 @@ def _serve(args, rt, store, emulation) -> int:
     try:
         rt.start(say)
         name_threads()
-        before, t0 = thread_times(), time.monotonic()
+        before, t0, k0 = _cpu_sample(rt), time.monotonic(), rt.service.periods
         rt.service.run(args.periods)
         if args.cpu_report:
-            _write_cpu_report(args.cpu_report, emulation, before, thread_times(), time.monotonic() - t0)
+            _write_cpu_report(args.cpu_report, emulation, quotas, before, _cpu_sample(rt), time.monotonic() - t0,
+                              rt.service.periods - k0)
     finally:
         rt.close()
         if trace is not None:

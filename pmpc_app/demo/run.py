@@ -221,6 +221,9 @@ def run_demo(opts: DemoOptions) -> dict:
         mission = opts.duration_s or scenario.duration_s
         duration = mission + (stop_tail_s(fleet) if opts.end_with_stop else 0.0)
         periods = int(round(duration / fleet.controller.dt_s))
+        cpu_args = _robot_cpu_args(opts)   # one robot file read, one calibration, for every robot
+        if "--robot-cpu-host-ms" in cpu_args:
+            _say(opts, f"robot CPU: host half decryption {cpu_args[-1]} ms (calibrated once, for every robot)")
         with ProcessSet(out) as procs:
             links = work / "links"
             sim_args = ["sim", "--fleet", str(fleet_path), "--scenario", str(scenario_path), "--links", str(links),
@@ -249,7 +252,6 @@ def run_demo(opts: DemoOptions) -> dict:
                         "coordinator", "serve", "--bundle", str(work / "fleet" / "coordinator"),
                         "--listen", f"127.0.0.1:{port}", *serve_args))
                     _wait_listening(procs, coord, port)
-            cpu_args = _robot_cpu_args(opts)   # one robot file, read once for every robot
             for i, name in enumerate(robots):
                 o_args = ["onboard", "--robot", str(bundled(robot_file)),
                           "--keystore", str(work / "fleet" / "robots" / name), "--port", str(links / name),
@@ -335,15 +337,28 @@ def _supervise(opts: DemoOptions, procs: ProcessSet, out: Path, robots: list[str
 
 
 def _robot_cpu_args(opts: DemoOptions) -> list[str]:
-    """The onboard processes' ``--robot-cpu``: host speed in lockstep, else as asked (or the robot file's)."""
+    """The onboard processes' ``--robot-cpu``: host speed in lockstep, else as asked (or the robot file's).
+
+    An emulated profile comes with the host's half-decryption time, measured
+    here once before any process of the run starts: robots that calibrated
+    themselves would start together on the same few cores and each time a
+    different share of them (factors 4.7-9.5 in one run on 2 cores)."""
     if not opts.realtime:
         return ["--robot-cpu", "host"]
     if opts.robot_cpu is not None:
-        return ["--robot-cpu", opts.robot_cpu]
-    from hw_config import bundled, load_robot
+        spec = opts.robot_cpu
+    else:
+        from hw_config import bundled, load_robot
 
-    robot = load_robot(bundled(ROBOT_FILES[opts.firmware]))
-    return ["--robot-cpu", robot.cpu.spec() if robot.cpu is not None else "host"]
+        robot = load_robot(bundled(ROBOT_FILES[opts.firmware]))
+        spec = robot.cpu.spec() if robot.cpu is not None else "host"
+    from hw_config.cpu import parse_cpu_spec
+
+    if not parse_cpu_spec(spec).emulated or opts.robot_cpu_factor > 1.0:
+        return ["--robot-cpu", spec]
+    from onboard.cpu_emulation import host_half_decrypt_ms
+
+    return ["--robot-cpu", spec, "--robot-cpu-host-ms", f"{host_half_decrypt_ms(reps=50):.4f}"]
 
 
 def _reap_cpu_groups() -> None:
