@@ -96,6 +96,7 @@ def test_pool_refill_and_misses():
     assert len(pool) == 3
     got = [pool.take() for _ in range(5)]
     assert pool.misses == 2 and pool.taken == 5 and len({int(g) for g in got}) == 5
+    assert pool.counts() == {"taken": 5, "computed": 3, "misses": 2, "held": 0}   # misses are not "computed"
     pool.start()
     deadline = 200
     while len(pool) < 3 and deadline:
@@ -103,7 +104,7 @@ def test_pool_refill_and_misses():
         time.sleep(0.01)
         deadline -= 1
     pool.stop()
-    assert len(pool) == 3
+    assert len(pool) == 3 and pool.counts()["computed"] == 6
     with pytest.raises(ValueError):
         ObfuscatorPool(raw, target=0)
 

@@ -271,3 +271,22 @@ def test_under_quotas_a_crypto_step_takes_at_least_the_boards_time(monkeypatch):
     assert stretch(0.002, 0.005) == []                                  # no emulation
     # 1 ms of big numbers at x9 and 1 ms of Python at x4: 13 ms on the board, 5 ms already passed
     assert stretch(0.002, 0.005, floor=9.0, py=4.0, bignum_s=0.001) == [pytest.approx(0.008)]
+
+
+def test_the_demo_calibrates_once_and_hands_the_host_time_to_every_robot():
+    from pmpc_app.demo.run import DemoOptions, _robot_cpu_args
+
+    args = _robot_cpu_args(DemoOptions(realtime=True, robot_cpu="tinker-board:half_ms=28"))
+    assert args[:3] == ["--robot-cpu", "tinker-board:half_ms=28", "--robot-cpu-host-ms"] and float(args[3]) > 0
+    assert _robot_cpu_args(DemoOptions(realtime=True, robot_cpu="host")) == ["--robot-cpu", "host"]
+    assert "--robot-cpu-host-ms" not in _robot_cpu_args(DemoOptions(realtime=True, robot_cpu_factor=5.0))
+    assert _robot_cpu_args(DemoOptions(realtime=False)) == ["--robot-cpu", "host"]
+
+
+def test_a_bad_host_time_is_one_line_exit_2(capsys, tmp_path):
+    from pmpc_app.cli import main
+
+    assert main(["onboard", "--robot", str(ROBOT), "--keystore", str(tmp_path), "--controller", "baseline",
+                 "--robot-cpu", "tinker-board", "--robot-cpu-host-ms", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--robot-cpu-host-ms" in err[0], err

@@ -8,6 +8,8 @@ public point the robot was told.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -183,6 +185,7 @@ def test_robot_rounds_track_per_step_and_decode(rig):
     robots = [RobotRounds(i, lay, key, eta_G, inverses=inv) for i in range(3)]
     plain = RobotRounds(1, lay, key, eta_G)  # no inverses: every result half-decrypted
     assert robots[1].trackers and not plain.trackers
+    cpu0 = time.thread_time()
     for step in range(3):
         s = [rng.uniform(-1, 1, 3) for _ in robots]
         by_block = {b: [] for b in range(len(lay.blocks))}
@@ -200,6 +203,10 @@ def test_robot_rounds_track_per_step_and_decode(rig):
                 np.testing.assert_allclose(g, (y + M @ y + c_mu)[r.own_rows], atol=1e-9)
             np.testing.assert_array_equal(plain.decrypt(res), got[1])
     assert all(t.full == 3 and t.tracked == 6 for r in robots for t in r.trackers.values())
+    # each robot counted its own big-number seconds (what the CPU emulation holds to the board's
+    # GMP speed): some, and together no more than this thread spent in all
+    spent = [r.bignum_s for r in robots + [plain]]
+    assert all(b > 0 for b in spent) and sum(spent) <= time.thread_time() - cpu0
 
 
 def test_a_blind_first_decryption_still_checks_the_guard_bits(rig):
