@@ -752,3 +752,20 @@ def test_valid_streams_used_by_the_fuzzer_are_accepted() -> None:
     _robot_reading(VALID_C2R, 5)
     assert decode_message(VALID_C2R[4:4 + struct.unpack(">I", VALID_C2R[:4])[0]]) == welcome()
     assert PROTOCOL_VERSION == 5
+
+
+@pytest.mark.parametrize("values", [
+    [1.0, -2.5], [1e308, 1e308], [1, 2.5], [], [float("nan")], [1.0, float("inf"), -float("inf")],
+    [True, 1.0], [2 ** 2000, 1.0], ["1.0"], [1.0, None],
+])
+def test_float_lists_get_the_item_by_item_verdict(values):
+    """The list check's fast path accepts and refuses exactly what checking each item does."""
+    from pmpc.wire.messages import ProtocolError, _float, _floats
+
+    def verdict(fn):
+        try:
+            return fn()
+        except ProtocolError:
+            return "refused"
+
+    assert verdict(lambda: _floats(values, "y", None)) == verdict(lambda: tuple(_float(v, "y", None) for v in values))

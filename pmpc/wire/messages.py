@@ -145,7 +145,15 @@ def _float(value: Any, name: str, _msg: Any) -> float:
 def _floats(value: Any, name: str, msg: Any) -> tuple[float, ...]:
     if not isinstance(value, (list, tuple)) or len(value) > MAX_DUALS:
         raise _fail(name, f"must be a list of at most {MAX_DUALS} finite numbers")
+    # Fast path, the same verdict: every item a float and their sum finite means none is
+    # inf or nan (either would make the sum inf or nan). A sum that overflows, or any
+    # other type, takes the item-by-item check.
+    if _FLOAT_ONLY.issuperset(map(type, value)) and math.isfinite(sum(value)):
+        return tuple(value)
     return tuple(_float(v, name, msg) for v in value)
+
+
+_FLOAT_ONLY = frozenset((float,))
 
 
 def _counts(value: Any, name: str, msg: Any) -> tuple[int, ...]:

@@ -144,10 +144,12 @@ def quantize(x: np.ndarray | Sequence[float], frac_bits: int, int_bits: int, wha
     is the final rounding (at most half a unit of ``2**-frac_bits``).
     """
     arr = np.asarray(x, dtype=float)
-    if not np.all(np.isfinite(arr)):
-        raise EncodeRangeError(f"{what}: non-finite value")
-    big = np.abs(arr) >= 2.0 ** int_bits
-    if np.any(big):
+    # One reduction on the common path (a round's public point, ~40 values): the largest
+    # magnitude below the bound (a nan fails the comparison too); the messages come after.
+    if arr.size and not np.abs(arr).max() < 2.0 ** int_bits:
+        if not np.isfinite(arr).all():
+            raise EncodeRangeError(f"{what}: non-finite value")
+        big = np.abs(arr) >= 2.0 ** int_bits
         raise EncodeRangeError(f"{what}: |{float(arr[big][0])!r}| >= 2**{int_bits} (layout bound)")
     scaled = np.rint(np.ldexp(arr, frac_bits))
     if frac_bits + int_bits < 63:  # exact in int64: one C-level conversion
