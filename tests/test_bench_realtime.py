@@ -13,7 +13,8 @@ from pmpc_app.bench.realtime import DEFAULT_CASES, _score, row
 from pmpc_app.demo.metrics import gap_excess_after
 
 ROOT = Path(__file__).resolve().parent.parent
-_EMU = {"profile": "tinker-board", "board_half_ms": 14.0, "host_half_ms": 1.505, "factor": 9.3, "method": "cgroup"}
+_EMU = {"profile": "tinker-board", "board_half_ms": 14.0, "host_half_ms": 1.505, "factor": 9.3,
+        "crypto_factor": 9.3, "python_factor": 4.6, "method": "cgroup"}
 
 
 def _cpu(avg: float, busiest: float) -> dict:
@@ -35,7 +36,7 @@ def test_a_run_within_every_target_is_met():
     r = _score(DEFAULT_CASES[0], _metrics())
     assert r["met"] and r["late_pct"] == 0.125, r["checks"]
     line = row({**r, "case": DEFAULT_CASES[0].name, "environment": {"load_avg_1m_before": 0.1}})
-    assert line.startswith("| join, 60 s | tinker-board 14 ms / host 1.50 ms = x9.3, cgroup | 0 | 3 of 2400 (0.12 %) | 0.4-0.7 s | "
+    assert line.startswith("| join, 60 s | tinker-board 14 ms / host 1.50 ms = crypto x9.3, Python x4.6, cgroup | 0 | 3 of 2400 (0.12 %) | 0.4-0.7 s | "
                            "0.490 m | 70.0 ms | 0.10 m | 0.90 s | 0.40 / loop 0.20, 0.45 / loop 0.25 | yes |")
 
 

@@ -151,7 +151,7 @@ def _emulation_text(e: dict | None) -> str:
     if e["method"] == "none":
         return f"{e['profile']} (x1)"
     return (f"{e['profile']} {e['board_half_ms']:g} ms / host {e['host_half_ms']:.2f} ms = crypto "
-            f"x{e['crypto_factor']:.1f}, Python x{e['python_factor']:.1f}, "
+            f"x{e.get('crypto_factor', e['factor']):.1f}, Python x{e.get('python_factor', 1.0):.1f}, "
             f"{e['method']}")
 
 
