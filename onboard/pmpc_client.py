@@ -402,8 +402,11 @@ class PmpcClient:
                 for old in [s for s in conn.results if s < ev.step - 8]:
                     del conn.results[old]
                 conn.notify()
-                # Idle until the next step: carry the trackers to the mu it will start from.
+                # Idle until the next step: carry the trackers to the mu it will start from
+                # (at the board's speed: the next contribution waits for it there too).
+                t, cpu0, bn0 = time.perf_counter(), time.thread_time(), self.bignum_cpu_s
                 self.rounds.prepare(ev.mu)
+                await self._stretch(time.thread_time() - cpu0, time.perf_counter() - t, self.bignum_cpu_s - bn0)
 
     async def _stretch(self, seconds: float, wall_s: float = 0.0, bignum_s: float | None = None) -> None:
         """After a step that took ``seconds`` of CPU (``wall_s`` of wall time), ``bignum_s`` of it
