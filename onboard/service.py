@@ -40,7 +40,7 @@ from onboard.fallback import AutotracController
 from onboard.fusion import Fusion
 from onboard.supervisor import AHEAD_STARTING, AHEAD_UNKNOWN, LinkStatus, Mode, Supervisor
 
-__all__ = ["StepOutcome", "StepClient", "ServiceConfig", "OnboardService", "TickRecord", "round_cpu_ms"]
+__all__ = ["StepOutcome", "StepClient", "ServiceConfig", "OnboardService", "TickRecord", "round_cpu_ms", "PARKED"]
 
 log = logging.getLogger("pmpc.onboard")
 
@@ -93,6 +93,10 @@ class ServiceConfig:
     #: provisioned set-point (the thesis). See :meth:`OnboardService.v_set`.
     follow_margin: float | None = None
     follow_within_m: float = float("inf")
+    #: Real time with a coordinator: a robot whose world has not started stays parked (sends no
+    #: command, so the world holds) until its supervisor drives the plan, at most this long
+    #: (wall seconds; 0: never parked). See :meth:`OnboardService._park`.
+    park_timeout_s: float = 20.0
 
 
 @dataclass(frozen=True)
@@ -120,6 +124,9 @@ class TickRecord:
     cpu_first_ms: float | None = None
     cpu_later_ms: list[float] | None = None
 
+
+#: The mode a period is traced with while the robot waits, not commanding, for the platoon to be ready.
+PARKED = "parked"
 
 #: The PMPC stack's fallback closes a gap error at this rate: (gap - d_platoon) / this, in m/s.
 FALLBACK_CLOSE_S = 1.0
@@ -196,6 +203,10 @@ class OnboardService:
         self._period_topic = getattr(self.link, "period_topic", "pose")
         self._stamps_seen = 0            # distinct board stamps so far (2: the board's clock runs)
         self._t_board_wall = time.monotonic()
+        #: Parked: the world has not started and this robot is not yet on the plan (real time only).
+        self.parked = cfg.clock == "realtime" and client is not None and cfg.park_timeout_s > 0
+        self.parked_periods = 0
+        self._park_since: float | None = None
 
     # --- one period -------------------------------------------------------------
     def wait_period(self) -> bool:
@@ -322,7 +333,8 @@ class OnboardService:
         else:
             mode = self._ahead_relayed
         if mode in (AHEAD_UNKNOWN, "absent"):
-            starting = not self._ahead_known and self.periods < self.cfg.starting_periods
+            driving = self.periods - self.parked_periods   # a parked robot's wait is no one's silence
+            starting = not self._ahead_known and driving < self.cfg.starting_periods
             return AHEAD_STARTING if starting else mode
         self._ahead_known, self._ahead_mode_last = True, mode
         return mode
@@ -448,18 +460,51 @@ class OnboardService:
         mode = self.supervisor.update(t, est.gap, est.std_gap, est.sensing_ok, self._supervised_link(outcome),
                                       closing_mps=closing, speed_mps=est.v, ahead=ahead)
         cap = self.supervisor.safe_speed(est.gap, est.v_ahead, ahead) if self.cfg.speed_cap else None
-        v_cmd = self._command(mode, accel, est, t, cap)
-        self.fusion.set_command(float(np.clip((v_cmd - est.v) / self.cfg.dt, -self.cfg.ramp, self.cfg.ramp)),
-                                None if lockstep else t)
-        self.link.send_velocity(v_cmd)
+        if self._park(mode):
+            self.shaper.reset(est.v)   # nothing commanded: the first command starts from the speed it has
+            v_cmd, shown = est.v, PARKED
+        else:
+            v_cmd, shown = self._command(mode, accel, est, t, cap), mode.value
+            self.fusion.set_command(float(np.clip((v_cmd - est.v) / self.cfg.dt, -self.cfg.ramp, self.cfg.ramp)),
+                                    None if lockstep else t)
+            self.link.send_velocity(v_cmd)
         self.last_v_cmd = v_cmd
-        rec = TickRecord(self.k, t, mode.value, outcome.status.value, est.gap, est.std_gap, est.v, accel,
+        rec = TickRecord(self.k, t, shown, outcome.status.value, est.gap, est.std_gap, est.v, accel,
                          v_cmd, outcome.rounds, outcome.latency_s * 1e3, outcome.cut, ahead, cap, v_set,
                          self._cap_preview, *round_cpu_ms(outcome.timings))
         if self.on_tick is not None:
             self.on_tick(rec)
         self.periods += 1
         return rec
+
+    def _park(self, mode: Mode) -> bool:
+        """Whether this period is still parked: the readiness barrier of the real-time start.
+
+        A robot sends its first command only once its supervisor drives the
+        plan (five good steps, and the robot ahead on the plan: the whole
+        platoon is then up), or once the world has started without it (its
+        board's clock runs: a robot restarted into a running world), or after
+        ``park_timeout_s`` (no coordinator: it drives its fallback as
+        before). The world starts when every robot has commanded, so no robot
+        drives while a slower one still calibrates, loads its keys or
+        connects. Starting each robot as soon as its own stack was up made
+        the early ones drive their fallback, counted as such, for as long as
+        the last one took (up to seconds under the board emulation), since a
+        step runs the plan only with every robot's contribution.
+        """
+        if not self.parked:
+            return False
+        now = time.monotonic()
+        if self._park_since is None:
+            self._park_since = now
+        why = ("on the plan" if mode is Mode.PMPC else "the world runs" if self._stamps_seen >= 2
+               else "parked too long" if now - self._park_since >= self.cfg.park_timeout_s else None)
+        if why is None:
+            self.parked_periods += 1
+            return True
+        self.parked = False
+        log.info("ready after %d parked periods (%s): first command at step %d", self.parked_periods, why, self.k)
+        return False
 
     def run(self, periods: int | None = None) -> None:
         """Run until ``stop()`` (or ``periods`` periods of the world); the last command is zero speed."""
@@ -486,7 +531,7 @@ class OnboardService:
         reaches ``periods`` x dt. A board whose clock never ran ends the run
         after ``periods`` periods as before.
         """
-        if self.periods < periods:
+        if self.periods - self.parked_periods < periods:
             return False
         if self.cfg.clock == "lockstep" or self._stamps_seen < 2:
             return True

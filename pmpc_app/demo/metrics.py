@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from onboard.service import PARKED
 from pmpc_app.demo.plan_limits import clipped_inputs
 from pmpc_app.demo.string_stability import steady_window, trace_string_stability
 
@@ -42,8 +43,12 @@ WINDOWS = {
                  "(true bumper-to-bumper gaps, not the sensors')",
     "time_gap_s": f"whole run, the samples where that follower moves faster than {MOVING_MPS} m/s (gap / speed)",
     "distance_m": "first to last simulator sample",
-    "deadline_misses": "whole run, robot-steps (one per robot per period) that ended late",
-    "robot_steps": "whole run, periods every robot ran (the denominator of deadline_misses)",
+    "deadline_misses": "whole run, robot-steps (one per robot per period) that ended late, from each robot's "
+                       "first command (its parked periods before the world started are in parked_s)",
+    "robot_steps": "whole run, periods every robot ran from its first command (the denominator of "
+                   "deadline_misses)",
+    "parked_s": "per robot, seconds parked before its first command: the world had not started and the "
+                "robot commanded nothing while the platoon's stacks came up (the readiness barrier)",
     "plan_clipped": "whole run, pmpc periods whose planned acceleration exceeded the firmware's ramp "
                     "(mattered: a clip that closes a gap within d_safe + near_m)",
     "fallback_s": "whole run, seconds per robot in fallback, including the start-up hysteresis (5 good steps)",
@@ -51,8 +56,8 @@ WINDOWS = {
     "steps_cut": "whole run, the leader's steps ended by the iteration budget",
     "iterations_total": "whole run, rounds of the leader's steps",
     "iterations_max": "whole run, the most rounds in one step",
-    "step_latency_ms": "steps that ran the protocol; per step the slowest robot's wall-clock time from its "
-                       "contribution to the final mu",
+    "step_latency_ms": "steps that ran the protocol from each robot's first command; per step the slowest "
+                       "robot's wall-clock time from its contribution to the final mu",
     "wall_s": "the whole demo run on this machine, provisioning (key generation) included",
     "standing_at_end": f"every robot slower than {STANDING_MPS} m/s at the last simulator sample "
                        "(the mission ends at the scenario's duration and the platoon stops before the run does)",
@@ -191,6 +196,8 @@ def compute_metrics(trace, onboard: dict[str, list[dict]], *, scenario: str, con
     """The ``metrics.json`` document of a run (``headway``, ``d_safe_each``: one value, or one per
     follower, for the gap excess; ``d_safe_each`` defaults to ``d_safe``)."""
     robots = trace.robots
+    parked = {name: sum(1 for r in rows if r.get("mode") == PARKED) for name, rows in onboard.items()}
+    onboard = {name: [r for r in rows if r.get("mode") != PARKED] for name, rows in onboard.items()}
     leader_rows = onboard.get(robots[0], []) if robots else []
     iterations = [int(r.get("rounds", 0)) for r in leader_rows]
     misses = sum(1 for rows in onboard.values() for r in rows if r.get("link") == "late")
@@ -222,6 +229,7 @@ def compute_metrics(trace, onboard: dict[str, list[dict]], *, scenario: str, con
         "plan_clipped": clipped_inputs(onboard, robots, ramp_mps2, d_safe),
         "fallback_s": {name: round(dt * sum(1 for r in rows if r.get("mode") == "fallback"), 3)
                        for name, rows in onboard.items()},
+        "parked_s": {name: round(dt * n, 3) for name, n in parked.items()},
         "brake_s": {name: round(dt * sum(1 for r in rows if r.get("mode") == "brake"), 3)
                     for name, rows in onboard.items()},
         "steps_cut": int(sum(1 for r in leader_rows if r.get("cut"))),
