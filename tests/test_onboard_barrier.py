@@ -127,3 +127,25 @@ def test_without_a_coordinator_a_parked_robot_drives_its_fallback_after_the_time
     modes = [rec.mode for _, rec in recs["r2"]]
     assert modes[:19] == [PARKED] * 19 and modes[-1] == "fallback", modes
     assert "wall" in started                                   # the world started on its commands
+
+
+def test_parked_periods_are_reported_apart_from_fallback_and_lateness():
+    """A parked period (no command, the world not started) is neither fallback nor a late robot-step."""
+    from pmpc_app.demo.metrics import compute_metrics
+    from pmpc_app.demo.report import summary_text
+    from tests.test_demo_spacing import _trace
+
+    tr = _trace()
+    tr.x = np.cumsum(tr.v, axis=0) * 0.01
+    tr.collisions = []
+    parked = [{"t": 0.0, "k": k, "mode": PARKED, "link": "degraded", "latency_ms": 70.0} for k in range(30)]
+    driving = [{"t": 0.1 * k, "k": 30 + k, "mode": "pmpc" if k else "fallback", "link": "ok" if k else "late",
+                "latency_ms": 50.0} for k in range(10)]
+    rows = {"r1": driving, "r2": parked + driving, "r3": parked[:5] + driving}
+    m = compute_metrics(tr, rows, scenario="brake", controller="pmpc", key_bits=1024, wall_s=1.0,
+                        d_safe=0.5, dt=0.1, headway=0.1)
+    assert m["parked_s"] == {"r1": 0.0, "r2": 3.0, "r3": 0.5}
+    assert m["fallback_s"] == {"r1": 0.1, "r2": 0.1, "r3": 0.1}
+    assert m["deadline_misses"] == 3 and m["robot_steps"] == 30
+    assert m["step_latency_ms"]["max"] == 50.0
+    assert "parked before the start: r2 3.0s, r3 0.5s" in summary_text(m)

@@ -108,6 +108,7 @@ def _score(case: Case, m: dict) -> dict:
         checks["<= 0.5 board core per robot"] = max(b["board_cores"] for b in cpu.values()) <= 0.5
         checks["busiest thread <= 0.3"] = max(b["busiest_board_cores"] for b in cpu.values()) <= 0.3
     return {"late": late, "robot_steps": robot_steps, "late_pct": late_pct, "fallback_s": fallback,
+            "parked_s": m.get("parked_s"),
             "min_gap_m": m["min_gap_m"], "min_gap_at": m.get("min_gap_at"), "p99_ms": p99,
             "median_ms": m["step_latency_ms"]["median"], "collisions": m["collisions"]["count"],
             "simulated_s": run_s, "wall_s": m["wall_s"], "checks": checks, "met": all(checks.values()),

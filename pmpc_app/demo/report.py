@@ -315,7 +315,8 @@ def _modes_text(m: dict) -> str:
 
     brake = per_robot("brake_s")
     text = "AUTOTRAC throughout" if m["controller"] == "baseline" else f"fallback: {per_robot('fallback_s') or 'none'}"
-    return text + (f"; brake: {brake}" if brake else "")
+    parked = per_robot("parked_s")
+    return text + (f"; brake: {brake}" if brake else "") + (f"; parked before the start: {parked}" if parked else "")
 
 
 def spacing_text(m: dict) -> str | None:
