@@ -97,6 +97,9 @@ class ServiceConfig:
     #: command, so the world holds) until its supervisor drives the plan, at most this long
     #: (wall seconds; 0: never parked). See :meth:`OnboardService._park`.
     park_timeout_s: float = 20.0
+    #: Real time: a period whose boundary passed at most this long ago (the previous period
+    #: overran it) still runs, late, instead of being skipped. See :meth:`OnboardService.wait_period`.
+    overrun_s: float = 0.04
 
 
 @dataclass(frozen=True)
@@ -207,10 +210,21 @@ class OnboardService:
         self.parked = cfg.clock == "realtime" and client is not None and cfg.park_timeout_s > 0
         self.parked_periods = 0
         self._park_since: float | None = None
+        self._boundary: float | None = None   # real time: the monotonic time this period began
 
     # --- one period -------------------------------------------------------------
     def wait_period(self) -> bool:
-        """Block until the next period may run; False when the board did not deliver it."""
+        """Block until the next period may run; False when the board did not deliver it.
+
+        In real time a period that overran its successor's boundary by at
+        most ``overrun_s`` is followed by that successor at once, late, not by
+        the one after: skipping it left this robot's contribution out of a
+        step, which the coordinator closes degraded for every robot (seen as
+        the missing periods of one robot whose tick ended a few ms past the
+        boundary under its CPU quota). The step's deadline counts from the
+        boundary, so a late period waits that much less and the loop is back
+        on the grid within a period.
+        """
         dt = self.cfg.dt
         if self.cfg.clock == "lockstep":
             first = self.periods == 0
@@ -221,12 +235,15 @@ class OnboardService:
             return ok
         now = time.time()
         k = int(now // dt) + 1
+        if self.periods and self.k + 1 < k and now - (self.k + 1) * dt <= self.cfg.overrun_s:
+            k = self.k + 1   # the last period overran its boundary a little: run this one now, late
         if k <= self.k:
             k = self.k + 1
         delay = k * dt - now
         if delay > 0:
             time.sleep(delay)
         self.k = k
+        self._boundary = time.monotonic() + min(0.0, delay)   # when this period began, on this clock
         return True
 
     def _wait_pose(self, stamp_s: float) -> bool:
@@ -370,9 +387,12 @@ class OnboardService:
             v_cap = preview_cap(self.speed_cap, t, self.cfg.dt, len(self.slice.F_vel))
         self._cap_preview = None if v_cap is None else [float(c) for c in v_cap]
         share = self.slice.contribution(self._local_state(est), v_set=v_set, v_cap=v_cap)
-        budget = self.cfg.step_budget_s if self.cfg.clock == "realtime" else self.cfg.lockstep_budget_s
+        if self.cfg.clock == "realtime":   # from the period's boundary, however late this tick got here
+            deadline = (self._boundary if self._boundary is not None else time.monotonic()) + self.cfg.step_budget_s
+        else:
+            deadline = time.monotonic() + self.cfg.lockstep_budget_s
         try:
-            outcome = self.client.step(self.k, share, time.monotonic() + budget, self._intent(est))
+            outcome = self.client.step(self.k, share, deadline, self._intent(est))
         except Exception:  # noqa: BLE001 - the control loop outlives any client bug
             log.exception("PMPC client failed in step %d; treating the coordinator as unreachable", self.k)
             outcome = StepOutcome(LinkStatus.UNREACHABLE)

@@ -200,3 +200,31 @@ def test_a_run_lasts_its_periods_of_the_world_not_its_own(monkeypatch):
     assert svc.t_board >= 1.9, svc.t_board          # 20 periods of the world, after its hold
     assert svc.periods >= 28, svc.periods
     assert board.commands[-1] == 0.0                # and it ends with a stop command
+
+
+def test_a_period_that_overran_a_little_is_followed_by_the_next_not_skipped(monkeypatch):
+    """Found in the real-time runs on the emulated board: a tick that ended a few ms past the next
+    boundary made the loop skip that period, so the robot's contribution was missing and the
+    coordinator closed the step degraded for every robot. The step's deadline counts from the
+    boundary, so the late period waits that much less."""
+    import onboard.service as service
+    from onboard.service import StepOutcome
+    from onboard.supervisor import LinkStatus
+
+    clock = FakeClock()
+    monkeypatch.setattr(service, "time", clock)
+    svc = _follower(FakeBoard(clock, 0.0))
+    deadlines = []
+    svc.client = SimpleNamespace(step=lambda k, share, deadline_s, mode: deadlines.append(deadline_s)
+                                 or StepOutcome(LinkStatus.UNREACHABLE))
+    svc.wait_period()
+    k0, start = svc.k, clock.now
+    svc.tick()
+    clock.now = start + 0.1 + 0.005            # overran the next boundary by 5 ms
+    svc.wait_period()
+    assert svc.k == k0 + 1 and clock.now == start + 0.105      # run now, late, not skipped
+    svc.tick()
+    assert deadlines[-1] == pytest.approx(start + 0.1 + svc.cfg.step_budget_s)
+    clock.now = start + 0.2 + 0.06             # overran by more than a late start can make good
+    svc.wait_period()
+    assert svc.k == k0 + 3
