@@ -211,6 +211,7 @@ class OnboardService:
         self.parked_periods = 0
         self._park_since: float | None = None
         self._boundary: float | None = None   # real time: the monotonic time this period began
+        self._late_start = False              # real time: this period began after its boundary
 
     # --- one period -------------------------------------------------------------
     def wait_period(self) -> bool:
@@ -223,7 +224,10 @@ class OnboardService:
         the missing periods of one robot whose tick ended a few ms past the
         boundary under its CPU quota). The step's deadline counts from the
         boundary, so a late period waits that much less and the loop is back
-        on the grid within a period.
+        on the grid within a period. Only one period in a row starts late: a
+        loop that overruns every period (a starved CPU) would otherwise make
+        every step late for the whole platoon, where a skipped period costs
+        one step.
         """
         dt = self.cfg.dt
         if self.cfg.clock == "lockstep":
@@ -235,14 +239,16 @@ class OnboardService:
             return ok
         now = time.time()
         k = int(now // dt) + 1
-        if self.periods and self.k + 1 < k and now - (self.k + 1) * dt <= self.cfg.overrun_s:
+        late = self.periods and not self._late_start and self.k + 1 < k \
+            and now - (self.k + 1) * dt <= self.cfg.overrun_s
+        if late:
             k = self.k + 1   # the last period overran its boundary a little: run this one now, late
         if k <= self.k:
             k = self.k + 1
         delay = k * dt - now
         if delay > 0:
             time.sleep(delay)
-        self.k = k
+        self.k, self._late_start = k, bool(late)
         self._boundary = time.monotonic() + min(0.0, delay)   # when this period began, on this clock
         return True
 

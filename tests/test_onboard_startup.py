@@ -228,3 +228,12 @@ def test_a_period_that_overran_a_little_is_followed_by_the_next_not_skipped(monk
     clock.now = start + 0.2 + 0.06             # overran by more than a late start can make good
     svc.wait_period()
     assert svc.k == k0 + 3
+    assert clock.now == pytest.approx(start + 0.3)
+    svc.tick()
+    clock.now = start + 0.4 + 0.005            # on time, then a small overrun: late once more
+    svc.wait_period()
+    assert svc.k == k0 + 4
+    svc.tick()
+    clock.now = start + 0.5 + 0.005            # it would be two late starts in a row: back to the grid
+    svc.wait_period()
+    assert svc.k == k0 + 6 and clock.now == pytest.approx(start + 0.6)
