@@ -508,9 +508,11 @@ class OnboardService:
 
         A robot sends its first command only once its supervisor drives the
         plan (five good steps, and the robot ahead on the plan: the whole
-        platoon is then up), or once the world has started without it (its
-        board's clock runs: a robot restarted into a running world), or after
-        ``park_timeout_s`` (no coordinator: it drives its fallback as
+        platoon is then up); or once the protocol has run long enough for
+        that and it is still not on the plan (its own sensing brakes it: it
+        must not hold the platoon); or once the world has started without it
+        (its board's clock runs: a robot restarted into a running world); or
+        after ``park_timeout_s`` (no coordinator: it drives its fallback as
         before). The world starts when every robot has commanded, so no robot
         drives while a slower one still calibrates, loads its keys or
         connects. Starting each robot as soon as its own stack was up made
@@ -523,7 +525,11 @@ class OnboardService:
         now = time.monotonic()
         if self._park_since is None:
             self._park_since = now
-        why = ("on the plan" if mode is Mode.PMPC else "the world runs" if self._stamps_seen >= 2
+        # the protocol has run long enough for the platoon to come onto the plan from the front:
+        # a robot that is still not on it (its own sensing brakes it, say) must not hold the world
+        settled = self.supervisor.consecutive_ok >= self.supervisor.cfg.ok_steps_to_return + self.slice.index + 2
+        why = ("on the plan" if mode is Mode.PMPC else f"the protocol runs, mode {mode.value}" if settled
+               else "the world runs" if self._stamps_seen >= 2
                else "parked too long" if now - self._park_since >= self.cfg.park_timeout_s else None)
         if why is None:
             self.parked_periods += 1

@@ -149,3 +149,16 @@ def test_parked_periods_are_reported_apart_from_fallback_and_lateness():
     assert m["deadline_misses"] == 3 and m["robot_steps"] == 30
     assert m["step_latency_ms"]["max"] == 50.0
     assert "parked before the start: r2 3.0s, r3 0.5s" in summary_text(m)
+
+
+def test_a_robot_its_own_sensing_brakes_does_not_hold_the_world(monkeypatch):
+    """A follower too close to start on the plan commands its brake once the protocol has run long
+    enough for the platoon to be on the plan; the world starts then, not after the timeout."""
+    clock = FakeClock()
+    robots, started = _platoon(clock, late_s=0.0)
+    robots[1][1].gap = lambda t: 0.2                            # below the hard minimum 0.3 m
+    recs = _run(monkeypatch, clock, robots, 2.0)
+    modes = [rec.mode for _, rec in recs["r2"]]
+    assert "wall" in started and modes[-1] == "brake", modes
+    assert modes.count(PARKED) <= 5 + 1 + 2, modes
+    assert "fallback" not in [rec.mode for _, rec in recs["r1"]]
