@@ -126,6 +126,10 @@ class TickRecord:
     #: PMPC client measured it on its own thread (:func:`round_cpu_ms`); None: no such round.
     cpu_first_ms: float | None = None
     cpu_later_ms: list[float] | None = None
+    #: Real time: when this period's tick began and when its command went out, in ms after the
+    #: period's boundary (where a tick's time goes when it overruns the next boundary).
+    start_ms: float | None = None
+    sent_ms: float | None = None
 
 
 #: The mode a period is traced with while the robot waits, not commanding, for the platoon to be ready.
@@ -471,6 +475,7 @@ class OnboardService:
 
     def tick(self) -> TickRecord:
         """Run one period: sense, solve, supervise, command."""
+        start_ms = self._since_boundary_ms()
         self._sense()
         lockstep = self.cfg.clock == "lockstep"
         t = self.periods * self.cfg.dt if lockstep else self._board_now()
@@ -497,11 +502,16 @@ class OnboardService:
         self.last_v_cmd = v_cmd
         rec = TickRecord(self.k, t, shown, outcome.status.value, est.gap, est.std_gap, est.v, accel,
                          v_cmd, outcome.rounds, outcome.latency_s * 1e3, outcome.cut, ahead, cap, v_set,
-                         self._cap_preview, *round_cpu_ms(outcome.timings))
+                         self._cap_preview, *round_cpu_ms(outcome.timings), start_ms, self._since_boundary_ms())
         if self.on_tick is not None:
             self.on_tick(rec)
         self.periods += 1
         return rec
+
+    def _since_boundary_ms(self) -> float | None:
+        if self._boundary is None:
+            return None
+        return round(1e3 * (time.monotonic() - self._boundary), 2)
 
     def _park(self, mode: Mode) -> bool:
         """Whether this period is still parked: the readiness barrier of the real-time start.

@@ -223,7 +223,7 @@ def test_a_period_that_overran_a_little_is_followed_by_the_next_not_skipped(monk
     clock.now = start + 0.1 + 0.005            # overran the next boundary by 5 ms
     svc.wait_period()
     assert svc.k == k0 + 1 and clock.now == start + 0.105      # run now, late, not skipped
-    svc.tick()
+    assert svc.tick().start_ms == pytest.approx(5.0)            # the trace says how late it began
     assert deadlines[-1] == pytest.approx(start + 0.1 + svc.cfg.step_budget_s)
     clock.now = start + 0.2 + 0.06             # overran by more than a late start can make good
     svc.wait_period()
