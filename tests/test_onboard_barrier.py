@@ -146,7 +146,11 @@ def test_parked_periods_are_reported_apart_from_fallback_and_lateness():
                         d_safe=0.5, dt=0.1, headway=0.1)
     assert m["parked_s"] == {"r1": 0.0, "r2": 3.0, "r3": 0.5}
     assert m["fallback_s"] == {"r1": 0.1, "r2": 0.1, "r3": 0.1}
-    assert m["deadline_misses"] == 3 and m["robot_steps"] == 30
+    assert m["deadline_misses"] == 3 and m["robot_steps"] == 30 and m["skipped_periods"]["r1"] == 0
+    rows["r1"] = driving[:4] + driving[6:]                        # r1's loop skipped two periods
+    m = compute_metrics(tr, rows, scenario="brake", controller="pmpc", key_bits=1024, wall_s=1.0,
+                        d_safe=0.5, dt=0.1, headway=0.1)
+    assert m["skipped_periods"]["r1"] == 2 and m["deadline_misses"] == 5 and m["robot_steps"] == 30
     assert m["step_latency_ms"]["max"] == 50.0
     assert "parked before the start: r2 3.0s, r3 0.5s" in summary_text(m)
 

@@ -43,10 +43,13 @@ WINDOWS = {
                  "(true bumper-to-bumper gaps, not the sensors')",
     "time_gap_s": f"whole run, the samples where that follower moves faster than {MOVING_MPS} m/s (gap / speed)",
     "distance_m": "first to last simulator sample",
-    "deadline_misses": "whole run, robot-steps (one per robot per period) that ended late, from each robot's "
-                       "first command (its parked periods before the world started are in parked_s)",
-    "robot_steps": "whole run, periods every robot ran from its first command (the denominator of "
+    "deadline_misses": "whole run, robot-steps (one per robot per period) that ended late or that the robot "
+                       "skipped (skipped_periods), from each robot's first command (its parked periods before "
+                       "the world started are in parked_s)",
+    "robot_steps": "whole run, periods every robot ran or skipped from its first command (the denominator of "
                    "deadline_misses)",
+    "skipped_periods": "per robot, periods of the protocol's step grid it ran no tick for (its loop overran "
+                       "past the next period, or its process was down), from its first command",
     "parked_s": "per robot, seconds parked before its first command: the world had not started and the "
                 "robot commanded nothing while the platoon's stacks came up (the readiness barrier)",
     "plan_clipped": "whole run, pmpc periods whose planned acceleration exceeded the firmware's ramp "
@@ -110,6 +113,17 @@ def _latency(onboard: dict[str, list[dict]]) -> dict:
         return {"median": None, "p99": None, "max": None, "steps": 0}
     return {"median": float(np.median(lat)), "p99": float(np.percentile(lat, 99)), "max": float(lat.max()),
             "steps": int(lat.size)}
+
+
+def skipped_periods(rows: list[dict]) -> int:
+    """Steps of the grid between a robot's consecutive ticks that it ran no tick for.
+
+    A skipped period is a step without this robot's contribution (the
+    coordinator closes it degraded for every robot): a missed deadline of
+    this robot's too, though no trace row says so.
+    """
+    ks = [int(r["k"]) for r in rows if "k" in r]
+    return int(sum(b - a - 1 for a, b in zip(ks, ks[1:]) if b > a + 1))
 
 
 def _quantiles(values: list[float]) -> dict | None:
@@ -200,7 +214,8 @@ def compute_metrics(trace, onboard: dict[str, list[dict]], *, scenario: str, con
     onboard = {name: [r for r in rows if r.get("mode") != PARKED] for name, rows in onboard.items()}
     leader_rows = onboard.get(robots[0], []) if robots else []
     iterations = [int(r.get("rounds", 0)) for r in leader_rows]
-    misses = sum(1 for rows in onboard.values() for r in rows if r.get("link") == "late")
+    skipped = {name: skipped_periods(rows) for name, rows in onboard.items()}
+    misses = sum(1 for rows in onboard.values() for r in rows if r.get("link") == "late") + sum(skipped.values())
     min_gap = float(np.min(trace.gap)) if trace.gap.size else None
     where = None
     if trace.gap.size:
@@ -225,7 +240,8 @@ def compute_metrics(trace, onboard: dict[str, list[dict]], *, scenario: str, con
         "distance_m": {name: float(trace.x[-1, i] - trace.x[0, i]) for i, name in enumerate(robots)}
         if trace.x.size else {},
         "deadline_misses": int(misses),
-        "robot_steps": int(sum(len(rows) for rows in onboard.values())),
+        "robot_steps": int(sum(len(rows) for rows in onboard.values()) + sum(skipped.values())),
+        "skipped_periods": skipped,
         "plan_clipped": clipped_inputs(onboard, robots, ramp_mps2, d_safe),
         "fallback_s": {name: round(dt * sum(1 for r in rows if r.get("mode") == "fallback"), 3)
                        for name, rows in onboard.items()},
