@@ -40,7 +40,7 @@ from onboard.fallback import AutotracController
 from onboard.fusion import Fusion
 from onboard.supervisor import AHEAD_STARTING, AHEAD_UNKNOWN, LinkStatus, Mode, Supervisor
 
-__all__ = ["StepOutcome", "StepClient", "ServiceConfig", "OnboardService", "TickRecord", "round_cpu_ms"]
+__all__ = ["StepOutcome", "StepClient", "ServiceConfig", "OnboardService", "TickRecord", "round_cpu_ms", "PARKED"]
 
 log = logging.getLogger("pmpc.onboard")
 
@@ -93,6 +93,13 @@ class ServiceConfig:
     #: provisioned set-point (the thesis). See :meth:`OnboardService.v_set`.
     follow_margin: float | None = None
     follow_within_m: float = float("inf")
+    #: Real time with a coordinator: a robot whose world has not started stays parked (sends no
+    #: command, so the world holds) until its supervisor drives the plan, at most this long
+    #: (wall seconds; 0: never parked). See :meth:`OnboardService._park`.
+    park_timeout_s: float = 20.0
+    #: Real time: a period whose boundary passed at most this long ago (the previous period
+    #: overran it) still runs, late, instead of being skipped. See :meth:`OnboardService.wait_period`.
+    overrun_s: float = 0.04
 
 
 @dataclass(frozen=True)
@@ -119,7 +126,14 @@ class TickRecord:
     #: PMPC client measured it on its own thread (:func:`round_cpu_ms`); None: no such round.
     cpu_first_ms: float | None = None
     cpu_later_ms: list[float] | None = None
+    #: Real time: when this period's tick began and when its command went out, in ms after the
+    #: period's boundary (where a tick's time goes when it overruns the next boundary).
+    start_ms: float | None = None
+    sent_ms: float | None = None
 
+
+#: The mode a period is traced with while the robot waits, not commanding, for the platoon to be ready.
+PARKED = "parked"
 
 #: The PMPC stack's fallback closes a gap error at this rate: (gap - d_platoon) / this, in m/s.
 FALLBACK_CLOSE_S = 1.0
@@ -196,10 +210,29 @@ class OnboardService:
         self._period_topic = getattr(self.link, "period_topic", "pose")
         self._stamps_seen = 0            # distinct board stamps so far (2: the board's clock runs)
         self._t_board_wall = time.monotonic()
+        #: Parked: the world has not started and this robot is not yet on the plan (real time only).
+        self.parked = cfg.clock == "realtime" and client is not None and cfg.park_timeout_s > 0
+        self.parked_periods = 0
+        self._park_since: float | None = None
+        self._boundary: float | None = None   # real time: the monotonic time this period began
+        self._late_start = False              # real time: this period began after its boundary
 
     # --- one period -------------------------------------------------------------
     def wait_period(self) -> bool:
-        """Block until the next period may run; False when the board did not deliver it."""
+        """Block until the next period may run; False when the board did not deliver it.
+
+        In real time a period that overran its successor's boundary by at
+        most ``overrun_s`` is followed by that successor at once, late, not by
+        the one after: skipping it left this robot's contribution out of a
+        step, which the coordinator closes degraded for every robot (seen as
+        the missing periods of one robot whose tick ended a few ms past the
+        boundary under its CPU quota). The step's deadline counts from the
+        boundary, so a late period waits that much less and the loop is back
+        on the grid within a period. Only one period in a row starts late: a
+        loop that overruns every period (a starved CPU) would otherwise make
+        every step late for the whole platoon, where a skipped period costs
+        one step.
+        """
         dt = self.cfg.dt
         if self.cfg.clock == "lockstep":
             first = self.periods == 0
@@ -210,12 +243,17 @@ class OnboardService:
             return ok
         now = time.time()
         k = int(now // dt) + 1
+        late = self.periods and not self._late_start and self.k + 1 < k \
+            and now - (self.k + 1) * dt <= self.cfg.overrun_s
+        if late:
+            k = self.k + 1   # the last period overran its boundary a little: run this one now, late
         if k <= self.k:
             k = self.k + 1
         delay = k * dt - now
         if delay > 0:
             time.sleep(delay)
-        self.k = k
+        self.k, self._late_start = k, bool(late)
+        self._boundary = time.monotonic() + min(0.0, delay)   # when this period began, on this clock
         return True
 
     def _wait_pose(self, stamp_s: float) -> bool:
@@ -322,7 +360,8 @@ class OnboardService:
         else:
             mode = self._ahead_relayed
         if mode in (AHEAD_UNKNOWN, "absent"):
-            starting = not self._ahead_known and self.periods < self.cfg.starting_periods
+            driving = self.periods - self.parked_periods   # a parked robot's wait is no one's silence
+            starting = not self._ahead_known and driving < self.cfg.starting_periods
             return AHEAD_STARTING if starting else mode
         self._ahead_known, self._ahead_mode_last = True, mode
         return mode
@@ -358,9 +397,12 @@ class OnboardService:
             v_cap = preview_cap(self.speed_cap, t, self.cfg.dt, len(self.slice.F_vel))
         self._cap_preview = None if v_cap is None else [float(c) for c in v_cap]
         share = self.slice.contribution(self._local_state(est), v_set=v_set, v_cap=v_cap)
-        budget = self.cfg.step_budget_s if self.cfg.clock == "realtime" else self.cfg.lockstep_budget_s
+        if self.cfg.clock == "realtime":   # from the period's boundary, however late this tick got here
+            deadline = (self._boundary if self._boundary is not None else time.monotonic()) + self.cfg.step_budget_s
+        else:
+            deadline = time.monotonic() + self.cfg.lockstep_budget_s
         try:
-            outcome = self.client.step(self.k, share, time.monotonic() + budget, self._intent(est))
+            outcome = self.client.step(self.k, share, deadline, self._intent(est))
         except Exception:  # noqa: BLE001 - the control loop outlives any client bug
             log.exception("PMPC client failed in step %d; treating the coordinator as unreachable", self.k)
             outcome = StepOutcome(LinkStatus.UNREACHABLE)
@@ -433,6 +475,7 @@ class OnboardService:
 
     def tick(self) -> TickRecord:
         """Run one period: sense, solve, supervise, command."""
+        start_ms = self._since_boundary_ms()
         self._sense()
         lockstep = self.cfg.clock == "lockstep"
         t = self.periods * self.cfg.dt if lockstep else self._board_now()
@@ -448,18 +491,62 @@ class OnboardService:
         mode = self.supervisor.update(t, est.gap, est.std_gap, est.sensing_ok, self._supervised_link(outcome),
                                       closing_mps=closing, speed_mps=est.v, ahead=ahead)
         cap = self.supervisor.safe_speed(est.gap, est.v_ahead, ahead) if self.cfg.speed_cap else None
-        v_cmd = self._command(mode, accel, est, t, cap)
-        self.fusion.set_command(float(np.clip((v_cmd - est.v) / self.cfg.dt, -self.cfg.ramp, self.cfg.ramp)),
-                                None if lockstep else t)
-        self.link.send_velocity(v_cmd)
+        if self._park(mode):
+            self.shaper.reset(est.v)   # nothing commanded: the first command starts from the speed it has
+            v_cmd, shown = est.v, PARKED
+        else:
+            v_cmd, shown = self._command(mode, accel, est, t, cap), mode.value
+            self.fusion.set_command(float(np.clip((v_cmd - est.v) / self.cfg.dt, -self.cfg.ramp, self.cfg.ramp)),
+                                    None if lockstep else t)
+            self.link.send_velocity(v_cmd)
         self.last_v_cmd = v_cmd
-        rec = TickRecord(self.k, t, mode.value, outcome.status.value, est.gap, est.std_gap, est.v, accel,
+        rec = TickRecord(self.k, t, shown, outcome.status.value, est.gap, est.std_gap, est.v, accel,
                          v_cmd, outcome.rounds, outcome.latency_s * 1e3, outcome.cut, ahead, cap, v_set,
-                         self._cap_preview, *round_cpu_ms(outcome.timings))
+                         self._cap_preview, *round_cpu_ms(outcome.timings), start_ms, self._since_boundary_ms())
         if self.on_tick is not None:
             self.on_tick(rec)
         self.periods += 1
         return rec
+
+    def _since_boundary_ms(self) -> float | None:
+        if self._boundary is None:
+            return None
+        return round(1e3 * (time.monotonic() - self._boundary), 2)
+
+    def _park(self, mode: Mode) -> bool:
+        """Whether this period is still parked: the readiness barrier of the real-time start.
+
+        A robot sends its first command only once its supervisor drives the
+        plan (five good steps, and the robot ahead on the plan: the whole
+        platoon is then up); or once the protocol has run long enough for
+        that and it is still not on the plan (its own sensing brakes it: it
+        must not hold the platoon); or once the world has started without it
+        (its board's clock runs: a robot restarted into a running world); or
+        after ``park_timeout_s`` (no coordinator: it drives its fallback as
+        before). The world starts when every robot has commanded, so no robot
+        drives while a slower one still calibrates, loads its keys or
+        connects. Starting each robot as soon as its own stack was up made
+        the early ones drive their fallback, counted as such, for as long as
+        the last one took (up to seconds under the board emulation), since a
+        step runs the plan only with every robot's contribution.
+        """
+        if not self.parked:
+            return False
+        now = time.monotonic()
+        if self._park_since is None:
+            self._park_since = now
+        # the protocol has run long enough for the platoon to come onto the plan from the front:
+        # a robot that is still not on it (its own sensing brakes it, say) must not hold the world
+        settled = self.supervisor.consecutive_ok >= self.supervisor.cfg.ok_steps_to_return + self.slice.index + 2
+        why = ("on the plan" if mode is Mode.PMPC else f"the protocol runs, mode {mode.value}" if settled
+               else "the world runs" if self._stamps_seen >= 2
+               else "parked too long" if now - self._park_since >= self.cfg.park_timeout_s else None)
+        if why is None:
+            self.parked_periods += 1
+            return True
+        self.parked = False
+        log.info("ready after %d parked periods (%s): first command at step %d", self.parked_periods, why, self.k)
+        return False
 
     def run(self, periods: int | None = None) -> None:
         """Run until ``stop()`` (or ``periods`` periods of the world); the last command is zero speed."""
@@ -486,7 +573,7 @@ class OnboardService:
         reaches ``periods`` x dt. A board whose clock never ran ends the run
         after ``periods`` periods as before.
         """
-        if self.periods < periods:
+        if self.periods - self.parked_periods < periods:
             return False
         if self.cfg.clock == "lockstep" or self._stamps_seen < 2:
             return True
