@@ -56,3 +56,17 @@ def test_metrics_json_and_the_summary_carry_them():
     assert isinstance(m["windows"]["gap_excess_m"], str)
     text = summary_text(m)
     assert "largest gap excess 5-10.1 s: 1.000 m (r3 at 6.0 s)" in text and "r2 0.1s from 0.30s" in text
+
+
+def test_the_time_gap_is_a_headway_while_driving_not_while_creeping_up_after_a_stop():
+    from pmpc_app.demo.metrics import _time_gaps
+
+    tr = _trace()
+    # after the stop r2 creeps the last centimetres at 0.1 m/s: gap / speed would be ~5 s there
+    creep = (tr.t > 12.0) & (tr.t < 13.5)
+    tr.v[creep, 1] = 0.1
+    got = {x["robot"]: x for x in _time_gaps(tr)}
+    assert got["r2"]["p90"] == pytest.approx((0.5 + 0.1 * 0.65) / 0.65, rel=1e-6)
+    # a follower that really drives with a long time gap is seen
+    tr.gap[tr.t < 10.0, 1] += 1.3
+    assert _time_gaps(tr)[1]["p90"] > 2.5

@@ -25,6 +25,11 @@ __all__ = ["load_onboard_trace", "compute_metrics", "round_cpu", "gap_excess_aft
 #: A follower slower than this is standing, and its time gap is not defined.
 MOVING_MPS = 0.05
 
+#: The time gap (gap / speed) is a headway while driving: below this speed (a follower
+#: creeping the last centimetres up to d_safe after a stop) it grows without bound and
+#: says nothing about whether the platoon holds together.
+DRIVING_MPS = 0.2
+
 #: At most this fast counts as standing (the run's end).
 STANDING_MPS = 0.02
 
@@ -41,7 +46,7 @@ WINDOWS = {
     "collisions": "whole run, every pair of robots (the simulator's contacts)",
     "min_gap_m": "whole run, every simulator sample of every neighbour pair, start-up included "
                  "(true bumper-to-bumper gaps, not the sensors')",
-    "time_gap_s": f"whole run, the samples where that follower moves faster than {MOVING_MPS} m/s (gap / speed)",
+    "time_gap_s": f"whole run, the samples where that follower drives faster than {DRIVING_MPS} m/s (gap / speed)",
     "distance_m": "first to last simulator sample",
     "deadline_misses": "whole run, robot-steps (one per robot per period) that ended late or that the robot "
                        "skipped (skipped_periods), from each robot's first command (its parked periods before "
@@ -95,8 +100,8 @@ def _time_gaps(trace) -> list[dict]:
     out = []
     for i in range(1, trace.v.shape[1]):
         v, gap = trace.v[:, i], trace.gap[:, i - 1]
-        moving = v > MOVING_MPS
-        tg = gap[moving] / v[moving]
+        driving = v > DRIVING_MPS
+        tg = gap[driving] / v[driving]
         out.append({"robot": trace.robots[i], "median": _pct(tg, 50), "p70": _pct(tg, 70), "p90": _pct(tg, 90)})
     return out
 
