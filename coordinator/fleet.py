@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import os
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -63,13 +64,27 @@ from pmpc.wire.messages import (Contribution, KeyUpdate, RoundAnswer, RoundReque
                                 ciphertext_width)
 from pmpc.wire.packed import PackedError
 
-__all__ = ["FleetRunner", "StepMetrics", "Conn", "HARD_ITERATION_CAP"]
+__all__ = ["FleetRunner", "StepMetrics", "Conn", "HARD_ITERATION_CAP", "one_cpu"]
 
 log = logging.getLogger("pmpc.coordinator")
 
 #: The plaintext solvers' cap (pmpc.control.dual.HARD_ITERATION_CAP), repeated
 #: here because the coordinator may not import the plaintext package.
 HARD_ITERATION_CAP = 20_000
+
+
+def one_cpu() -> bool:
+    """Whether this process may run on one CPU only (its affinity mask, else the machine).
+
+    Then a worker thread for the arithmetic buys no parallelism: it only
+    adds a hand-over per computation (queue, wake-up, a callback through
+    the loop's self-pipe) and, with gmpy2 releasing the GIL around every
+    multiplication, a GIL exchange with the event loop per operation.
+    """
+    try:
+        return len(os.sched_getaffinity(0)) == 1
+    except (AttributeError, OSError):  # pragma: no cover - not Linux
+        return (os.cpu_count() or 1) == 1
 
 
 class Conn(Protocol):
@@ -133,7 +148,7 @@ class FleetRunner:
 
     def __init__(self, fleet: FleetBundle, *, step_budget_ms: int = 80, max_iter_per_step: int = 0,
                  window: int | None = None, on_metrics: Callable[[StepMetrics], None] | None = None,
-                 workers: int = 1) -> None:
+                 workers: int = 1, inline: bool | None = None) -> None:
         self.fleet = fleet
         self.budget_s = step_budget_ms / 1e3
         self.step_budget_ms = step_budget_ms
@@ -147,6 +162,9 @@ class FleetRunner:
         self._pending: tuple[FleetBundle, EncryptedAffineMap] | None = None
         self.executor = ThreadPoolExecutor(1, thread_name_prefix=f"pmpc-{fleet.fleet_id}",
                                            initializer=release_gil_in_this_thread)
+        #: Arithmetic on the event loop itself (one CPU: see :func:`one_cpu`), else on the
+        #: fleet's worker thread (its GIL-free multiplications overlap the other fleets' network).
+        self.inline = one_cpu() if inline is None else inline
         self.conns: dict[int, Conn] = {}
         self.mu = np.zeros(fleet.layout.n_mu)
         self.momentum = Momentum(accelerated=fleet.accelerated)
@@ -274,7 +292,8 @@ class FleetRunner:
         step = self.current
         if step is not None and msg.step == step.k:
             step.contributions[conn.index] = msg
-            step.changed.set()
+            if len(step.contributions) == self.fleet.vehicles:  # the waiter wakes once, when all are in
+                step.changed.set()
             return
         if msg.step <= self.last_closed:  # crossed a degraded StepResult on the wire
             self.late_messages += 1
@@ -285,13 +304,14 @@ class FleetRunner:
 
     def on_answer(self, conn: Conn, msg: RoundAnswer) -> str | None:
         """Record a round answer; returns an error reason for an implausible one."""
-        mu_plus = np.asarray(msg.mu_plus)
-        if mu_plus.size and (mu_plus.min() < 0.0 or mu_plus.max() >= self._bound):
+        mu_plus = msg.mu_plus  # a tuple of floats (the message checked them): no array for a few entries
+        if mu_plus and (min(mu_plus) < 0.0 or max(mu_plus) >= self._bound):
             return "mu_plus must be projected (>= 0) and within the layout's bound"
         step = self.current
         if step is not None and msg.step == step.k and msg.round == step.round:
             step.answers[conn.index] = msg
-            step.changed.set()
+            if len(step.answers) == len(self.fleet.groups):
+                step.changed.set()
         else:
             self.late_messages += 1
         return None
@@ -323,7 +343,13 @@ class FleetRunner:
         self._close(step, mu, rounds, status, reason, timing)
 
     async def _wait(self, step: _Step, done: Callable[[], bool], what: str) -> None:
-        """Wait until ``done()``, a robot drops, or the deadline (raises :class:`_StepAbort`)."""
+        """Wait until ``done()``, a robot drops, or the deadline (raises :class:`_StepAbort`).
+
+        ``step.changed`` is set when the last awaited message arrives, when a
+        robot drops, or by a timer at the deadline; a timer handle rather than
+        :func:`asyncio.wait_for`, which would wrap every wait in a task of its own.
+        """
+        loop = asyncio.get_running_loop()
         while not done():
             if step.dropped is not None:
                 raise _StepAbort(step.dropped)
@@ -331,10 +357,11 @@ class FleetRunner:
             if remaining <= 0:
                 raise _StepAbort(what, "late")
             step.changed.clear()
+            timer = loop.call_later(remaining, step.changed.set)
             try:
-                await asyncio.wait_for(step.changed.wait(), remaining)
-            except asyncio.TimeoutError:
-                pass
+                await step.changed.wait()
+            finally:
+                timer.cancel()
 
     async def _solve(self, step: _Step, timing: dict[str, float]) -> tuple[np.ndarray, int, str]:
         V = self.fleet.vehicles
@@ -363,7 +390,10 @@ class FleetRunner:
             t = time.perf_counter()
             out = fn(*args)
             return out, time.perf_counter() - t
-        out, dt = await asyncio.get_running_loop().run_in_executor(self.executor, timed)
+        if self.inline:
+            out, dt = timed()
+        else:
+            out, dt = await asyncio.get_running_loop().run_in_executor(self.executor, timed)
         timing["compute"] += dt
         return out
 

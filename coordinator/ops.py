@@ -41,6 +41,7 @@ class Ops:
     """The coordinator's counters and gauges in their own registry (one per service)."""
 
     def __init__(self, fleets: Iterable[str]) -> None:
+        fleets = list(fleets)
         self.registry = CollectorRegistry()
         r = self.registry
         self.steps = Counter("pmpc_steps", "closed steps by outcome", ["fleet", "outcome"], registry=r)
@@ -63,12 +64,16 @@ class Ops:
             self.rekeys.labels(fleet)
         self.refused.labels("unknown")
         self.is_ready = False
+        # The per-step series, looked up once: ``labels()`` takes a lock and builds a key per call.
+        self._per_step = {fleet: ({o: self.steps.labels(fleet, o) for o in OUTCOMES},
+                                  self.latency.labels(fleet), self.rounds.labels(fleet)) for fleet in fleets}
 
     def step(self, fleet: str, status: str, wall_s: float, rounds: int) -> None:
         """One closed step (called from the fleet's StepMetrics)."""
-        self.steps.labels(fleet, status).inc()
-        self.latency.labels(fleet).observe(wall_s)
-        self.rounds.labels(fleet).observe(rounds)
+        outcomes, latency, rounds_h = self._per_step[fleet]
+        outcomes[status].inc()
+        latency.observe(wall_s)
+        rounds_h.observe(rounds)
 
     def set_ready(self, ready: bool) -> None:
         self.is_ready = ready

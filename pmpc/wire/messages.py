@@ -145,7 +145,20 @@ def _float(value: Any, name: str, _msg: Any) -> float:
 def _floats(value: Any, name: str, msg: Any) -> tuple[float, ...]:
     if not isinstance(value, (list, tuple)) or len(value) > MAX_DUALS:
         raise _fail(name, f"must be a list of at most {MAX_DUALS} finite numbers")
+    # The common case checked in C: every item a float, and their sum finite, which it is
+    # only if every item is (an inf or a nan carries into the sum). An overflowing sum of
+    # finite items, ints or anything else takes the item-by-item path below.
+    if _all_floats(value) and math.isfinite(sum(value)):
+        return tuple(value)
     return tuple(_float(v, name, msg) for v in value)
+
+
+def _all_floats(value: list | tuple) -> bool:
+    """Whether every item of ``value`` is exactly a ``float`` (not a subclass, not a bool)."""
+    return not value or set(map(type, value)) == _FLOAT_ONLY
+
+
+_FLOAT_ONLY = {float}
 
 
 def _counts(value: Any, name: str, msg: Any) -> tuple[int, ...]:
@@ -469,11 +482,24 @@ def _to_wire(msg: Message, name: str) -> Any:
 
 
 def encode_message(msg: Message) -> bytes:
-    """The msgpack body ``[version, type, fields...]`` of ``msg`` (no length prefix)."""
+    """The msgpack body ``[version, type, fields...]`` of ``msg`` (no length prefix).
+
+    The body of the last message encoded is kept: the coordinator sends one
+    StepResult object to every robot of a fleet, and messages are frozen, so
+    the same object always has the same body.
+    """
     if not isinstance(msg, Message):
         raise LocalProtocolError(f"not a protocol message: {type(msg).__name__}", "invalid_field")
+    last_msg, last_body = _last_encoded[0]   # one tuple, read at once: safe between threads
+    if last_msg is msg:
+        return last_body
     fields = [_to_wire(msg, name) for name, _ in msg._SPEC]
-    return msgpack.packb([PROTOCOL_VERSION, msg.TYPE, *fields], use_bin_type=True)
+    body = msgpack.packb([PROTOCOL_VERSION, msg.TYPE, *fields], use_bin_type=True)
+    _last_encoded[0] = (msg, body)
+    return body
+
+
+_last_encoded: list[tuple[Any, bytes]] = [(None, b"")]   # (message object, its body)
 
 
 _UNPACK_ERRORS = (ValueError, TypeError, OverflowError, RecursionError, msgpack.UnpackException)

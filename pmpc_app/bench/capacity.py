@@ -72,6 +72,7 @@ class Recording:
     vehicles: int
     contributions: list[list]              # [step][robot] -> Contribution
     answers: list[dict[int, list]]         # [step] {round: [robot] -> RoundAnswer}
+    points: list[list[tuple]] = field(default_factory=list)   # [step][round] -> public point y
 
     @property
     def rounds(self) -> list[int]:
@@ -112,9 +113,14 @@ def _serve_in_thread(service):
     return loop, box["stop"], thread
 
 
-def _hook(runner, contributions: dict, answers: dict) -> None:
-    """Keep every message the runner accepts (the protocol and crypto checks passed)."""
-    on_contribution, on_answer = runner.on_contribution, runner.on_answer
+def _hook(runner, contributions: dict, answers: dict, points: dict) -> None:
+    """Keep every message the runner accepts (the protocol and crypto checks passed)
+    and every public point its encrypted map is evaluated at."""
+    on_contribution, on_answer, apply = runner.on_contribution, runner.on_answer, runner.amap.apply
+
+    def evaluate(y):
+        points.setdefault(runner.current.k, []).append(tuple(float(v) for v in y))
+        return apply(y)
 
     def contribution(conn, msg):
         contributions[(msg.step, conn.index)] = msg
@@ -124,7 +130,7 @@ def _hook(runner, contributions: dict, answers: dict) -> None:
         answers[(msg.step, msg.round, conn.index)] = msg
         return on_answer(conn, msg)
 
-    runner.on_contribution, runner.on_answer = contribution, answer
+    runner.on_contribution, runner.on_answer, runner.amap.apply = contribution, answer, evaluate
 
 
 def _drive(clients, fleet, steps: int) -> None:
@@ -163,7 +169,8 @@ def record(fleet_result, fleet, steps: int, max_iter_per_step: int) -> Recording
                                  max_iter_per_step=max_iter_per_step)
     contributions: dict = {}
     answers: dict = {}
-    _hook(service.runners[bundle.fleet_id], contributions, answers)
+    points: dict = {}
+    _hook(service.runners[bundle.fleet_id], contributions, answers, points)
     loop, stop, thread = _serve_in_thread(service)
     clients = []
     try:
@@ -186,13 +193,21 @@ def record(fleet_result, fleet, steps: int, max_iter_per_step: int) -> Recording
             if s == k:
                 by_round.setdefault(r, [None] * V)[i] = msg
         rec.answers.append({r: a for r, a in by_round.items() if all(x is not None for x in a)})
+        rec.points.append(points.get(k, []))
     return rec
 
 
 # ----------------------------------------------------------------------------- 2. bound
 
 def arithmetic_ms_per_step(bundle_dir: Path, rec: Recording) -> float:
-    """Thread CPU of the encrypted arithmetic alone per fleet-step: fold + recorded rounds."""
+    """Thread CPU of the encrypted arithmetic alone per fleet-step: fold + the recorded rounds.
+
+    Each round is evaluated at the public point the recording coordinator
+    used in it, in order: the column tables' cost depends on how far ``y``
+    moved since the last round (:class:`coordinator.column_tables.ColumnPart`),
+    so one point repeated for every round would make the later rounds
+    nearly free and the bound too high.
+    """
     from coordinator.affine import EncryptedAffineMap
     from coordinator.bundle import load_fleet_bundle
 
@@ -200,18 +215,16 @@ def arithmetic_ms_per_step(bundle_dir: Path, rec: Recording) -> float:
     moduli = list(fleet.bundle.keys.moduli(fleet.vehicles))
     amap = EncryptedAffineMap(fleet.layout, moduli, fleet.columns, workers=1)
     blocks = [fleet.contribution_blocks(i) for i in range(fleet.vehicles)]
-    rng = np.random.default_rng(0)
     try:
         cpu = []
-        for contribs, rounds in zip(rec.contributions, rec.rounds):
+        for contribs, points in zip(rec.contributions, rec.points):
             by_block: dict[int, list[int]] = {b: [] for b in range(len(fleet.layout.blocks))}
             for i, msg in enumerate(contribs):
                 for b, c in zip(blocks[i], msg.ciphertexts):
                     by_block[b].append(c)
-            y = np.abs(rng.normal(0.0, 0.05, fleet.layout.n_mu))
             t0 = time.thread_time()
             amap.begin_step(by_block)
-            for _ in range(max(1, rounds)):
+            for y in points:
                 amap.apply(y)
             cpu.append(time.thread_time() - t0)
         return float(1e3 * np.mean(cpu))
