@@ -24,3 +24,46 @@ def test_capacity_bench_runs_at_tiny_scale() -> None:
     assert case["ratio_to_bound"] == pytest.approx(case["fleets_held_per_core"] / case["bound_fleets_per_core"],
                                                    abs=0.01)
     assert "fleets held" in format_report(r)
+
+
+def test_a_killed_bench_leaves_no_coordinator_behind() -> None:
+    """The bench's children get PR_SET_PDEATHSIG: SIGKILL the bench, its child ends too."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    bench = subprocess.Popen(
+        [sys.executable, "-c",
+         "import os, subprocess, sys, time\n"
+         "from pmpc_app.bench.capacity import child_setup\n"
+         "p = os.getpid()\n"
+         "c = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(60)'],"
+         " preexec_fn=lambda: child_setup(p))\n"
+         "print(c.pid, flush=True)\n"
+         "time.sleep(60)\n"],
+        stdout=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path)))
+    child = int(bench.stdout.readline())
+    os.kill(child, 0)                      # the child runs while the bench does
+    bench.send_signal(signal.SIGKILL)      # no finally, no atexit: only the kernel can end the child
+    bench.wait()
+    for _ in range(100):
+        try:
+            os.kill(child, 0)
+        except ProcessLookupError:
+            break
+        if _is_zombie(child):              # ended; its reaper (init) may not have run yet
+            break
+        time.sleep(0.05)
+    else:
+        os.kill(child, signal.SIGKILL)
+        raise AssertionError("the bench's child outlived the bench")
+
+
+def _is_zombie(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] == "Z"
+    except OSError:
+        return True

@@ -46,6 +46,7 @@ import asyncio
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -383,13 +384,37 @@ def _score(loads: list[_FleetLoad], window: dict, vehicles: int) -> dict:
             "max_ms": float(lat_a.max())}
 
 
+def child_setup(parent: int, cores: set[int] | None = None) -> None:
+    """In a child between fork and exec: pin it to ``cores`` and end it with ``parent`` (the bench).
+
+    ``PR_SET_PDEATHSIG`` (Linux) sends the child SIGTERM when the bench
+    dies, however it dies (SIGKILL included, where no ``finally`` runs), so
+    a killed bench never leaves its coordinator serving; the coordinator's
+    SIGTERM handler shuts it down cleanly, its part workers end on the
+    closed pipe. If the bench died before the call, the child ends at once.
+    """
+    if cores:
+        os.sched_setaffinity(0, cores)
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+    if os.getppid() != parent:   # the bench is already gone (the signal would never come)
+        os._exit(1)
+
+
+PR_SET_PDEATHSIG = 1
+
+
 def _start_coordinator(bundles: list[Path], workers: int, cores: set[int] | None, log: Path) -> tuple:
     argv = [sys.executable, "-m", "pmpc", "coordinator", "serve", "--listen", "127.0.0.1:0",
             "--step-budget-ms", "80", "--max-iter-per-step", "8", "--workers", str(workers), "--log-level", "warning"]
     for b in bundles:
         argv += ["--bundle", str(b)]
-    pre = (lambda: os.sched_setaffinity(0, cores)) if cores else None
-    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=open(log, "w"), text=True, preexec_fn=pre)
+    parent = os.getpid()
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=open(log, "w"), text=True,
+                            preexec_fn=lambda: child_setup(parent, cores))
     line = proc.stdout.readline()
     if not line.startswith("listening "):
         proc.kill()
