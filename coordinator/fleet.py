@@ -182,6 +182,7 @@ class FleetRunner:
         lay = fleet.layout
         self._relay = [[(s, self._contrib_blocks[s].index(b)) for b in lay.blocks_of(i)
                         for s in lay.blocks[b].contributors if s != i] for i in range(fleet.vehicles)]
+        self._own_blocks = [lay.blocks_of(i) for i in range(len(fleet.groups))]  # per round and robot
         self._bound = 2.0 ** (fleet.layout.int_bits - 2)
         self._names = {i: name for name, i in fleet.robots.items()}
         # robot -> the first step its current connection takes part in (its Welcome's next_step),
@@ -449,7 +450,6 @@ class FleetRunner:
                      mu: np.ndarray) -> list[RobotUpdate]:
         step.round, step.answers = r, {}
         left = max(0, int((step.deadline - time.monotonic()) * 1e3))
-        lay = self.fleet.layout
         t0 = time.monotonic()
         y_all = tuple(float(v) for v in y)  # the whole point: robots check their results against it
         for i in range(len(self.fleet.groups)):
@@ -458,7 +458,7 @@ class FleetRunner:
                 raise self._abort(f"robot {self._names[i]} disconnected", mu, r - 1)
             sealed = tuple(step.contributions[s].sealed[pos] for s, pos in self._relay[i]) if r == 1 else ()
             req = RoundRequest(fleet_id=self.fleet.fleet_id, step=step.k, round=r, width=self.width,
-                               ciphertexts=tuple(int(results[b]) for b in lay.blocks_of(i)),
+                               ciphertexts=tuple(int(results[b]) for b in self._own_blocks[i]),
                                y=y_all, deadline_ms=min(left, 3_600_000), sealed=sealed)
             conn.send(req)
         try:
