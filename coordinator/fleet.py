@@ -6,7 +6,8 @@ closed one, and has ``step_budget_ms`` from then on:
 1. collect every robot's fresh :class:`Contribution` (each ciphertext
    validated), fold them per block (:meth:`EncryptedAffineMap.begin_step`);
 2. rounds, as :func:`pmpc.control.dual.run_iterations` runs them: the
-   encrypted map at the public point ``y`` (worker thread, GIL released),
+   encrypted map at the public point ``y`` (the fleet's worker thread, GIL
+   released; on the event loop itself when the process has one CPU),
    a :class:`RoundRequest` to each robot with its group's result
    ciphertexts and the whole of ``y`` (in round 1 also the sealed blobs of
    the other contributors to its blocks, relayed unread from their
