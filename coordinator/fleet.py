@@ -6,8 +6,7 @@ closed one, and has ``step_budget_ms`` from then on:
 1. collect every robot's fresh :class:`Contribution` (each ciphertext
    validated), fold them per block (:meth:`EncryptedAffineMap.begin_step`);
 2. rounds, as :func:`pmpc.control.dual.run_iterations` runs them: the
-   encrypted map at the public point ``y`` (the fleet's worker thread, GIL
-   released; on the event loop itself when the process has one CPU),
+   encrypted map at the public point ``y`` (worker thread, GIL released),
    a :class:`RoundRequest` to each robot with its group's result
    ciphertexts and the whole of ``y`` (in round 1 also the sealed blobs of
    the other contributors to its blocks, relayed unread from their
@@ -47,7 +46,6 @@ from __future__ import annotations
 
 import asyncio
 import logging
-import os
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -65,27 +63,13 @@ from pmpc.wire.messages import (Contribution, KeyUpdate, RoundAnswer, RoundReque
                                 ciphertext_width)
 from pmpc.wire.packed import PackedError
 
-__all__ = ["FleetRunner", "StepMetrics", "Conn", "HARD_ITERATION_CAP", "one_cpu"]
+__all__ = ["FleetRunner", "StepMetrics", "Conn", "HARD_ITERATION_CAP"]
 
 log = logging.getLogger("pmpc.coordinator")
 
 #: The plaintext solvers' cap (pmpc.control.dual.HARD_ITERATION_CAP), repeated
 #: here because the coordinator may not import the plaintext package.
 HARD_ITERATION_CAP = 20_000
-
-
-def one_cpu() -> bool:
-    """Whether this process may run on one CPU only (its affinity mask, else the machine).
-
-    Then a worker thread for the arithmetic buys no parallelism: it only
-    adds a hand-over per computation (queue, wake-up, a callback through
-    the loop's self-pipe) and, with gmpy2 releasing the GIL around every
-    multiplication, a GIL exchange with the event loop per operation.
-    """
-    try:
-        return len(os.sched_getaffinity(0)) == 1
-    except (AttributeError, OSError):  # pragma: no cover - not Linux
-        return (os.cpu_count() or 1) == 1
 
 
 class Conn(Protocol):
@@ -149,7 +133,7 @@ class FleetRunner:
 
     def __init__(self, fleet: FleetBundle, *, step_budget_ms: int = 80, max_iter_per_step: int = 0,
                  window: int | None = None, on_metrics: Callable[[StepMetrics], None] | None = None,
-                 workers: int = 1, inline: bool | None = None) -> None:
+                 workers: int = 1) -> None:
         self.fleet = fleet
         self.budget_s = step_budget_ms / 1e3
         self.step_budget_ms = step_budget_ms
@@ -163,9 +147,6 @@ class FleetRunner:
         self._pending: tuple[FleetBundle, EncryptedAffineMap] | None = None
         self.executor = ThreadPoolExecutor(1, thread_name_prefix=f"pmpc-{fleet.fleet_id}",
                                            initializer=release_gil_in_this_thread)
-        #: Arithmetic on the event loop itself (one CPU: see :func:`one_cpu`), else on the
-        #: fleet's worker thread (its GIL-free multiplications overlap the other fleets' network).
-        self.inline = one_cpu() if inline is None else inline
         self.conns: dict[int, Conn] = {}
         self.mu = np.zeros(fleet.layout.n_mu)
         self.momentum = Momentum(accelerated=fleet.accelerated)
@@ -392,10 +373,7 @@ class FleetRunner:
             t = time.perf_counter()
             out = fn(*args)
             return out, time.perf_counter() - t
-        if self.inline:
-            out, dt = timed()
-        else:
-            out, dt = await asyncio.get_running_loop().run_in_executor(self.executor, timed)
+        out, dt = await asyncio.get_running_loop().run_in_executor(self.executor, timed)
         timing["compute"] += dt
         return out
 

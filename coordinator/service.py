@@ -22,9 +22,7 @@ protocol violation, bad ciphertext or implausible answer gets an
 :func:`error_frame` and the connection is closed (log line with the peer
 address); the fleet's current step then continues degraded. Arithmetic runs
 on each fleet's own worker thread (:mod:`coordinator.fleet`), so one fleet's
-rounds never stall another's network; on a process with one CPU it runs on
-the event loop instead (a thread there adds a hand-over per computation and
-buys no parallelism; a fleet's round holds the loop for about a millisecond).
+rounds never stall another's network.
 
 Logs are ``key=value`` lines (no secrets, no ciphertexts).
 """

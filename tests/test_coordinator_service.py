@@ -268,10 +268,6 @@ def test_two_fleets_at_once_isolated_while_a_bad_peer_misbehaves(fleets):
 
     a, b = fleets
     svc = ServiceThread([a.coordinator_dir, b.coordinator_dir], step_budget_ms=10000)
-    # Both places the arithmetic runs, whatever this machine's CPUs: on the event loop (one CPU)
-    # and on the fleet's worker thread; each must give the plaintext solver's steps exactly.
-    svc.service.runners["platoon2-robot"].inline = True
-    svc.service.runners["platoon2-b"].inline = False
     try:
         outs = {"a": {}, "b": {}}
         runs = [threading.Thread(target=_run_fleet, args=(r, svc.address, 25, outs[k]))
