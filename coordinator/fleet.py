@@ -164,6 +164,7 @@ class FleetRunner:
         lay = fleet.layout
         self._relay = [[(s, self._contrib_blocks[s].index(b)) for b in lay.blocks_of(i)
                         for s in lay.blocks[b].contributors if s != i] for i in range(fleet.vehicles)]
+        self._own_blocks = [lay.blocks_of(i) for i in range(len(fleet.groups))]  # per round and robot
         self._bound = 2.0 ** (fleet.layout.int_bits - 2)
         self._names = {i: name for name, i in fleet.robots.items()}
         # robot -> the first step its current connection takes part in (its Welcome's next_step),
@@ -274,7 +275,8 @@ class FleetRunner:
         step = self.current
         if step is not None and msg.step == step.k:
             step.contributions[conn.index] = msg
-            step.changed.set()
+            if len(step.contributions) == self.fleet.vehicles:  # the waiter wakes once, when all are in
+                step.changed.set()
             return
         if msg.step <= self.last_closed:  # crossed a degraded StepResult on the wire
             self.late_messages += 1
@@ -285,13 +287,14 @@ class FleetRunner:
 
     def on_answer(self, conn: Conn, msg: RoundAnswer) -> str | None:
         """Record a round answer; returns an error reason for an implausible one."""
-        mu_plus = np.asarray(msg.mu_plus)
-        if mu_plus.size and (mu_plus.min() < 0.0 or mu_plus.max() >= self._bound):
+        mu_plus = msg.mu_plus  # a tuple of floats (the message checked them): no array for a few entries
+        if mu_plus and (min(mu_plus) < 0.0 or max(mu_plus) >= self._bound):
             return "mu_plus must be projected (>= 0) and within the layout's bound"
         step = self.current
         if step is not None and msg.step == step.k and msg.round == step.round:
             step.answers[conn.index] = msg
-            step.changed.set()
+            if len(step.answers) == len(self.fleet.groups):
+                step.changed.set()
         else:
             self.late_messages += 1
         return None
@@ -323,7 +326,13 @@ class FleetRunner:
         self._close(step, mu, rounds, status, reason, timing)
 
     async def _wait(self, step: _Step, done: Callable[[], bool], what: str) -> None:
-        """Wait until ``done()``, a robot drops, or the deadline (raises :class:`_StepAbort`)."""
+        """Wait until ``done()``, a robot drops, or the deadline (raises :class:`_StepAbort`).
+
+        ``step.changed`` is set when the last awaited message arrives, when a
+        robot drops, or by a timer at the deadline; a timer handle rather than
+        :func:`asyncio.wait_for`, which would wrap every wait in a task of its own.
+        """
+        loop = asyncio.get_running_loop()
         while not done():
             if step.dropped is not None:
                 raise _StepAbort(step.dropped)
@@ -331,10 +340,11 @@ class FleetRunner:
             if remaining <= 0:
                 raise _StepAbort(what, "late")
             step.changed.clear()
+            timer = loop.call_later(remaining, step.changed.set)
             try:
-                await asyncio.wait_for(step.changed.wait(), remaining)
-            except asyncio.TimeoutError:
-                pass
+                await step.changed.wait()
+            finally:
+                timer.cancel()
 
     async def _solve(self, step: _Step, timing: dict[str, float]) -> tuple[np.ndarray, int, str]:
         V = self.fleet.vehicles
@@ -419,7 +429,6 @@ class FleetRunner:
                      mu: np.ndarray) -> list[RobotUpdate]:
         step.round, step.answers = r, {}
         left = max(0, int((step.deadline - time.monotonic()) * 1e3))
-        lay = self.fleet.layout
         t0 = time.monotonic()
         y_all = tuple(float(v) for v in y)  # the whole point: robots check their results against it
         for i in range(len(self.fleet.groups)):
@@ -428,7 +437,7 @@ class FleetRunner:
                 raise self._abort(f"robot {self._names[i]} disconnected", mu, r - 1)
             sealed = tuple(step.contributions[s].sealed[pos] for s, pos in self._relay[i]) if r == 1 else ()
             req = RoundRequest(fleet_id=self.fleet.fleet_id, step=step.k, round=r, width=self.width,
-                               ciphertexts=tuple(int(results[b]) for b in lay.blocks_of(i)),
+                               ciphertexts=tuple(int(results[b]) for b in self._own_blocks[i]),
                                y=y_all, deadline_ms=min(left, 3_600_000), sealed=sealed)
             conn.send(req)
         try:

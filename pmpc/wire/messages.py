@@ -477,11 +477,24 @@ def _to_wire(msg: Message, name: str) -> Any:
 
 
 def encode_message(msg: Message) -> bytes:
-    """The msgpack body ``[version, type, fields...]`` of ``msg`` (no length prefix)."""
+    """The msgpack body ``[version, type, fields...]`` of ``msg`` (no length prefix).
+
+    The body of the last message encoded is kept: the coordinator sends one
+    StepResult object to every robot of a fleet, and messages are frozen, so
+    the same object always has the same body.
+    """
     if not isinstance(msg, Message):
         raise LocalProtocolError(f"not a protocol message: {type(msg).__name__}", "invalid_field")
+    last_msg, last_body = _last_encoded[0]   # one tuple, read at once: safe between threads
+    if last_msg is msg:
+        return last_body
     fields = [_to_wire(msg, name) for name, _ in msg._SPEC]
-    return msgpack.packb([PROTOCOL_VERSION, msg.TYPE, *fields], use_bin_type=True)
+    body = msgpack.packb([PROTOCOL_VERSION, msg.TYPE, *fields], use_bin_type=True)
+    _last_encoded[0] = (msg, body)
+    return body
+
+
+_last_encoded: list[tuple[Any, bytes]] = [(None, b"")]   # (message object, its body)
 
 
 _UNPACK_ERRORS = (ValueError, TypeError, OverflowError, RecursionError, msgpack.UnpackException)
