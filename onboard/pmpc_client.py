@@ -54,6 +54,7 @@ from typing import Any
 
 import numpy as np
 
+from onboard.held_reservoir import HeldReservoir
 from onboard.peer_keys import PeerKeys
 from onboard.rounds import RobotRounds, own_inverses
 from onboard.service import StepOutcome
@@ -136,7 +137,8 @@ class PmpcClient:
                  robot_cpu_factor: float = 1.0, connect_timeout_s: float = 5.0, pool_size: int = 16,
                  backoff_s: tuple[float, float] = (0.1, 0.5), neighbour_randomness: str = "short-exponent",
                  state_dir: str | Path | None = None, own_randomness: str = "uniform",
-                 latency_floor: float = 1.0, python_floor: float = 1.0) -> None:
+                 latency_floor: float = 1.0, python_floor: float = 1.0,
+                 reservoir: str | Path | None = None) -> None:
         if robot_cpu_factor < 1.0:
             raise ValueError("robot_cpu_factor must be >= 1")
         if neighbour_randomness not in NEIGHBOUR_RANDOMNESS:
@@ -163,6 +165,9 @@ class PmpcClient:
         seen = None if state_dir is None else Path(state_dir) / f"{store.info.fleet_id}-{store.info.robot}-keys.json"
         self.peer_keys = PeerKeys(store, m, self.key, self.pool, pool_size,
                                   short_exponent=neighbour_randomness == "short-exponent", seen_path=seen)
+        self.reservoir = None if reservoir is None else HeldReservoir(reservoir, self.key)
+        if self.reservoir is not None:
+            self.reservoir.take(self._purpose_pools())
         for pool in self.peer_keys.pools():
             pool.fill()
         self.width = self.peer_keys.width
@@ -229,6 +234,8 @@ class PmpcClient:
         self._thread.join(timeout=5)
         for t in self._refillers:
             t.join(timeout=5)
+        if self.reservoir is not None:
+            self.reservoir.put_back(self._purpose_pools())
         self.key.close()
 
     @property
@@ -244,6 +251,11 @@ class PmpcClient:
             if pool is not self.pool:
                 out[f"peer-{idx}"] = pool.counts()
         return out
+
+    def _purpose_pools(self) -> list[tuple[str, ObfuscatorPool]]:
+        """Each pool with its reservoir purpose: ``own`` and one ``neighbour`` per key encrypted to."""
+        return [("own", self.pool)] + [("neighbour", pool) for _key, pool in self.peer_keys.peers.values()
+                                       if pool is not self.pool]
 
     # --- refill (off the critical path) -----------------------------------------------
     def _set_busy(self, busy: bool) -> None:
@@ -356,6 +368,8 @@ class PmpcClient:
         except StatementError as exc:
             raise _Refuse(f"key statement refused: {exc}") from None
         if changed:
+            if self.reservoir is not None:
+                self.reservoir.offer(self._purpose_pools())
             self.rounds.set_peers(self.peer_keys.peers)
             self.rounds.set_sealer(self.peer_keys.sealer())
             log.info("event=keys_updated robot=%s epoch=%d", self.store.info.robot, self.peer_keys.epoch)

@@ -8,6 +8,13 @@ used exactly once (a reused ``r`` would link two ciphertexts).
 
 When the pool runs dry :meth:`ObfuscatorPool.take` computes one on the spot
 and counts a miss, so correctness never depends on the refill keeping up.
+
+A pool may also hold a reserve: obfuscators taken from the sealed reservoir
+precomputed while the robot was parked (:mod:`pmpc.crypto.reservoir`).
+:meth:`ObfuscatorPool.take` uses the reserve first; the reserve counts
+towards the pool's length, so the refill computes nothing while the reserve
+holds more than the target and starts only in its last ``target`` entries
+(no miss when it runs out; from then on exactly the refill alone).
 """
 
 from __future__ import annotations
@@ -15,9 +22,24 @@ from __future__ import annotations
 import threading
 from collections import deque
 
+from gmpy2 import mpz
+
 from pmpc.crypto.paillier_raw import RawPrivateKey, RawPublicKey, release_gil_in_this_thread
 
-__all__ = ["ObfuscatorPool"]
+__all__ = ["ObfuscatorPool", "randomness_kind", "key_fingerprint_hex"]
+
+
+def randomness_kind(source) -> str:
+    """``short-exponent`` for DJN sources (:mod:`pmpc.crypto.short_exp`), else ``uniform``."""
+    return "short-exponent" if hasattr(source, "exponent_bits") else "uniform"
+
+
+def key_fingerprint_hex(source) -> str:
+    """The fingerprint (hex) of the key a pool's source draws obfuscators for."""
+    from pmpc.crypto.keystore import fingerprint_bytes
+
+    n = getattr(source, "n", None)
+    return fingerprint_bytes(int(source.key.n if n is None else n)).hex()
 
 
 class ObfuscatorPool:
@@ -31,17 +53,36 @@ class ObfuscatorPool:
         self.misses = 0
         self.taken = 0
         self.computed = 0   # by fill() and the background thread; misses are counted apart
+        self.from_reservoir = 0
         self._items: deque = deque()
+        self._reserve: deque = deque()
         self._cond = threading.Condition()
         self._thread: threading.Thread | None = None
         self._stop = False
 
     def __len__(self) -> int:
-        return len(self._items)
+        return len(self._items) + len(self._reserve)
+
+    def slot(self, purpose: str) -> tuple[str, str, str]:
+        """(purpose, fingerprint of the key, kind of randomness): the reservoir section for this pool."""
+        return (purpose, key_fingerprint_hex(self.key), randomness_kind(self.key))
+
+    def add_reserve(self, values) -> None:
+        """Obfuscators from the reservoir, used before anything computed here."""
+        with self._cond:
+            self._reserve.extend(mpz(v) for v in values)
+            self._cond.notify_all()
+
+    def drain_reserve(self) -> list:
+        """Remove and return the unused reserve (to seal it back at a clean exit): never taken after."""
+        with self._cond:
+            out = list(self._reserve)
+            self._reserve.clear()
+            return out
 
     def fill(self, count: int | None = None) -> None:
         """Synchronously add ``count`` obfuscators (default: up to the target)."""
-        todo = self.target - len(self._items) if count is None else count
+        todo = self.target - len(self) if count is None else count
         for _ in range(max(0, todo)):
             value = self.key.obfuscator()
             with self._cond:
@@ -51,12 +92,19 @@ class ObfuscatorPool:
     def counts(self) -> dict[str, int]:
         """Taken, computed ahead (fill and refill) and missed (computed on the spot) so far."""
         with self._cond:
-            return {"taken": self.taken, "computed": self.computed, "misses": self.misses, "held": len(self._items)}
+            return {"taken": self.taken, "computed": self.computed, "misses": self.misses,
+                    "from_reservoir": self.from_reservoir, "reserve": len(self._reserve),
+                    "held": len(self._items)}
 
     def take(self):
         """Pop one obfuscator (computing one now if the pool is empty)."""
         with self._cond:
             self.taken += 1
+            if self._reserve:
+                self.from_reservoir += 1
+                value = self._reserve.popleft()
+                self._cond.notify_all()
+                return value
             if self._items:
                 value = self._items.popleft()
                 self._cond.notify_all()
@@ -86,7 +134,7 @@ class ObfuscatorPool:
         release_gil_in_this_thread()
         while True:
             with self._cond:
-                while not self._stop and len(self._items) >= self.target:
+                while not self._stop and len(self) >= self.target:
                     self._cond.wait()
                 if self._stop:
                     return
