@@ -96,7 +96,8 @@ def test_pool_refill_and_misses():
     assert len(pool) == 3
     got = [pool.take() for _ in range(5)]
     assert pool.misses == 2 and pool.taken == 5 and len({int(g) for g in got}) == 5
-    assert pool.counts() == {"taken": 5, "computed": 3, "misses": 2, "held": 0}   # misses are not "computed"
+    assert pool.counts() == {"taken": 5, "computed": 3, "misses": 2, "from_reservoir": 0, "reserve": 0,
+                             "held": 0}   # misses are not "computed"
     pool.start()
     deadline = 200
     while len(pool) < 3 and deadline:
