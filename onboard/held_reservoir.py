@@ -53,4 +53,10 @@ class HeldReservoir:
 
     def put_back(self, pools) -> int:
         """Seal every unused entry (the pools' reserves, drained) back to the file; the count."""
-        return rsv.put_back(self.path, rsv.drain(pools, self._left), self._owner, self._secret, self._width)
+        unused = rsv.drain(pools, self._left)
+        self._left = []
+        try:
+            return rsv.put_back(self.path, unused, self._owner, self._secret, self._width)
+        except OSError as exc:   # a read-only folder: the remainder is lost, never reused
+            print(f"reservoir: cannot seal the unused obfuscators back to {self.path}: {exc}", file=sys.stderr)
+            return 0

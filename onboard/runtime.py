@@ -11,6 +11,7 @@ import logging
 import threading
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Callable
 
 from onboard.core2_link import Core2Link
@@ -117,6 +118,16 @@ class Runtime:
             self.link.stop(final_speed_zero=True)
 
 
+def _reservoir_path(args) -> Path | None:
+    """``--reservoir``: a path, ``none``, or by default the key store's ``reservoir.sealed``."""
+    from pmpc.crypto.reservoir import DEFAULT_NAME
+
+    given = getattr(args, "reservoir", None)
+    if given is None:
+        return None if getattr(args, "keystore", None) is None else Path(args.keystore) / DEFAULT_NAME
+    return None if given == "none" else Path(given)
+
+
 #: How gently a mission's end brings the leader (and through the plan, the platoon) to a stop.
 MISSION_END_DECEL_MPS2 = 0.5
 
@@ -212,7 +223,7 @@ def build_runtime(args, robot, store, scenario, crypto_stretch: float | None = N
                             robot_cpu_factor=args.robot_cpu_factor if crypto_stretch is None else crypto_stretch,
                             neighbour_randomness=args.neighbour_randomness, state_dir=args.state_dir,
                             own_randomness=getattr(args, "own_randomness", "uniform"), latency_floor=latency_floor,
-                            python_floor=python_floor)
+                            python_floor=python_floor, reservoir=_reservoir_path(args))
     speed_cap = None
     v_set = float(model.slice.v_set)
     if leader and scenario is not None:

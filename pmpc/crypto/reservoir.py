@@ -48,10 +48,12 @@ from cryptography.hazmat.primitives.kdf.hkdf import HKDF
 
 from pmpc.errors import UserError
 
-__all__ = ["ReservoirError", "Section", "FORMAT_VERSION", "PURPOSES", "KINDS", "encode", "decode",
+__all__ = ["ReservoirError", "Section", "FORMAT_VERSION", "DEFAULT_NAME", "PURPOSES", "KINDS", "encode", "decode",
            "secret_of", "take_file", "write_file", "put_back", "merge", "counts", "attach", "drain"]
 
 FORMAT_VERSION = 1
+#: The reservoir's file name in the robot's key store (``pmpc keys reservoir``, ``pmpc onboard``).
+DEFAULT_NAME = "reservoir.sealed"
 MAGIC = b"PMPC-OBFUSCATOR-RESERVOIR\n"
 PURPOSES = ("own", "neighbour")
 KINDS = ("uniform", "short-exponent")

@@ -51,6 +51,7 @@ class Case:
     p99_ms_max: float = 80.0
     gap_excess_max_m: float | None = 0.15   # largest gap excess after 5 s (None: not a target)
     min_gap_floor_m: float | None = None    # an absolute min-gap target instead of d_safe - ...
+    reservoir: bool = True             # fill the robots' obfuscator reservoirs before the run (parked)
 
 
 _BRAKE = dict(scenario="brake", duration_s=None, late_pct_max=1.0, fallback_pct_of_run=2.0,
@@ -119,6 +120,7 @@ def _score(case: Case, m: dict) -> dict:
                                 "thread_factors": b.get("thread_factors"),
                                 "obfuscators": (m.get("robot_cpu") or {})[r].get("obfuscators")}
                             for r, b in cpu.items()},
+            "reservoir": m.get("reservoir"),
             "emulation": next(iter((m.get("robot_cpu") or {}).values()), {}).get("emulation")}
 
 
@@ -132,12 +134,12 @@ def run_case(case: Case, *, key_bits: int = 2048, out: Path | None = None) -> di
         opts = DemoOptions(scenario=case.scenario, realtime=True, key_bits=key_bits, out=folder,
                            robot_cpu_factor=case.robot_cpu_factor, robot_cpu=case.robot_cpu,
                            duration_s=case.duration_s,
-                           max_iter_per_step=case.max_iter_per_step, progress=False)
+                           max_iter_per_step=case.max_iter_per_step, progress=False, reservoir=case.reservoir)
         t0 = time.monotonic()
         metrics = run_demo(opts)
         env["wall_s"] = round(time.monotonic() - t0, 1)
     return {"case": case.name, "scenario": case.scenario, "robot_cpu_factor": case.robot_cpu_factor,
-            "robot_cpu": case.robot_cpu,
+            "robot_cpu": case.robot_cpu, "reservoir_filled": case.reservoir,
             "max_iter_per_step": case.max_iter_per_step, "key_bits": key_bits, "environment": env,
             **_score(case, metrics)}
 

@@ -105,6 +105,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--robot-cpu", metavar="PROFILE",
                         help="--realtime: the robots' computer for every case but the slower board "
                              "(default tinker-board; host: no emulation)")
+    parser.add_argument("--no-reservoir", action="store_true",
+                        help="--realtime: do not fill the robots' obfuscator reservoirs before each case (every "
+                             "obfuscator computed online while driving)")
     parser.add_argument("--case", action="append", metavar="NAME",
                         help="--realtime: run only the cases whose name starts with NAME (repeatable)")
     which.add_argument("--decrypt", action="store_true",
@@ -483,6 +486,8 @@ def bench_realtime(args, keys) -> dict:  # noqa: ARG001 (each case provisions it
                         f"{'; '.join(c.name for c in DEFAULT_CASES)})")
     if args.robot_cpu:
         cases = [c if "doubled" in c.name else replace(c, robot_cpu=args.robot_cpu) for c in cases]
+    if args.no_reservoir:
+        cases = [replace(c, reservoir=False) for c in cases]
     return run_realtime_bench(cases, key_bits=args.key_bits, duration_s=args.seconds)
 
 

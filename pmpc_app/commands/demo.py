@@ -58,6 +58,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--robot-cpu", metavar="PROFILE",
                         help="real time: the robots' computer, emulated (tinker-board, tinker-board:half_ms=28, "
                              "host); default: the robot file's (a Tinker Board); lockstep runs at host speed")
+    parser.add_argument("--no-reservoir", action="store_true",
+                        help="real time: do not fill the robots' obfuscator reservoirs before they start (by "
+                             "default they are, as while parked); every obfuscator is then computed online")
     parser.add_argument("--robot-cpu-factor", type=float, default=1.0,
                         help="expert: stretch every robot's cryptographic work by F relative to this host")
     parser.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
@@ -184,6 +187,7 @@ def run(args: argparse.Namespace) -> int:
                            max_iter_per_step=args.max_iter_per_step or None, solver=args.solver,
                            step_budget_ms=args.step_budget_ms,
                            robot_cpu_factor=args.robot_cpu_factor, robot_cpu=args.robot_cpu,
+                           reservoir=not args.no_reservoir,
                            duration_s=args.duration, seed=args.seed,
                            progress=not args.quiet, coordinators=args.coordinators,
                            kill_coordinator_at_s=args.kill_coordinator_at, firmware=args.firmware)

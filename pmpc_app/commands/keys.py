@@ -1,4 +1,5 @@
-"""``pmpc keys show|check DIR``: inspect a robot key store or coordinator bundle.
+"""``pmpc keys show|check DIR``: inspect a robot key store or coordinator bundle;
+``pmpc keys reservoir``: fill its sealed obfuscator reservoir (while parked).
 
 ``show`` reads only public metadata and never prints a secret; ``check``
 loads everything (digests, fingerprints, passphrase, p*q == n, TLS
@@ -14,9 +15,10 @@ import os
 from pathlib import Path
 
 from pmpc.errors import UserError
+from pmpc_app.commands import keys_reservoir
 
 NAME = "keys"
-HELP = "show or check a robot key store or coordinator bundle"
+HELP = "show or check a robot key store or coordinator bundle, fill its obfuscator reservoir"
 DESCRIPTION = __doc__
 PASSPHRASE_ENV = "PMPC_KEY_PASSPHRASE"
 
@@ -55,9 +57,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     check.add_argument("directory", type=Path, metavar="DIR", help="a robot key store or coordinator bundle")
     check.add_argument("--passphrase-file", type=Path, metavar="FILE",
                        help=f"file holding the passphrase (else ${PASSPHRASE_ENV})")
+    keys_reservoir.add_parser(sub, PASSPHRASE_ENV)
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.keys_command == "reservoir":
+        return keys_reservoir.run(args, _passphrase(args))
     directory: Path = args.directory
     if (directory / "manifest.json").exists() and not (directory / "meta.json").exists():
         return _bundle(directory, args.keys_command)

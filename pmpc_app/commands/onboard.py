@@ -89,6 +89,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="pmpc: randomness of the shares under the robot's own key (uniform: r^n by CRT, DCR "
                              "alone; short-exponent: DJN's h^a by CRT, ~4x cheaper, the neighbour shares' "
                              "assumption; default uniform)")
+    parser.add_argument("--reservoir", metavar="PATH",
+                        help="pmpc: the sealed obfuscator reservoir filled while parked (pmpc keys reservoir): "
+                             "taken whole at start and removed before use, obfuscators drawn from it first, the "
+                             "unused rest sealed back at a clean exit (default KEYSTORE/reservoir.sealed if "
+                             "present; none: compute every obfuscator online)")
     parser.add_argument("--state-dir", default=os.environ.get("STATE_DIRECTORY") or None, metavar="DIR",
                         help="pmpc: where the robot keeps the newest signed key statements it has seen, so a "
                              "restart cannot be handed a re-keyed neighbour's retired key (default: systemd's "
@@ -206,7 +211,7 @@ def _write_cpu_report(path: str, emulation, quotas, before: tuple, after: tuple,
     pools = {}
     for name, now in after[2].items():
         was = before[2].get(name, {})
-        d = {k: now[k] - was.get(k, 0) for k in ("taken", "computed", "misses")}
+        d = {k: now.get(k, 0) - was.get(k, 0) for k in ("taken", "from_reservoir", "computed", "misses")}
         d["per_step"] = {k: round(v / periods, 3) for k, v in d.items()} if periods else {}
         pools[name] = d
     doc = {"emulation": emu, "budget": budget(before[0], after[0], wall_s, emulation.crypto_factor,

@@ -53,6 +53,7 @@ class DemoOptions:
     #: Lockstep always runs at host speed (its results do not depend on the robots' timing).
     robot_cpu: str | None = None
     own_randomness: str = "uniform"   # the robots' own-key randomness (pmpc onboard --own-randomness)
+    reservoir: bool = True            # real time: fill each robot's obfuscator reservoir before it starts
     duration_s: float | None = None
     end_with_stop: bool = True       # the mission ends at duration_s: the platoon stops before the processes do
     seed: int | None = None
@@ -224,6 +225,7 @@ def run_demo(opts: DemoOptions) -> dict:
         cpu_args = _robot_cpu_args(opts)   # one robot file read, one calibration, for every robot
         if "--robot-cpu-host-ms" in cpu_args:
             _say(opts, f"robot CPU: host half decryption {cpu_args[-1]} ms (calibrated once, for every robot)")
+        filled = _fill_reservoirs(opts, work, robots, periods, cpu_args)
         with ProcessSet(out) as procs:
             links = work / "links"
             sim_args = ["sim", "--fleet", str(fleet_path), "--scenario", str(scenario_path), "--links", str(links),
@@ -284,7 +286,24 @@ def run_demo(opts: DemoOptions) -> dict:
             _say(opts, f"kept the provisioned fleet and keys in {work}")
         else:
             shutil.rmtree(work, ignore_errors=True)
-    return _score(opts, out, fleet, wall, mission, tier)
+    return _score(opts, out, fleet, wall, mission, tier, filled)
+
+
+def _fill_reservoirs(opts: DemoOptions, work: Path, robots: list[str], periods: int, cpu_args: list[str]):
+    """Real time with pmpc: every robot's reservoir for the run, before anything starts (None: not filled)."""
+    if not (opts.realtime and opts.reservoir and opts.controller == "pmpc"):
+        return None
+    from pmpc_app.demo.reservoir import fill_fleet, line
+
+    f_c = 1.0
+    if "--robot-cpu-host-ms" in cpu_args:
+        from hw_config.cpu import parse_cpu_spec
+        from onboard.cpu_emulation import derive
+
+        f_c = derive(parse_cpu_spec(cpu_args[1]), float(cpu_args[-1]))[0]
+    filled = fill_fleet(work / "fleet" / "robots", robots, periods, f_c, opts.own_randomness)
+    _say(opts, line(filled))
+    return filled
 
 
 def _wait_links(procs: ProcessSet, links: Path, robots: list[str], timeout_s: float = 30.0) -> None:
@@ -380,6 +399,16 @@ def robot_cpu_reports(out: Path, robots: list[str]) -> dict:
     return found
 
 
+def reservoir_use(filled: dict | None, robot_cpu: dict) -> dict:
+    """Per robot: obfuscators taken from the reservoir and computed online (refill and misses), all pools."""
+    use = {}
+    for name, rep in robot_cpu.items():
+        pools = (rep.get("obfuscators") or {}).values()
+        use[name] = {"from_reservoir": sum(p.get("from_reservoir", 0) for p in pools),
+                     "computed_online": sum(p.get("computed", 0) + p.get("misses", 0) for p in pools)}
+    return {"filled": filled, "robots": use}
+
+
 #: The parts of a coordinator step, in the order they happen; they partition its wall time.
 STEP_PARTS = {
     "contrib_ms": "contributions",                                # until every robot's encrypted share is in
@@ -440,7 +469,8 @@ def _follower_spacing(fleet) -> dict:
     return {"d_safe_each": [p.d_safe_m for p in params], "headway": [p.headway_s for p in params]}
 
 
-def _score(opts: DemoOptions, out: Path, fleet, wall: float, mission_s: float | None = None, tier=None) -> dict:
+def _score(opts: DemoOptions, out: Path, fleet, wall: float, mission_s: float | None = None, tier=None,
+           filled: dict | None = None) -> dict:
     from plant_sim.trace import load_trace
 
     trace = load_trace(out / "sim-trace.jsonl")
@@ -463,6 +493,7 @@ def _score(opts: DemoOptions, out: Path, fleet, wall: float, mission_s: float | 
                                                   "while the world waits, so this is no deadline test)")
     metrics["robot_cpu_factor"] = opts.robot_cpu_factor
     metrics["robot_cpu"] = robot_cpu_reports(out, trace.robots)
+    metrics["reservoir"] = reservoir_use(filled, metrics["robot_cpu"])
     metrics["max_iter_per_step"] = opts.max_iter_per_step
     metrics["solver"] = opts.solver if opts.controller == "pmpc" else None
     firsts = [rows[0]["k"] for rows in onboard.values() if rows]
