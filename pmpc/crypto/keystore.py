@@ -161,7 +161,8 @@ def private_key_from_jwk(jwk: Any) -> PaillierPrivateKey:
 
 # --------------------------------------------------------------------------- files
 
-def _fsync_dir(directory: Path) -> None:
+def fsync_dir(directory: Path) -> None:
+    """Make a rename or unlink in ``directory`` durable (the folder's entry, not only the file)."""
     fd = os.open(directory, os.O_RDONLY)
     try:
         os.fsync(fd)
@@ -184,7 +185,7 @@ def atomic_write(path: Path, data: bytes, mode: int = 0o600) -> None:
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    _fsync_dir(path.parent)
+    fsync_dir(path.parent)
 
 
 def _make_dir(path: Path, mode: int = 0o700) -> None:

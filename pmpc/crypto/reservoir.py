@@ -46,6 +46,7 @@ from cryptography.hazmat.primitives import hashes
 from cryptography.hazmat.primitives.ciphers.aead import AESGCM
 from cryptography.hazmat.primitives.kdf.hkdf import HKDF
 
+from pmpc.crypto.keystore import atomic_write, fsync_dir
 from pmpc.errors import UserError
 
 __all__ = ["ReservoirError", "Section", "FORMAT_VERSION", "DEFAULT_NAME", "PURPOSES", "KINDS", "encode", "decode",
@@ -166,14 +167,6 @@ def decode(data: bytes, owner: str, secret: bytes, where: str = "reservoir") -> 
 
 # --------------------------------------------------------------------------- files
 
-def _fsync_dir(directory: Path) -> None:
-    fd = os.open(directory, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 def _check_private(path: Path) -> None:
     st = os.lstat(path)
     if not stat.S_ISREG(st.st_mode):
@@ -207,15 +200,13 @@ def take_file(path: Path | str, owner: str, secret: bytes) -> list[Section]:
         os.replace(claimed, path.with_name(path.name + ".refused"))
         raise
     claimed.unlink()
-    _fsync_dir(path.parent)
+    fsync_dir(path.parent)
     return sections
 
 
 def write_file(path: Path | str, sections: Iterable[Section], owner: str, secret: bytes, width: int) -> int:
     """Seal ``sections`` to ``path`` (0600, temp file + fsync + rename + fsync of the folder);
     nothing is written for no entries. Returns the number of entries written."""
-    from pmpc.crypto.keystore import atomic_write
-
     sections = merge(sections)
     total = sum(len(s.values) for s in sections)
     if total:
