@@ -63,7 +63,7 @@ __all__ = [
     "KeyStoreError", "STORE_FORMAT", "BUNDLE_FORMAT",
     "fingerprint_bytes", "format_fingerprint", "parse_fingerprint",
     "int_to_b64", "b64_to_int", "public_jwk", "private_jwk", "public_key_from_jwk",
-    "private_key_from_jwk", "atomic_write", "check_private_permissions",
+    "private_key_from_jwk", "atomic_write", "fsync_dir", "check_private_permissions",
     "StoreInfo", "RobotKeyStore", "write_robot_store", "read_store_info", "load_robot_store",
     "X25519_FILE", "KEYS_FILE", "ca_fingerprint",
     "CoordinatorBundle", "write_bundle", "add_bundle_files", "load_bundle",
