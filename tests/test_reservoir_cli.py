@@ -60,3 +60,44 @@ def test_mistakes_are_one_line_exit_2(fleet: Path, capsys) -> None:
     assert main(["keys", "reservoir", "--store", str(store_dir), "--periods", "2", *ARGS]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "integrity" in err[0] and "Traceback" not in err[0]
+
+
+def test_the_onboard_client_takes_the_file_at_start_and_seals_back_the_unused_at_close(fleet: Path) -> None:
+    import socket
+
+    from onboard.pmpc_client import PmpcClient
+    from pmpc.crypto import reservoir as rsv
+    from pmpc.crypto.pool import key_fingerprint_hex
+
+    store_dir = fleet / "robots" / "r1"
+    assert main(["keys", "reservoir", "--store", str(store_dir), "--periods", "20", *ARGS]) == 0
+    path = store_dir / "reservoir.sealed"
+    store = load_robot_store(store_dir)
+    key, _ = sources(store)
+    owner, secret = key_fingerprint_hex(key), rsv.secret_of(key)
+    stored = {v for s in rsv.decode(path.read_bytes(), owner, secret) for v in s.values}
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    client = PmpcClient(store, f"127.0.0.1:{port}", backoff_s=(0.05, 0.2), reservoir=path)
+    try:
+        assert not path.exists()                      # taken whole before any entry is used
+        used = {int(client.pool.take()) for _ in range(3)}
+        used |= {int(pool.take()) for _k, pool in client.peer_keys.peers.values() for _ in range(2)}
+        assert used <= stored
+        counts = client.pool_counts()
+        assert counts["own"]["from_reservoir"] == 3 and counts["peer-1"]["from_reservoir"] == 2
+    finally:
+        client.close()
+    back = {v for s in rsv.decode(path.read_bytes(), owner, secret) for v in s.values}
+    assert back == stored - used and len(back) == 35
+
+
+def test_demo_metrics_count_reservoir_and_online_per_robot() -> None:
+    from pmpc_app.demo.reservoir import periods_with_margin
+    from pmpc_app.demo.run import reservoir_use
+
+    assert periods_with_margin(100) == 150 and periods_with_margin(1000) == 1100
+    cpu = {"r1": {"obfuscators": {"own": {"taken": 9, "from_reservoir": 5, "computed": 3, "misses": 1},
+                                  "peer-1": {"taken": 9, "from_reservoir": 9, "computed": 0, "misses": 0}}}}
+    assert reservoir_use(None, cpu)["robots"] == {"r1": {"from_reservoir": 14, "computed_online": 4}}
