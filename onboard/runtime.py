@@ -119,13 +119,16 @@ class Runtime:
 
 
 def _reservoir_path(args) -> Path | None:
-    """``--reservoir``: a path, ``none``, or by default the key store's ``reservoir.sealed``."""
+    """``--reservoir``: a path, ``none``, or by default ``reservoir.sealed`` in the state directory
+    (writable where the key store is not: the systemd unit's /etc/pmpc is read-only), else in the
+    key store."""
     from pmpc.crypto.reservoir import DEFAULT_NAME
 
     given = getattr(args, "reservoir", None)
-    if given is None:
-        return None if getattr(args, "keystore", None) is None else Path(args.keystore) / DEFAULT_NAME
-    return None if given == "none" else Path(given)
+    if given is not None:
+        return None if given == "none" else Path(given)
+    folder = getattr(args, "state_dir", None) or getattr(args, "keystore", None)
+    return None if folder is None else Path(folder) / DEFAULT_NAME
 
 
 #: How gently a mission's end brings the leader (and through the plan, the platoon) to a stop.

@@ -152,3 +152,16 @@ def test_sections_of_another_kind_or_key_are_kept_unused(tmp_path: Path) -> None
     held, ps = HeldReservoir(path, OWN), pools()
     held.take(ps)
     assert held.put_back(ps) == 3      # nothing used: all three sealed back, the odd one included
+
+
+def test_a_file_that_cannot_be_removed_is_not_used(tmp_path: Path, monkeypatch) -> None:
+    path = tmp_path / "r.sealed"
+    rsv.write_file(path, sections(), OWNER, SECRET, WIDTH)
+
+    def read_only(src, dst):
+        raise PermissionError(30, "Read-only file system")
+
+    monkeypatch.setattr(rsv.os, "rename", read_only)
+    held, ps = HeldReservoir(path, OWN), pools()
+    assert held.take(ps) == 0 and "cannot take" in held.refused
+    assert len(ps[0][1]) == 0 and path.exists()

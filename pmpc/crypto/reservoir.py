@@ -194,8 +194,17 @@ def take_file(path: Path | str, owner: str, secret: bytes) -> list[Section]:
         os.rename(path, claimed)
     except FileNotFoundError:
         return []   # another process took it first
+    except OSError as exc:   # a read-only folder: an entry that cannot be removed must not be used
+        raise ReservoirError(f"{path}: cannot take the reservoir out of its folder ({exc.strerror}); "
+                             f"not used, computing obfuscators online") from None
     try:
-        sections = decode(claimed.read_bytes(), owner, secret, str(path))
+        data = claimed.read_bytes()
+    except OSError as exc:
+        os.replace(claimed, path)
+        raise ReservoirError(f"{path}: cannot read the reservoir ({exc.strerror}); computing obfuscators "
+                             f"online") from None
+    try:
+        sections = decode(data, owner, secret, str(path))
     except ReservoirError:
         os.replace(claimed, path.with_name(path.name + ".refused"))
         raise

@@ -92,8 +92,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--reservoir", metavar="PATH",
                         help="pmpc: the sealed obfuscator reservoir filled while parked (pmpc keys reservoir): "
                              "taken whole at start and removed before use, obfuscators drawn from it first, the "
-                             "unused rest sealed back at a clean exit (default KEYSTORE/reservoir.sealed if "
-                             "present; none: compute every obfuscator online)")
+                             "unused rest sealed back at a clean exit (default STATE_DIR/reservoir.sealed, "
+                             "without --state-dir KEYSTORE/reservoir.sealed, if present; none: compute every "
+                             "obfuscator online)")
     parser.add_argument("--state-dir", default=os.environ.get("STATE_DIRECTORY") or None, metavar="DIR",
                         help="pmpc: where the robot keeps the newest signed key statements it has seen, so a "
                              "restart cannot be handed a re-keyed neighbour's retired key (default: systemd's "

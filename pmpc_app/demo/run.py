@@ -265,6 +265,9 @@ def run_demo(opts: DemoOptions) -> dict:
                           "--cpu-report", str(out / f"cpu-{name}.json"), *cpu_args]
                 if opts.own_randomness != "uniform":
                     o_args += ["--own-randomness", opts.own_randomness]
+                # the reservoir filled above (the key store's), or none: never one from elsewhere
+                o_args += ["--reservoir", str(work / "fleet" / "robots" / name / "reservoir.sealed")
+                           if filled is not None else "none"]
                 if opts.controller == "pmpc":
                     address = (opts.coordinator_addresses or {}).get(name, tier.router if tier else f"127.0.0.1:{port}")
                     o_args += ["--coordinator", address]
