@@ -71,3 +71,13 @@ def test_doctor_accepts_a_pty_as_the_port(capsys):
     finally:
         os.close(master)
         os.close(slave)
+
+
+def test_reservoir_unit_command_parses_with_the_real_cli():
+    cp = configparser.ConfigParser(strict=False, interpolation=None)
+    cp.optionxform = str
+    cp.read(ROOT / "deploy" / "pmpc-reservoir.service")
+    svc = cp["Service"]
+    args = build_parser().parse_args(_pmpc_argv(svc["ExecStart"]))  # SystemExit on an unknown flag
+    assert args.command == "keys" and args.keys_command == "reservoir" and args.periods == 36000
+    assert svc["StateDirectory"] == _unit()["Service"]["StateDirectory"]   # where pmpc onboard looks
