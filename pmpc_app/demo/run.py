@@ -298,7 +298,7 @@ def _fill_reservoirs(opts: DemoOptions, work: Path, robots: list[str], periods: 
         return None
     from pmpc_app.demo.reservoir import fill_fleet, line
 
-    f_c = 1.0
+    f_c = max(1.0, opts.robot_cpu_factor)   # the expert stretch, else the profile's calibrated factor
     if "--robot-cpu-host-ms" in cpu_args:
         from hw_config.cpu import parse_cpu_spec
         from onboard.cpu_emulation import derive
