@@ -63,7 +63,7 @@ __all__ = [
     "KeyStoreError", "STORE_FORMAT", "BUNDLE_FORMAT",
     "fingerprint_bytes", "format_fingerprint", "parse_fingerprint",
     "int_to_b64", "b64_to_int", "public_jwk", "private_jwk", "public_key_from_jwk",
-    "private_key_from_jwk", "atomic_write", "check_private_permissions",
+    "private_key_from_jwk", "atomic_write", "fsync_dir", "check_private_permissions",
     "StoreInfo", "RobotKeyStore", "write_robot_store", "read_store_info", "load_robot_store",
     "X25519_FILE", "KEYS_FILE", "ca_fingerprint",
     "CoordinatorBundle", "write_bundle", "add_bundle_files", "load_bundle",
@@ -161,7 +161,8 @@ def private_key_from_jwk(jwk: Any) -> PaillierPrivateKey:
 
 # --------------------------------------------------------------------------- files
 
-def _fsync_dir(directory: Path) -> None:
+def fsync_dir(directory: Path) -> None:
+    """Make a rename or unlink in ``directory`` durable (the folder's entry, not only the file)."""
     fd = os.open(directory, os.O_RDONLY)
     try:
         os.fsync(fd)
@@ -184,7 +185,7 @@ def atomic_write(path: Path, data: bytes, mode: int = 0o600) -> None:
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    _fsync_dir(path.parent)
+    fsync_dir(path.parent)
 
 
 def _make_dir(path: Path, mode: int = 0o700) -> None:
