@@ -26,8 +26,9 @@ times it by sleeping the difference (:attr:`Emulation.latency_floor`); the
 budget scales those seconds by ``F_c`` and the rest of the thread's by
 ``F_py`` (:func:`onboard.thread_cpu.budget`).
 
-The best run is taken because the factor is about the host's speed, not
-its load; on a host so loaded that none of the 25 runs has a core to itself
+The best run (of at least 25, over at least a second: :data:`CALIBRATION_S`)
+is taken because the factor is about the host's speed, not its load; on a
+host so loaded that none of the runs has a core to itself
 the host looks slower than it is and the factor comes out low (the emulated
 board too fast): the line and the reports give the host time measured, so
 such a run shows.
@@ -54,22 +55,32 @@ import gmpy2
 from hw_config.cpu import REFERENCE_HALF_MS, CpuProfile
 from onboard.thread_cpu import thread_kind
 
-__all__ = ["Emulation", "host_half_decrypt_ms", "derive", "start_emulation"]
+__all__ = ["Emulation", "host_half_decrypt_ms", "derive", "start_emulation", "CALIBRATION_S"]
 
 _SEED = 20  # a fixed modulus and exponent: every host times the same operation
 
 
-def host_half_decrypt_ms(reps: int = 25) -> float:
-    """This host's 2048-bit half decryption (``c^(p-1) mod p^2`` shape), best of ``reps``, in ms."""
+#: How long a calibration runs at least. Virtual hosts have slow spells of 1-2 s (a
+#: 2048-bit half decryption here: 1.47 ms, then 2.5-2.7 ms for a second or two, idle),
+#: and the best of a burst of runs inside one of them takes the host for 1.8x slower
+#: than it is (the emulated board then too fast); the best over a longer window finds
+#: the host's own speed.
+CALIBRATION_S = 1.0
+
+
+def host_half_decrypt_ms(reps: int = 25, min_s: float = CALIBRATION_S) -> float:
+    """This host's 2048-bit half decryption (``c^(p-1) mod p^2`` shape), in ms: the best of
+    at least ``reps`` runs over at least ``min_s`` seconds."""
     rnd = random.Random(_SEED)
     mod = gmpy2.mpz(rnd.getrandbits(2048) | (1 << 2047) | 1)
     exp = gmpy2.mpz(rnd.getrandbits(1024) | (1 << 1023))
     base = gmpy2.mpz(rnd.getrandbits(2047))
-    best = float("inf")
-    for _ in range(reps):
+    best, n, end = float("inf"), 0, time.perf_counter() + min_s
+    while n < reps or time.perf_counter() < end:
         t0 = time.perf_counter()
         gmpy2.powmod(base, exp, mod)
         best = min(best, time.perf_counter() - t0)
+        n += 1
     return 1e3 * best
 
 

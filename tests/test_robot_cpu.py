@@ -290,3 +290,26 @@ def test_a_bad_host_time_is_one_line_exit_2(capsys, tmp_path):
                  "--robot-cpu", "tinker-board", "--robot-cpu-host-ms", "0"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--robot-cpu-host-ms" in err[0], err
+
+
+def test_a_given_host_time_is_passed_as_is_and_the_calibration_spans_its_window(monkeypatch):
+    from onboard import cpu_emulation
+    from pmpc_app.demo.run import DemoOptions, _robot_cpu_args
+
+    args = _robot_cpu_args(DemoOptions(realtime=True, robot_cpu="tinker-board", robot_cpu_host_ms=1.5))
+    assert args == ["--robot-cpu", "tinker-board", "--robot-cpu-host-ms", "1.5000"]
+    # A slow spell of the host in the first runs does not set the factor: the best over the
+    # window does (a fake clock: the first 10 runs take 2.6 ms, the later ones 1.5 ms).
+    clock = {"t": 0.0, "n": 0}
+
+    def perf_counter():
+        return clock["t"]
+
+    def powmod(*_):
+        clock["n"] += 1
+        clock["t"] += 0.0026 if clock["n"] <= 10 else 0.0015
+
+    monkeypatch.setattr(cpu_emulation.time, "perf_counter", perf_counter)
+    monkeypatch.setattr(cpu_emulation.gmpy2, "powmod", powmod)
+    assert cpu_emulation.host_half_decrypt_ms(reps=5, min_s=0.0) == pytest.approx(2.6)
+    assert cpu_emulation.host_half_decrypt_ms(reps=5, min_s=1.0) == pytest.approx(1.5)

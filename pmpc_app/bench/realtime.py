@@ -124,8 +124,12 @@ def _score(case: Case, m: dict) -> dict:
             "emulation": next(iter((m.get("robot_cpu") or {}).values()), {}).get("emulation")}
 
 
-def run_case(case: Case, *, key_bits: int = 2048, out: Path | None = None) -> dict:
-    """Run one case in real time and score it (load and CPU recorded before it starts)."""
+def run_case(case: Case, *, key_bits: int = 2048, out: Path | None = None,
+             host_ms: float | None = None) -> dict:
+    """Run one case in real time and score it (load and CPU recorded before it starts).
+
+    ``host_ms``: the host's half decryption, calibrated once for every case of a
+    bench (None: the case's demo calibrates)."""
     from pmpc_app.demo.run import DemoOptions, run_demo
 
     env = {"cpu": _cpu(), "cores": os.cpu_count(), "load_avg_1m_before": round(os.getloadavg()[0], 2)}
@@ -134,7 +138,8 @@ def run_case(case: Case, *, key_bits: int = 2048, out: Path | None = None) -> di
         opts = DemoOptions(scenario=case.scenario, realtime=True, key_bits=key_bits, out=folder,
                            robot_cpu_factor=case.robot_cpu_factor, robot_cpu=case.robot_cpu,
                            duration_s=case.duration_s,
-                           max_iter_per_step=case.max_iter_per_step, progress=False, reservoir=case.reservoir)
+                           max_iter_per_step=case.max_iter_per_step, progress=False, reservoir=case.reservoir,
+                           robot_cpu_host_ms=host_ms)
         t0 = time.monotonic()
         metrics = run_demo(opts)
         env["wall_s"] = round(time.monotonic() - t0, 1)
@@ -187,13 +192,20 @@ def run_realtime_bench(cases=DEFAULT_CASES, *, key_bits: int = 2048, duration_s:
           f"before the case", file=stream)
     print("\n".join(table({"cases": []}).splitlines()[:2]), file=stream, flush=True)
     rows = []
+    # One calibration for every case, before any of them: the cases then emulate the same
+    # board, and none calibrates in the wake of the one before.
+    from pmpc_app.demo.run import calibrate_host
+
+    host_ms = calibrate_host()
+    print(f"robot CPU: host half decryption {host_ms:.2f} ms (calibrated once, for every case)", file=stream,
+          flush=True)
     for case in cases:
         if duration_s is not None and case.duration_s is not None:
             case = replace(case, duration_s=duration_s)
-        r = run_case(case, key_bits=key_bits)
+        r = run_case(case, key_bits=key_bits, host_ms=host_ms)
         rows.append(r)
         print(row(r), file=stream, flush=True)
-    return {"bench": "realtime", "cases": rows}
+    return {"bench": "realtime", "host_half_decrypt_ms": round(host_ms, 4), "cases": rows}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -52,6 +52,8 @@ class DemoOptions:
     #: Real time: the robots' computer (``--robot-cpu`` spec; None: the robot file's, a Tinker Board).
     #: Lockstep always runs at host speed (its results do not depend on the robots' timing).
     robot_cpu: str | None = None
+    #: The host's measured half decryption for the emulation (None: measured at the run's start).
+    robot_cpu_host_ms: float | None = None
     own_randomness: str = "uniform"   # the robots' own-key randomness (pmpc onboard --own-randomness)
     reservoir: bool = True            # real time: fill each robot's obfuscator reservoir before it starts
     duration_s: float | None = None
@@ -378,9 +380,16 @@ def _robot_cpu_args(opts: DemoOptions) -> list[str]:
 
     if not parse_cpu_spec(spec).emulated or opts.robot_cpu_factor > 1.0:
         return ["--robot-cpu", spec]
+    host_ms = opts.robot_cpu_host_ms if opts.robot_cpu_host_ms is not None else calibrate_host()
+    return ["--robot-cpu", spec, "--robot-cpu-host-ms", f"{host_ms:.4f}"]
+
+
+def calibrate_host() -> float:
+    """The host's half decryption for a run's robots: the best over 2 s, so that a slow
+    spell of the (virtual) host does not make the emulated board too fast."""
     from onboard.cpu_emulation import host_half_decrypt_ms
 
-    return ["--robot-cpu", spec, "--robot-cpu-host-ms", f"{host_half_decrypt_ms(reps=50):.4f}"]
+    return host_half_decrypt_ms(reps=50, min_s=2.0)
 
 
 def _reap_cpu_groups() -> None:
