@@ -93,9 +93,11 @@ _STATUS = {"ok": LinkStatus.OK, "cut": LinkStatus.OK, "late": LinkStatus.LATE, "
 def _link_status(res: StepResult) -> LinkStatus:
     """The step's status for the supervisor. A step that completed no round (cut before
     its first, or late in it) carries the previous step's ``mu``: usable, but stale,
-    so it counts as late (two in a row hand over to the fallback)."""
-    if res.rounds == 0 and res.status in ("cut", "late"):
-        return LinkStatus.LATE
+    so it counts as late (two in a row hand over to the fallback). A step that went
+    late in a later round carries the ``mu`` of its last completed round, every robot
+    the same, exactly as a step cut there by its budget: it counts as such."""
+    if res.status in ("cut", "late"):
+        return LinkStatus.LATE if res.rounds == 0 else LinkStatus.OK
     return _STATUS[res.status]
 
 

@@ -13,7 +13,12 @@ are going, and picks one of
 
 Returns to ``pmpc`` need hysteresis (several good steps in a row; a gap
 comfortably above the hard minimum) so that a flapping link does not make
-the robot flap too. Every change is logged with its reason and counted.
+the robot flap too. A short interruption (the robot left the plan less
+than a second ago, the first time in ten seconds: a step or two late
+while the host was slow, a coordinator that failed over) needs only two
+good steps: five would keep every follower on its fallback for ~0.6 s
+after each single late step, for no gain in safety (the brake rules do not
+depend on the mode). A link that flaps still needs five. Every change is logged with its reason and counted.
 
 Besides the mode it gives a speed cap (:meth:`Supervisor.safe_speed`, RSS
 style): the fastest speed from which this robot still stops above the hard
@@ -79,6 +84,9 @@ class SupervisorConfig:
     max_gap_std_m: float = 0.08
     max_consecutive_late: int = 2
     ok_steps_to_return: int = 5
+    quick_return_steps: int = 2       # after one short interruption (see the module docstring)
+    quick_within_s: float = 1.0       # "short": left the plan at most this long ago
+    flap_window_s: float = 10.0       # a second departure from the plan within this: flapping
     brake_decel_mps2: float = 1.5     # what the firmware's ramp lets us brake at
     reaction_s: float = 0.1           # one control period before a brake takes effect
     blind_reaction_s: float = 0.4     # the robot ahead off the plan: we learn of its brake by sensing
@@ -196,6 +204,15 @@ class Supervisor:
             self.consecutive_ok = 0
             self.consecutive_late += 1
 
+    def _steps_to_return(self) -> int:
+        """Good steps in a row needed to return to the plan: few after one short interruption."""
+        c, now = self.cfg, self._last_t
+        left = [tr.t for tr in self.transitions if tr.old is Mode.PMPC]
+        if (now is not None and len(left) >= 1 and now - left[-1] <= c.quick_within_s
+                and sum(now - t <= c.flap_window_s for t in left) == 1):
+            return min(c.quick_return_steps, c.ok_steps_to_return)
+        return c.ok_steps_to_return
+
     def _brake_reason(self, gap: float | None, gap_std: float | None, sensing_ok: bool,
                       floor: float) -> str | None:
         """Why a follower must brake (``gap``: the worst-case gap), or None: the one rule
@@ -229,7 +246,7 @@ class Supervisor:
             return Mode.FALLBACK, f"{self.consecutive_late} late steps in a row"
         if self.mode is Mode.PMPC:
             return Mode.PMPC, ""
-        if self.consecutive_ok >= c.ok_steps_to_return:
+        if self.consecutive_ok >= self._steps_to_return():
             return Mode.PMPC, f"{self.consecutive_ok} good steps in a row"
         if self.mode is Mode.BRAKE:
             return Mode.FALLBACK, "brake condition cleared"

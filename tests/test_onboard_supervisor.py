@@ -271,3 +271,35 @@ def test_the_pmpc_stacks_fallback_does_not_speed_into_a_slow_robot_ahead():
     baseline.cfg = replace(baseline.cfg, speed_cap=False)   # --controller baseline: the thesis's law
     baseline.fallback = sv.fallback
     assert baseline._fallback_target(close) == pytest.approx(sv.fallback.speed(0.52))
+
+
+def test_one_short_interruption_returns_after_two_good_steps_a_flapping_link_after_five():
+    sup = Supervisor(SupervisorConfig(ok_steps_to_return=5))
+    feed(sup, [OK] * 6)
+    assert sup.mode is Mode.PMPC
+    # one degraded step at t = 2.0 s: back on the plan two good steps later
+    modes = feed(sup, [DEG, OK, OK], t0=2.0)
+    assert modes == [Mode.FALLBACK, Mode.FALLBACK, Mode.PMPC]
+    # a second departure 3 s later is flapping: five good steps again
+    modes = feed(sup, [DEG] + [OK] * 5, t0=5.0)
+    assert modes == [Mode.FALLBACK] * 5 + [Mode.PMPC]
+    # a long outage is not short: five good steps after it
+    sup2 = Supervisor(SupervisorConfig(ok_steps_to_return=5))
+    feed(sup2, [OK] * 6)
+    modes = feed(sup2, [DOWN] * 15 + [OK] * 5, t0=2.0)
+    assert modes[15:] == [Mode.FALLBACK] * 4 + [Mode.PMPC]
+
+
+def test_a_step_late_in_a_later_round_counts_as_cut_one_late_in_its_first_as_late():
+    from onboard.pmpc_client import _link_status
+    from pmpc.wire.messages import StepResult
+
+    def res(status, rounds):
+        return StepResult(fleet_id="f", step=3, mu=(0.0,), rounds=rounds, status=status, reason="",
+                          modes=("pmpc",))
+
+    assert _link_status(res("late", 2)) is LinkStatus.OK
+    assert _link_status(res("cut", 3)) is LinkStatus.OK
+    assert _link_status(res("late", 0)) is LinkStatus.LATE
+    assert _link_status(res("cut", 0)) is LinkStatus.LATE
+    assert _link_status(res("degraded", 2)) is LinkStatus.DEGRADED
