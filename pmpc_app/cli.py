@@ -86,6 +86,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    from pmpc_app.child_lifetime import apply_from_env
+
+    apply_from_env()   # a demo's or a bench's child: end with it
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "_run", None):

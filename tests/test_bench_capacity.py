@@ -67,3 +67,44 @@ def _is_zombie(pid: int) -> bool:
             return f.read().rsplit(")", 1)[1].split()[0] == "Z"
     except OSError:
         return True
+
+
+def test_a_killed_demo_takes_its_pmpc_children_with_it(tmp_path) -> None:
+    """ProcessSet's pmpc children end with the demo, SIGKILL included (pmpc_app.child_lifetime)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    demo = subprocess.Popen(
+        [sys.executable, "-c",
+         "import sys, time\n"
+         "from pathlib import Path\n"
+         "from pmpc_app.demo.processes import ProcessSet\n"
+         f"procs = ProcessSet(Path({str(tmp_path)!r}))\n"
+         "c = procs.start('child', [sys.executable, '-c', 'from pmpc_app.child_lifetime import apply_from_env;"
+         " import os, time; apply_from_env(); print(os.environ.get(\"PMPC_END_WITH_PARENT\"), flush=True);"
+         " time.sleep(60)'])\n"
+         "print(c.popen.pid, flush=True)\n"
+         "time.sleep(60)\n"],
+        stdout=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path)))
+    child = int(demo.stdout.readline())
+    for _ in range(100):   # the child has applied it (and removed the variable for its own children)
+        if (tmp_path / "child.log").exists() and (tmp_path / "child.log").read_text().strip() == "None":
+            break
+        time.sleep(0.05)
+    os.kill(child, 0)
+    demo.send_signal(signal.SIGKILL)
+    demo.wait()
+    for _ in range(100):
+        try:
+            os.kill(child, 0)
+        except ProcessLookupError:
+            break
+        if _is_zombie(child):
+            break
+        time.sleep(0.05)
+    else:
+        os.kill(child, signal.SIGKILL)
+        raise AssertionError("the demo's child outlived it")

@@ -46,7 +46,6 @@ import asyncio
 import json
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import tempfile
@@ -57,6 +56,8 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+
+from pmpc_app.child_lifetime import end_with_parent
 
 __all__ = ["Recording", "record", "arithmetic_ms_per_step", "run_capacity_bench", "format_report"]
 
@@ -387,24 +388,15 @@ def _score(loads: list[_FleetLoad], window: dict, vehicles: int) -> dict:
 def child_setup(parent: int, cores: set[int] | None = None) -> None:
     """In a child between fork and exec: pin it to ``cores`` and end it with ``parent`` (the bench).
 
-    ``PR_SET_PDEATHSIG`` (Linux) sends the child SIGTERM when the bench
-    dies, however it dies (SIGKILL included, where no ``finally`` runs), so
-    a killed bench never leaves its coordinator serving; the coordinator's
-    SIGTERM handler shuts it down cleanly, its part workers end on the
-    closed pipe. If the bench died before the call, the child ends at once.
+    ``PR_SET_PDEATHSIG`` (:mod:`pmpc_app.child_lifetime`) sends the child
+    SIGTERM when the bench dies, however it dies (SIGKILL included, where no
+    ``finally`` runs), so a killed bench never leaves its coordinator
+    serving; the coordinator's SIGTERM handler shuts it down cleanly, its
+    part workers end on the closed pipe.
     """
     if cores:
         os.sched_setaffinity(0, cores)
-    if sys.platform.startswith("linux"):
-        import ctypes
-
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
-    if os.getppid() != parent:   # the bench is already gone (the signal would never come)
-        os._exit(1)
-
-
-PR_SET_PDEATHSIG = 1
+    end_with_parent(parent)
 
 
 def _start_coordinator(bundles: list[Path], workers: int, cores: set[int] | None, log: Path) -> tuple:

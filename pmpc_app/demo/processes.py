@@ -4,7 +4,8 @@ Every part of the system runs as it would in deployment, as its own
 process: the simulator, the coordinator and one onboard stack per robot.
 :class:`ProcessSet` starts them, notices when one dies, and stops them all
 (SIGTERM, then SIGKILL after a grace period) whatever happens, so a demo
-never leaves orphans or open ptys behind.
+never leaves orphans or open ptys behind; a demo killed outright takes its
+``pmpc`` children with it (:mod:`pmpc_app.child_lifetime`).
 """
 
 from __future__ import annotations
@@ -16,6 +17,8 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from pmpc_app.child_lifetime import ENV_VAR
 
 __all__ = ["Child", "ProcessSet", "pmpc_command"]
 
@@ -52,8 +55,11 @@ class ProcessSet:
     def start(self, name: str, argv: list[str], env: dict | None = None) -> Child:
         log_path = self.log_dir / f"{name}.log"
         fh = open(log_path, "wb")
+        # A pmpc child ends with this process even if it is killed outright (SIGKILL runs no
+        # clean-up here): pmpc_app.child_lifetime.
         popen = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                 start_new_session=True, env={**os.environ, **(env or {})})
+                                 start_new_session=True,
+                                 env={**os.environ, **(env or {}), ENV_VAR: str(os.getpid())})
         fh.close()
         child = Child(name, popen, log_path)
         self.children.append(child)
