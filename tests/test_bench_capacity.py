@@ -29,10 +29,8 @@ def test_capacity_bench_runs_at_tiny_scale() -> None:
 def test_a_killed_bench_leaves_no_coordinator_behind() -> None:
     """The bench's children get PR_SET_PDEATHSIG: SIGKILL the bench, its child ends too."""
     import os
-    import signal
     import subprocess
     import sys
-    import time
 
     bench = subprocess.Popen(
         [sys.executable, "-c",
@@ -45,20 +43,29 @@ def test_a_killed_bench_leaves_no_coordinator_behind() -> None:
          "time.sleep(60)\n"],
         stdout=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path)))
     child = int(bench.stdout.readline())
-    os.kill(child, 0)                      # the child runs while the bench does
-    bench.send_signal(signal.SIGKILL)      # no finally, no atexit: only the kernel can end the child
-    bench.wait()
+    _kill_and_expect_the_child_to_end(bench, child)
+
+
+def _kill_and_expect_the_child_to_end(parent, child: int) -> None:
+    """SIGKILL ``parent`` (no finally, no atexit: only the kernel can end ``child``) and
+    wait up to 5 s for ``child`` to end."""
+    import os
+    import signal
+    import time
+
+    os.kill(child, 0)                      # the child runs while the parent does
+    parent.send_signal(signal.SIGKILL)
+    parent.wait()
     for _ in range(100):
         try:
             os.kill(child, 0)
         except ProcessLookupError:
-            break
+            return
         if _is_zombie(child):              # ended; its reaper (init) may not have run yet
-            break
+            return
         time.sleep(0.05)
-    else:
-        os.kill(child, signal.SIGKILL)
-        raise AssertionError("the bench's child outlived the bench")
+    os.kill(child, signal.SIGKILL)
+    raise AssertionError("the child outlived its parent")
 
 
 def _is_zombie(pid: int) -> bool:
@@ -72,7 +79,6 @@ def _is_zombie(pid: int) -> bool:
 def test_a_killed_demo_takes_its_pmpc_children_with_it(tmp_path) -> None:
     """ProcessSet's pmpc children end with the demo, SIGKILL included (pmpc_app.child_lifetime)."""
     import os
-    import signal
     import subprocess
     import sys
     import time
@@ -94,17 +100,4 @@ def test_a_killed_demo_takes_its_pmpc_children_with_it(tmp_path) -> None:
         if (tmp_path / "child.log").exists() and (tmp_path / "child.log").read_text().strip() == "None":
             break
         time.sleep(0.05)
-    os.kill(child, 0)
-    demo.send_signal(signal.SIGKILL)
-    demo.wait()
-    for _ in range(100):
-        try:
-            os.kill(child, 0)
-        except ProcessLookupError:
-            break
-        if _is_zombie(child):
-            break
-        time.sleep(0.05)
-    else:
-        os.kill(child, signal.SIGKILL)
-        raise AssertionError("the demo's child outlived it")
+    _kill_and_expect_the_child_to_end(demo, child)
