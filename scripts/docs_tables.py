@@ -58,6 +58,7 @@ TABLES: tuple[Table, ...] = (
     Table("fusion", "scripts/bench_tables.py fusion", ("docs/data/fusion.json",)),
     Table("sim", "scripts/bench_tables.py sim", ("docs/data/sim.json",)),
     Table("realtime-board", "scripts/realtime_table.py", ("docs/data/realtime-board.json",)),
+    Table("capacity", "scripts/capacity_table.py", ("docs/data/capacity-4.json", "docs/data/capacity-10.json")),
     Table("realtime-host", "scripts/realtime_table.py", ("docs/data/realtime-host.json",)),
     Table("replication", "scripts/replicate_tables.py iterations", ("docs/data/replication.json",)),
     Table("budget", "scripts/replicate_tables.py budget", ("docs/data/replication.json",)),
