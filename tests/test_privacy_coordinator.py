@@ -205,6 +205,11 @@ class Haystack:
     ints: set[int] = field(default_factory=set)
     binary: bytes = b""
     text: bytes = b""
+    #: A process heap: its whole-number floats include counts (prometheus_client keeps
+    #: every counter as a float, so "11 steps cut" is 11.0), and a secret that is a small
+    #: whole number (a cost weight of 11) matches them by chance. Such a secret is still
+    #: searched there in its fixed-point, byte and text forms, and as a float everywhere else.
+    counts_are_floats: bool = False
 
     def hits(self, x: float, sc: Scales) -> list[str]:
         """Every way ``x`` shows up here (empty = not found)."""
@@ -215,6 +220,8 @@ class Haystack:
         found: dict[float, list[str]] = {}
         vals = np.asarray(list(values), dtype=float)
         floats = np.sort(self.floats)
+        if self.counts_are_floats:
+            floats = floats[~((floats == np.round(floats)) & (np.abs(floats) <= 2 ** 20))]
         for x in vals[_member(vals, floats)]:
             found.setdefault(float(x), []).append("float64 value")
         v32 = vals.astype(np.float32).astype(float)  # a float32 copy is dumped as float64
@@ -302,7 +309,8 @@ def _heap(audit: Path, tag: str) -> Haystack:
     base = str(meta)[:-len(".json")]
     ints = {int(v) for v in Path(base + "-ints.txt").read_text().split()}
     return Haystack(f"heap snapshot ({tag})", np.fromfile(base + "-floats.f64", "<f8"), ints,
-                    Path(base + "-blob.bin").read_bytes(), Path(base + "-text.txt").read_bytes())
+                    Path(base + "-blob.bin").read_bytes(), Path(base + "-text.txt").read_bytes(),
+                    counts_are_floats=True)
 
 
 def _walk(obj, floats: list, texts: list) -> None:
@@ -423,7 +431,7 @@ def test_search_finds_a_planted_secret_in_every_haystack_and_encoding(world, cap
     for hay in stacks:
         assert not hay.hits(x, sc), hay.name
         for how, plant in plants.items():
-            got = Haystack(hay.name, plant(hay), hay.ints, hay.binary, hay.text).hits(x, sc)
+            got = Haystack(hay.name, plant(hay), hay.ints, hay.binary, hay.text, hay.counts_are_floats).hits(x, sc)
             assert how in got, (hay.name, how, got)
         got = Haystack(hay.name, hay.floats, hay.ints | {fp}, hay.binary, hay.text).hits(x, sc)
         assert f"fixed-point int {fp}" in got
@@ -630,3 +638,13 @@ def test_sealed_blobs_are_fresh_per_step_and_look_uniform(world):
     assert chi2 < 400, chi2  # 255 degrees of freedom: mean 255, sd 22.6
     columns = data.reshape(len(blobs), -1)
     assert min(len(set(columns[:, j])) for j in range(columns.shape[1])) > 40  # no stuck byte position
+
+
+def test_a_whole_number_float_is_a_count_in_a_heap_but_a_finding_everywhere_else():
+    sc = Scales((20,), 20, 0)
+    heap = Haystack("heap", np.array([11.0, 3.5]), counts_are_floats=True)
+    frames = Haystack("frames", np.array([11.0, 3.5]))
+    assert heap.hits(11.0, sc) == [] and heap.hits(3.5, sc) == ["float64 value"]
+    assert frames.hits(11.0, sc) == ["float64 value"]
+    # in the heap the weight is still found in its fixed-point form
+    assert Haystack("heap", np.array([11.0]), {11 << 20}, counts_are_floats=True).hits(11.0, sc)
