@@ -13,12 +13,11 @@ are going, and picks one of
 
 Returns to ``pmpc`` need hysteresis (several good steps in a row; a gap
 comfortably above the hard minimum) so that a flapping link does not make
-the robot flap too. A short interruption (the robot left the plan less
-than a second ago, the first time in ten seconds: a step or two late
-while the host was slow, a coordinator that failed over) needs only two
-good steps: five would keep every follower on its fallback for ~0.6 s
-after each single late step, for no gain in safety (the brake rules do not
-depend on the mode). A link that flaps still needs five. Every change is logged with its reason and counted.
+the robot flap too. ``quick_return_steps`` may ask fewer good
+steps after one short interruption (the robot left the plan less than a
+second ago, the first time in ten seconds); its default is the same five, the
+conservative choice while the serial-fault run's margin to the hard minimum
+is as thin as it is (it has ended 0.1 mm below it, with either setting). Every change is logged with its reason and counted.
 
 Besides the mode it gives a speed cap (:meth:`Supervisor.safe_speed`, RSS
 style): the fastest speed from which this robot still stops above the hard
@@ -84,7 +83,7 @@ class SupervisorConfig:
     max_gap_std_m: float = 0.08
     max_consecutive_late: int = 2
     ok_steps_to_return: int = 5
-    quick_return_steps: int = 2       # after one short interruption (see the module docstring)
+    quick_return_steps: int = 5       # after one short interruption (see the module docstring)
     quick_within_s: float = 1.0       # "short": left the plan at most this long ago
     flap_window_s: float = 10.0       # a second departure from the plan within this: flapping
     brake_decel_mps2: float = 1.5     # what the firmware's ramp lets us brake at

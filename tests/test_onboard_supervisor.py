@@ -274,7 +274,7 @@ def test_the_pmpc_stacks_fallback_does_not_speed_into_a_slow_robot_ahead():
 
 
 def test_one_short_interruption_returns_after_two_good_steps_a_flapping_link_after_five():
-    sup = Supervisor(SupervisorConfig(ok_steps_to_return=5))
+    sup = Supervisor(SupervisorConfig(ok_steps_to_return=5, quick_return_steps=2))
     feed(sup, [OK] * 6)
     assert sup.mode is Mode.PMPC
     # one degraded step at t = 2.0 s: back on the plan two good steps later
@@ -284,7 +284,7 @@ def test_one_short_interruption_returns_after_two_good_steps_a_flapping_link_aft
     modes = feed(sup, [DEG] + [OK] * 5, t0=5.0)
     assert modes == [Mode.FALLBACK] * 5 + [Mode.PMPC]
     # a long outage is not short: five good steps after it
-    sup2 = Supervisor(SupervisorConfig(ok_steps_to_return=5))
+    sup2 = Supervisor(SupervisorConfig(ok_steps_to_return=5, quick_return_steps=2))
     feed(sup2, [OK] * 6)
     modes = feed(sup2, [DOWN] * 15 + [OK] * 5, t0=2.0)
     assert modes[15:] == [Mode.FALLBACK] * 4 + [Mode.PMPC]
