@@ -189,7 +189,9 @@ class Supervisor:
         c = self.cfg
         a = c.brake_decel_mps2
         t_r = c.reaction_s if ahead in ANNOUNCING else c.blind_reaction_s
-        va = max(0.0, v_ahead or 0.0)
+        # A robot ahead that says it brakes may already stand: its sensed speed lags (a
+        # follower's filter still saw 0.6 m/s of one that had stopped, and closed to 0.29 m).
+        va = 0.0 if ahead == Mode.BRAKE.value else max(0.0, v_ahead or 0.0)
         room = gap - c.hard_min_gap_m - c.cap_margin_m + va * va / (2 * a)
         if room <= 0.0:
             return 0.0

@@ -185,6 +185,8 @@ def test_speed_cap_stops_just_above_the_hard_minimum(ahead, t_r, gap, v_ahead):
                                       blind_reaction_s=0.4))
     cap = sup.safe_speed(gap, v_ahead, ahead)
     assert cap is not None and cap > 0
+    if ahead == "brake":   # it says it brakes: it may already stand, whatever its sensed speed
+        v_ahead = 0.0
     assert _stop_distance_left(sup, gap, cap, v_ahead, t_r) == pytest.approx(0.32, abs=1e-9)
     assert _stop_distance_left(sup, gap, cap + 0.01, v_ahead, t_r) < 0.32
 
@@ -303,3 +305,11 @@ def test_a_step_late_in_a_later_round_counts_as_cut_one_late_in_its_first_as_lat
     assert _link_status(res("late", 0)) is LinkStatus.LATE
     assert _link_status(res("cut", 0)) is LinkStatus.LATE
     assert _link_status(res("degraded", 2)) is LinkStatus.DEGRADED
+
+
+def test_a_robot_ahead_that_says_it_brakes_is_taken_as_standing_for_the_cap():
+    sup = Supervisor(SupervisorConfig())
+    moving = sup.safe_speed(0.58, 0.6, "fallback")
+    braking = sup.safe_speed(0.58, 0.6, "brake")
+    assert braking == pytest.approx(sup.safe_speed(0.58, 0.0, "fallback"))
+    assert braking < 0.5 < moving
