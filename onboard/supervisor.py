@@ -208,6 +208,8 @@ class Supervisor:
     def _steps_to_return(self) -> int:
         """Good steps in a row needed to return to the plan: few after one short interruption."""
         c, now = self.cfg, self._last_t
+        if c.quick_return_steps >= c.ok_steps_to_return:   # the default: no quick return to look for
+            return c.ok_steps_to_return
         left = [tr.t for tr in self.transitions if tr.old is Mode.PMPC]
         if (now is not None and len(left) >= 1 and now - left[-1] <= c.quick_within_s
                 and sum(now - t <= c.flap_window_s for t in left) == 1):

@@ -28,22 +28,26 @@ def test_capacity_bench_runs_at_tiny_scale() -> None:
 
 def test_a_killed_bench_leaves_no_coordinator_behind() -> None:
     """The bench's children get PR_SET_PDEATHSIG: SIGKILL the bench, its child ends too."""
+    bench, child = _parent_with_a_child(
+        "import os, subprocess, sys, time\n"
+        "from pmpc_app.bench.capacity import child_setup\n"
+        "p = os.getpid()\n"
+        "c = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(60)'],"
+        " preexec_fn=lambda: child_setup(p))\n"
+        "print(c.pid, flush=True)\n"
+        "time.sleep(60)\n")
+    _kill_and_expect_the_child_to_end(bench, child)
+
+
+def _parent_with_a_child(code: str):
+    """A Python process running ``code``, which prints its child's pid first: (it, that pid)."""
     import os
     import subprocess
     import sys
 
-    bench = subprocess.Popen(
-        [sys.executable, "-c",
-         "import os, subprocess, sys, time\n"
-         "from pmpc_app.bench.capacity import child_setup\n"
-         "p = os.getpid()\n"
-         "c = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep(60)'],"
-         " preexec_fn=lambda: child_setup(p))\n"
-         "print(c.pid, flush=True)\n"
-         "time.sleep(60)\n"],
-        stdout=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path)))
-    child = int(bench.stdout.readline())
-    _kill_and_expect_the_child_to_end(bench, child)
+    parent = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True,
+                              env=dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path)))
+    return parent, int(parent.stdout.readline())
 
 
 def _kill_and_expect_the_child_to_end(parent, child: int) -> None:
@@ -78,24 +82,18 @@ def _is_zombie(pid: int) -> bool:
 
 def test_a_killed_demo_takes_its_pmpc_children_with_it(tmp_path) -> None:
     """ProcessSet's pmpc children end with the demo, SIGKILL included (pmpc_app.child_lifetime)."""
-    import os
-    import subprocess
-    import sys
     import time
 
-    demo = subprocess.Popen(
-        [sys.executable, "-c",
-         "import sys, time\n"
-         "from pathlib import Path\n"
-         "from pmpc_app.demo.processes import ProcessSet\n"
-         f"procs = ProcessSet(Path({str(tmp_path)!r}))\n"
-         "c = procs.start('child', [sys.executable, '-c', 'from pmpc_app.child_lifetime import apply_from_env;"
-         " import os, time; apply_from_env(); print(os.environ.get(\"PMPC_END_WITH_PARENT\"), flush=True);"
-         " time.sleep(60)'])\n"
-         "print(c.popen.pid, flush=True)\n"
-         "time.sleep(60)\n"],
-        stdout=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path)))
-    child = int(demo.stdout.readline())
+    demo, child = _parent_with_a_child(
+        "import sys, time\n"
+        "from pathlib import Path\n"
+        "from pmpc_app.demo.processes import ProcessSet\n"
+        f"procs = ProcessSet(Path({str(tmp_path)!r}))\n"
+        "c = procs.start('child', [sys.executable, '-c', 'from pmpc_app.child_lifetime import apply_from_env;"
+        " import os, time; apply_from_env(); print(os.environ.get(\"PMPC_END_WITH_PARENT\"), flush=True);"
+        " time.sleep(60)'])\n"
+        "print(c.popen.pid, flush=True)\n"
+        "time.sleep(60)\n")
     for _ in range(100):   # the child has applied it (and removed the variable for its own children)
         if (tmp_path / "child.log").exists() and (tmp_path / "child.log").read_text().strip() == "None":
             break
