@@ -61,7 +61,7 @@ from onboard.service import StepOutcome
 from onboard.supervisor import LinkStatus
 from pmpc.crypto.paillier_raw import RawPrivateKey, release_gil_in_this_thread
 from pmpc.crypto.pool import ObfuscatorPool
-from pmpc.crypto.short_exp import OwnShortExponentRandomness
+from pmpc.crypto.short_exp import own_source
 from pmpc.crypto.key_statement import StatementError
 from pmpc.crypto.tls import client_context
 from pmpc.crypto.validate import validate_ciphertext
@@ -160,8 +160,7 @@ class PmpcClient:
         tls = store.tls_paths
         self._ctx = client_context(tls["ca"], tls["cert"], tls["key"], store.tls_password)
         self.key = RawPrivateKey(store.public_key, store.private_key)
-        self.pool = ObfuscatorPool(self.key if own_randomness == "uniform" else OwnShortExponentRandomness(self.key),
-                                   pool_size)
+        self.pool = ObfuscatorPool(own_source(self.key, own_randomness), pool_size)
         m = self.model
         # Our neighbours' keys (signed by the fleet owner) and a pool for each.
         seen = None if state_dir is None else Path(state_dir) / f"{store.info.fleet_id}-{store.info.robot}-keys.json"

@@ -20,7 +20,7 @@ from onboard.peer_keys import PeerKeys
 from pmpc.crypto import reservoir as rsv
 from pmpc.crypto.paillier_raw import RawPrivateKey
 from pmpc.crypto.pool import ObfuscatorPool, key_fingerprint_hex
-from pmpc.crypto.short_exp import OwnShortExponentRandomness
+from pmpc.crypto.short_exp import own_source
 from pmpc.provision import robot_model
 from pmpc.wire.messages import ciphertext_width
 
@@ -42,7 +42,7 @@ class FillResult:
 def sources(store, own_randomness: str = "uniform", neighbour_randomness: str = "short-exponent"):
     """``(purpose, pool)`` for the robot's own key and each key it encrypts to, as the client has them."""
     key = RawPrivateKey(store.public_key, store.private_key)
-    own = ObfuscatorPool(key if own_randomness == "uniform" else OwnShortExponentRandomness(key), 1)
+    own = ObfuscatorPool(own_source(key, own_randomness), 1)
     peers = PeerKeys(store, robot_model(store.model), key, own, 1,
                      short_exponent=neighbour_randomness == "short-exponent")
     return key, [("own", own)] + [("neighbour", p) for _k, p in peers.peers.values() if p is not own]

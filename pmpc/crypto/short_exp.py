@@ -48,7 +48,8 @@ from gmpy2 import mpz
 
 from pmpc.crypto.fixed_base import FixedBaseTable, digit_positions, power, signed_digits
 
-__all__ = ["ShortExponentRandomness", "OwnShortExponentRandomness", "full_obfuscator", "DEFAULT_WINDOW"]
+__all__ = ["ShortExponentRandomness", "OwnShortExponentRandomness", "own_source", "full_obfuscator",
+           "DEFAULT_WINDOW"]
 
 #: Table window bits. 6: ~170 multiplications for a 1024-bit exponent, tables of
 #: 173 x 65 entries of 512 bytes (~5.8 MB per modulus, 2048-bit keys); 8 saves a
@@ -146,3 +147,10 @@ class OwnShortExponentRandomness:
         digits = signed_digits(a, self.window)
         xp, xq = (power(rows, digits, m2) for rows, m2 in zip(self._rows, (self.key.p2, self.key.q2)))
         return mpz(1) if xp is None else self.key._crt_square(xp, xq)
+
+
+def own_source(key, own_randomness: str):
+    """Where a robot's own-key obfuscators come from: the key itself (``uniform``: exact
+    ``r^n`` by CRT) or DJN short exponents (``short-exponent``, opt-in). One definition
+    for the client's pool and the parked reservoir fill, so both draw the same distribution."""
+    return key if own_randomness == "uniform" else OwnShortExponentRandomness(key)
