@@ -59,6 +59,7 @@ from coordinator.round_clock import RoundClock
 from pmpc.crypto.key_statement import KeySet
 from pmpc.crypto.paillier_raw import release_gil_in_this_thread
 from pmpc.dualstep import Momentum, RobotUpdate, combine
+from pmpc.event_wait import wait_event
 from pmpc.wire.messages import (Contribution, KeyUpdate, RoundAnswer, RoundRequest, StepResult, Welcome,
                                 ciphertext_width)
 from pmpc.wire.packed import PackedError
@@ -329,22 +330,15 @@ class FleetRunner:
         """Wait until ``done()``, a robot drops, or the deadline (raises :class:`_StepAbort`).
 
         ``step.changed`` is set when the last awaited message arrives, when a
-        robot drops, or by a timer at the deadline; a timer handle rather than
-        :func:`asyncio.wait_for`, which would wrap every wait in a task of its own.
+        robot drops, or at the deadline (:func:`pmpc.event_wait.wait_event`).
         """
-        loop = asyncio.get_running_loop()
         while not done():
             if step.dropped is not None:
                 raise _StepAbort(step.dropped)
-            remaining = step.deadline - time.monotonic()
-            if remaining <= 0:
+            if step.deadline - time.monotonic() <= 0:
                 raise _StepAbort(what, "late")
             step.changed.clear()
-            timer = loop.call_later(remaining, step.changed.set)
-            try:
-                await step.changed.wait()
-            finally:
-                timer.cancel()
+            await wait_event(step.changed, step.deadline)
 
     async def _solve(self, step: _Step, timing: dict[str, float]) -> tuple[np.ndarray, int, str]:
         V = self.fleet.vehicles

@@ -62,6 +62,7 @@ from onboard.supervisor import LinkStatus
 from pmpc.crypto.paillier_raw import RawPrivateKey, release_gil_in_this_thread
 from pmpc.crypto.pool import ObfuscatorPool
 from pmpc.crypto.short_exp import own_source
+from pmpc.event_wait import wait_event
 from pmpc.crypto.key_statement import StatementError
 from pmpc.crypto.tls import client_context
 from pmpc.crypto.validate import validate_ciphertext
@@ -492,14 +493,10 @@ class PmpcClient:
         while not ready():
             if conn.lost:
                 return False
-            remaining = deadline_s - time.monotonic()
-            if remaining <= 0:
+            if deadline_s - time.monotonic() <= 0:
                 return False
             conn.changed.clear()
-            try:
-                await asyncio.wait_for(conn.changed.wait(), remaining)
-            except asyncio.TimeoutError:
-                pass
+            await wait_event(conn.changed, deadline_s)
         return True
 
     async def _step(self, k: int, share: np.ndarray, deadline_s: float, mode: str) -> StepOutcome:
