@@ -424,7 +424,7 @@ class FleetRunner:
         step.round, step.answers = r, {}
         left = max(0, int((step.deadline - time.monotonic()) * 1e3))
         t0 = time.monotonic()
-        y_all = tuple(float(v) for v in y)  # the whole point: robots check their results against it
+        y_all = tuple(np.asarray(y, dtype=float).tolist())  # the whole point: robots check their results against it
         for i in range(len(self.fleet.groups)):
             conn = self.conns.get(i)
             if conn is None:
@@ -455,7 +455,7 @@ class FleetRunner:
         self.last_closed = step.k
         self.current = None
         self.steps += 1
-        result = StepResult(fleet_id=self.fleet.fleet_id, step=step.k, mu=tuple(float(v) for v in self.mu),
+        result = StepResult(fleet_id=self.fleet.fleet_id, step=step.k, mu=tuple(self.mu.tolist()),
                             rounds=min(rounds, 65535), status=status, reason=reason[:256],
                             modes=self._modes(step))
         for i, conn in list(self.conns.items()):

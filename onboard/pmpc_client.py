@@ -471,7 +471,7 @@ class PmpcClient:
         upd = robot_update(mu_tilde, y, mu_prev, self.tol, self.model.mu_max)
         conn.mu_plus = upd.mu_plus
         answer = RoundAnswer(fleet_id=req.fleet_id, step=req.step, round=req.round,
-                             mu_plus=tuple(float(v) for v in upd.mu_plus), s=upd.restart_share,
+                             mu_plus=tuple(np.asarray(upd.mu_plus, dtype=float).tolist()), s=upd.restart_share,
                              converged=upd.converged)
         try:
             data = conn.side.send(answer)

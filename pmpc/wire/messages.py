@@ -257,10 +257,14 @@ class Message:
     __slots__ = ()
     TYPE: ClassVar[int]
     _SPEC: ClassVar[tuple[tuple[str, Checker], ...]]
+    _NAMES: ClassVar[tuple[str, ...]]
 
     def __post_init__(self) -> None:
         for name, check in self._SPEC:
-            object.__setattr__(self, name, check(getattr(self, name), name, self))
+            value = getattr(self, name)
+            checked = check(value, name, self)
+            if checked is not value:  # a list became a tuple, an int a float: store the checked form
+                object.__setattr__(self, name, checked)
         self._cross_check()
 
     def _cross_check(self) -> None:
@@ -271,6 +275,7 @@ def _message(type_id: int, spec: tuple[tuple[str, Checker], ...]):  # type: igno
     def wrap(cls):  # type: ignore[no-untyped-def]
         cls.TYPE = type_id
         cls._SPEC = spec
+        cls._NAMES = tuple(name for name, _ in spec)
         return dataclass(frozen=True, slots=True, kw_only=True)(cls)
     return wrap
 
@@ -488,7 +493,7 @@ def encode_message(msg: Message) -> bytes:
     last_msg, last_body = _last_encoded[0]   # one tuple, read at once: safe between threads
     if last_msg is msg:
         return last_body
-    fields = [_to_wire(msg, name) for name, _ in msg._SPEC]
+    fields = [_to_wire(msg, name) for name in msg._NAMES]
     body = msgpack.packb([PROTOCOL_VERSION, msg.TYPE, *fields], use_bin_type=True)
     _last_encoded[0] = (msg, body)
     return body
@@ -533,9 +538,9 @@ def decode_message(body: bytes) -> Message:
     if len(fields) != len(cls._SPEC):
         raise RemoteProtocolError(
             f"{cls.__name__} needs {len(cls._SPEC)} fields, got {len(fields)}", "malformed")
-    if any(f is None for f in fields):  # nil is no field's kind (and would mean a default)
+    if None in fields:  # nil is no field's kind (and would mean a default)
         raise RemoteProtocolError(f"{cls.__name__}: a field is nil", "invalid_field")
-    kwargs = dict(zip((name for name, _ in cls._SPEC), fields))
+    kwargs = dict(zip(cls._NAMES, fields))
     if "ciphertexts" in kwargs:
         kwargs["ciphertexts"] = _cts_from_wire(kwargs["ciphertexts"], kwargs["width"])
     try:
@@ -563,6 +568,9 @@ class Role(enum.Enum):
 
     ROBOT = "robot"
     COORDINATOR = "coordinator"
+    # Members are singletons compared by identity: hash them by identity too, in C
+    # (Enum's own hash is a Python call, and every message looks up its transition).
+    __hash__ = object.__hash__
 
 
 class State(enum.Enum):
@@ -575,6 +583,7 @@ class State(enum.Enum):
     IN_ROUND = "IN_ROUND"    # a RoundRequest is waiting for its RoundAnswer
     CLOSED = "CLOSED"        # Bye, Error or end of stream
     ERROR = "ERROR"          # a protocol violation; nothing more is accepted
+    __hash__ = object.__hash__  # as Role's
 
 
 R, C, S = Role.ROBOT, Role.COORDINATOR, State
