@@ -105,9 +105,18 @@ def _fail(name: str, reason: str) -> LocalProtocolError:
 
 
 def _ident(value: Any, name: str, _msg: Any) -> str:
+    if type(value) is str and value in _IDENTS_SEEN:  # a fleet's few ids recur in every message
+        return value
     if not isinstance(value, str) or not _IDENT.fullmatch(value):
         raise _fail(name, "must be 1-64 characters of [A-Za-z0-9._-], starting alphanumeric")
+    if type(value) is str and len(_IDENTS_SEEN) < _IDENTS_KEPT:
+        _IDENTS_SEEN.add(value)
     return value
+
+
+#: Identifiers that passed :func:`_ident` (bounded: a peer cannot grow it past this).
+_IDENTS_SEEN: set[str] = set()
+_IDENTS_KEPT = 4096
 
 
 def _code(value: Any, name: str, _msg: Any) -> str:
@@ -271,11 +280,34 @@ class Message:
         """Rules between fields; the default has none."""
 
 
+def _unrolled_post_init(spec: tuple[tuple[str, Checker], ...]) -> Callable[[Any], None]:
+    """:meth:`Message.__post_init__` for one message type with its field loop unrolled.
+
+    Why: every message is checked twice per hop (built by the sender, parsed by
+    the receiver), tens of times per control step and fleet; the loop's
+    per-field ``getattr`` by name was a fifth of a message's cost. Same
+    checks, same order, same errors: the source is generated from ``spec``
+    (field names are the dataclass's own identifiers).
+    """
+    env: dict[str, Any] = {"_set": object.__setattr__}
+    lines = ["def __post_init__(self):"]
+    for i, (name, check) in enumerate(spec):
+        if not name.isidentifier():
+            raise ValueError(f"field name {name!r} is not an identifier")
+        env[f"_check{i}"] = check
+        lines += [f"    v = self.{name}", f"    c = _check{i}(v, {name!r}, self)",
+                  f"    if c is not v: _set(self, {name!r}, c)"]
+    lines.append("    self._cross_check()")
+    exec("\n".join(lines), env)  # noqa: S102 - our own field names, checked above
+    return env["__post_init__"]
+
+
 def _message(type_id: int, spec: tuple[tuple[str, Checker], ...]):  # type: ignore[no-untyped-def]
     def wrap(cls):  # type: ignore[no-untyped-def]
         cls.TYPE = type_id
         cls._SPEC = spec
         cls._NAMES = tuple(name for name, _ in spec)
+        cls.__post_init__ = _unrolled_post_init(spec)
         return dataclass(frozen=True, slots=True, kw_only=True)(cls)
     return wrap
 
