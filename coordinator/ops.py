@@ -14,7 +14,8 @@ costs only its own task and never reaches the step protocol.
   with no robot connected: it serves the fleet's steps from the first
   contribution on.
 - ``/metrics``: the Prometheus text format (``prometheus_client``), every
-  series labelled by fleet.
+  series labelled by fleet, and ``pmpc_event_loop_info{kind=...}`` naming the
+  event loop that serves (uvloop or asyncio, :mod:`pmpc.event_loop`).
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import asyncio
 import logging
 from typing import Callable, Iterable
 
-from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, Info, generate_latest
 from prometheus_client.exposition import CONTENT_TYPE_LATEST
 
 __all__ = ["Ops", "serve_http", "OUTCOMES"]
@@ -54,6 +55,7 @@ class Ops:
                                "fleet 'unknown' before a fleet verified the peer", ["fleet"], registry=r)
         self.rekeys = Counter("pmpc_rekey_events", "re-keyed bundles put in force", ["fleet"], registry=r)
         self.ready = Gauge("pmpc_ready", "1 while bundles are loaded and the TLS port listens", registry=r)
+        self.event_loop = Info("pmpc_event_loop", "the event loop serving the coordinator", registry=r)
         for fleet in fleets:  # every series exists from the start, so a rate() sees its first step
             for outcome in OUTCOMES:
                 self.steps.labels(fleet, outcome)

@@ -42,6 +42,7 @@ from coordinator.fleet import FleetRunner, StepMetrics
 from coordinator.ops import Ops, serve_http
 from pmpc.crypto.tls import TlsIdentityError, peer_identity
 from pmpc.crypto.validate import validate_ciphertext
+from pmpc.event_loop import loop_kind
 from pmpc.wire.messages import (CONNECTION_CLOSED, NEED_DATA, Bye, Contribution, CoordinatorSide, Error,
                                 Join, Late, LocalProtocolError, RemoteProtocolError, RoundAnswer,
                                 error_frame)
@@ -154,8 +155,10 @@ class CoordinatorService:
             self._http_server = await serve_http(self.ops, *self.http, before_scrape=self._refresh_gauges)
             self.http = self._http_server.sockets[0].getsockname()[:2]
             log.info("event=http_listening address=%s:%d", *self.http)
+        kind = loop_kind()
+        self.ops.event_loop.info({"kind": kind})
         self.ops.set_ready(True)
-        log.info("event=listening address=%s:%d fleets=%s", host, port, ",".join(self.runners))
+        log.info("event=listening address=%s:%d fleets=%s loop=%s", host, port, ",".join(self.runners), kind)
         return host, port
 
     def _step_closed(self, m: StepMetrics) -> None:

@@ -32,6 +32,11 @@ the Python around it: a quota slows sustained work exactly but lets a
 burst shorter than its period through at host speed, and this thread's
 quota is the Python one.
 
+``event_loop`` picks the loop (:mod:`pmpc.event_loop`): ``auto`` runs on
+uvloop where it is installed (on the board Debian's ``python3-uvloop``),
+whose compiled TLS transport costs this thread less CPU per round than
+asyncio's Python one; :attr:`PmpcClient.event_loop` says which it got.
+
 ``python -m onboard.pmpc_client`` is a small line-oriented driver (JSON
 lines: state in on stdin, acceleration out on stdout) used by the
 integration test and the network bench, where the test plays the world.
@@ -62,6 +67,7 @@ from onboard.supervisor import LinkStatus
 from pmpc.crypto.paillier_raw import RawPrivateKey, release_gil_in_this_thread
 from pmpc.crypto.pool import ObfuscatorPool
 from pmpc.crypto.short_exp import own_source
+from pmpc.event_loop import loop_kind, new_event_loop
 from pmpc.event_wait import wait_event
 from pmpc.crypto.key_statement import StatementError
 from pmpc.crypto.tls import client_context
@@ -141,7 +147,7 @@ class PmpcClient:
                  backoff_s: tuple[float, float] = (0.1, 0.5), neighbour_randomness: str = "short-exponent",
                  state_dir: str | Path | None = None, own_randomness: str = "uniform",
                  latency_floor: float = 1.0, python_floor: float = 1.0,
-                 reservoir: str | Path | None = None) -> None:
+                 reservoir: str | Path | None = None, event_loop: str = "auto") -> None:
         if robot_cpu_factor < 1.0:
             raise ValueError("robot_cpu_factor must be >= 1")
         if neighbour_randomness not in NEIGHBOUR_RANDOMNESS:
@@ -182,7 +188,8 @@ class PmpcClient:
         self._closing = False
         self._busy = threading.Event()
         self._refill_cv = threading.Condition()
-        self._loop = asyncio.new_event_loop()
+        self._loop = new_event_loop(event_loop)
+        self.event_loop = loop_kind(self._loop)   # uvloop or asyncio, for the CPU report
         self._thread = threading.Thread(target=self._loop_main, name="pmpc-client", daemon=True)
         self._thread.start()
         self._refillers = [threading.Thread(target=self._refill_main, name=f"pmpc-refill-{i}", daemon=True)

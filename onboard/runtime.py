@@ -226,7 +226,8 @@ def build_runtime(args, robot, store, scenario, crypto_stretch: float | None = N
                             robot_cpu_factor=args.robot_cpu_factor if crypto_stretch is None else crypto_stretch,
                             neighbour_randomness=args.neighbour_randomness, state_dir=args.state_dir,
                             own_randomness=getattr(args, "own_randomness", "uniform"), latency_floor=latency_floor,
-                            python_floor=python_floor, reservoir=_reservoir_path(args))
+                            python_floor=python_floor, reservoir=_reservoir_path(args),
+                            event_loop=getattr(args, "event_loop", "auto"))
     speed_cap = None
     v_set = float(model.slice.v_set)
     if leader and scenario is not None:

@@ -8,6 +8,11 @@ runs the encrypted rounds with a deadline (``--step-budget-ms``) and an
 optional iteration budget (``--max-iter-per-step``). ``--metrics`` prints
 one line per step on stdout. SIGTERM/SIGINT stop it cleanly.
 
+``--event-loop auto`` (the default) serves on uvloop where it is installed
+(the ``coordinator`` extra), else on asyncio: uvloop's TLS transport is
+compiled, asyncio's is Python, and the TLS records are most of the
+coordinator's cost per message (:mod:`pmpc.event_loop`).
+
 SIGHUP reloads every ``--bundle`` directory: a bundle that ``pmpc provision
 --rekey ROBOT`` updated (copy its coordinator/ folder over the served one
 first) puts the robot's new key in force between two steps; the fleet's
@@ -30,6 +35,7 @@ import argparse
 from pathlib import Path
 
 from pmpc.errors import UserError
+from pmpc.event_loop import KINDS
 
 NAME = "coordinator"
 HELP = "run the coordinator service (encrypted rounds over mutual TLS)"
@@ -55,6 +61,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     serve.add_argument("--http", metavar="HOST:PORT", default=None,
                        help="serve /healthz, /readyz and /metrics (Prometheus) on this plain-HTTP address "
                             "(default: off; a HOST other than loopback exposes the counts to that network)")
+    serve.add_argument("--event-loop", choices=KINDS, default="auto",
+                       help="auto: uvloop where installed, else asyncio; uvloop: it or an error; asyncio: the "
+                            "standard library's (default auto)")
     route = sub.add_parser("route", help="write the SNI router's HAProxy configuration from a placement file",
                            description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     route.add_argument("--placement", type=Path, required=True, metavar="FILE",
@@ -101,7 +110,9 @@ def _serve(args: argparse.Namespace) -> int:
 
     from coordinator.bundle import load_fleet_bundle
     from coordinator.service import CoordinatorService, configure_logging, install_signal_handlers
+    from pmpc import event_loop
 
+    event_loop.resolve(args.event_loop)  # a missing uvloop is said before anything is loaded
     host, port = _listen(args.listen)
     http = _listen(args.http, "--http") if args.http else None
     if not 1 <= args.step_budget_ms <= 3_600_000:
@@ -136,7 +147,7 @@ def _serve(args: argparse.Namespace) -> int:
         print(f"listening {bound[0]}:{bound[1]}", flush=True)
         await service.serve(stop)
 
-    asyncio.run(main())
+    event_loop.run(main(), args.event_loop)
     return 0
 
 

@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 from pmpc.errors import UserError
+from pmpc.event_loop import KINDS
 
 NAME = "onboard"
 HELP = "run a robot's onboard stack: CORE2 link, fusion, encrypted PMPC client, supervisor"
@@ -99,6 +100,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="pmpc: where the robot keeps the newest signed key statements it has seen, so a "
                              "restart cannot be handed a re-keyed neighbour's retired key (default: systemd's "
                              "$STATE_DIRECTORY; none: the key store's statements are the floor)")
+    parser.add_argument("--event-loop", choices=KINDS, default="auto",
+                        help="pmpc: the client's event loop (auto: uvloop where installed, on Debian "
+                             "python3-uvloop, else asyncio; uvloop: it or an error; asyncio: the standard "
+                             "library's; default auto)")
     parser.add_argument("--periods", type=int, help="stop after this many control periods")
     parser.add_argument("--mission-end-s", type=float, metavar="S",
                         help="leader only: the mission ends at S seconds; its set-point (and the platoon "
@@ -135,6 +140,10 @@ def run(args: argparse.Namespace) -> int:
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
     if args.controller == "pmpc" and not args.coordinator:
         raise UserError("--coordinator HOST:PORT is required with --controller pmpc")
+    if args.controller == "pmpc":
+        from pmpc.event_loop import resolve
+
+        resolve(args.event_loop)  # a missing uvloop is said before anything is loaded
     if args.robot_cpu_factor < 1.0:
         raise UserError(f"--robot-cpu-factor must be >= 1, got {args.robot_cpu_factor}")
     if args.robot_cpu:
@@ -200,12 +209,15 @@ def _cpu_sample(rt) -> tuple[dict, float, dict]:
 
 
 def _write_cpu_report(path: str, emulation, quotas, before: tuple, after: tuple, wall_s: float,
-                      periods: int) -> None:
-    """cpu-<robot>.json: the emulation (factors, method, each thread's quota), the budget in board
-    cores with the factor used per thread, and the obfuscators taken and computed per step."""
+                      periods: int, event_loop: str | None = None) -> None:
+    """cpu-<robot>.json: the emulation (factors, method, each thread's quota, the client's event
+    loop), the budget in board cores with the factor used per thread, and the obfuscators taken and
+    computed per step."""
     from onboard.thread_cpu import budget
 
     emu = emulation.as_dict()
+    if event_loop is not None:
+        emu["event_loop"] = event_loop
     if quotas is not None:
         emu["quotas"] = quotas.by_name()
     bignum = {"client": after[1] - before[1]}
@@ -262,7 +274,7 @@ def _serve(args, rt, store, emulation, quotas=None) -> int:
         rt.service.run(args.periods)
         if args.cpu_report:
             _write_cpu_report(args.cpu_report, emulation, quotas, before, _cpu_sample(rt), time.monotonic() - t0,
-                              rt.service.periods - k0)
+                              rt.service.periods - k0, None if rt.client is None else rt.client.event_loop)
     finally:
         rt.close()
         if trace is not None:

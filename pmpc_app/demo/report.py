@@ -372,6 +372,9 @@ def robot_cpu_text(m: dict) -> str | None:
     head = (f"  robot CPU {e['profile']}: host half decryption {e['host_half_ms']:.2f} ms, board "
             f"{e['board_half_ms']:.1f} ms, factors crypto x{e['crypto_factor']:.2f} (refill threads, big-number "
             f"steps), Python x{e['python_factor']:.2f} (other threads), method {e['method']}")
+    loops = sorted({c["emulation"].get("event_loop") for c in cpu.values()} - {None})
+    if loops:
+        head += f", event loop {'/'.join(loops)}"
     per = ", ".join(f"{r} {c['budget']['board_cores']:.2f} (busiest {c['budget']['busiest_thread']} "
                     f"{c['budget']['busiest_board_cores']:.2f})" for r, c in cpu.items())
     return head + f"\n  board cores per robot (from /proc): {per}"
