@@ -12,6 +12,7 @@ from prometheus_client.parser import text_string_to_metric_families
 from coordinator.ops import OUTCOMES
 from onboard.pmpc_client import PmpcClient
 from onboard.supervisor import LinkStatus
+from pmpc import event_loop
 from pmpc.crypto.keystore import load_robot_store
 from pmpc.provision import provision
 from tests.conftest import step_clients
@@ -47,8 +48,11 @@ def _raw(http, data: bytes) -> bytes:
 def test_metrics_parse_and_move_with_the_steps_and_bad_requests_do_no_harm(fleet):
     svc = ServiceThread([fleet.coordinator_dir], http=("127.0.0.1", 0), step_budget_ms=10_000)  # no deadline test
     http = svc.service.http
-    clients = [PmpcClient(load_robot_store(fleet.robot_dirs[n]), svc.address) for n in fleet.robot_dirs]
+    # one robot on asyncio (the fallback where uvloop is missing), one on the default
+    clients = [PmpcClient(load_robot_store(fleet.robot_dirs[n]), svc.address, event_loop=loop)
+               for n, loop in zip(fleet.robot_dirs, ("asyncio", "auto"))]
     try:
+        assert [c.event_loop for c in clients] == ["asyncio", event_loop.resolve("auto")]
         assert _get(http, "/healthz") == (200, "ok\n")
         assert _get(http, "/readyz")[0] == 200
         assert all(c.wait_connected(10) for c in clients)
@@ -74,6 +78,7 @@ def test_metrics_parse_and_move_with_the_steps_and_bad_requests_do_no_harm(fleet
         assert after[("pmpc_rounds_per_step_sum", fleet_label)] >= 3.0
         assert after[("pmpc_connected_robots", fleet_label)] == 2.0
         assert after[("pmpc_ready", ())] == 1.0
+        assert after[("pmpc_event_loop_info", (("kind", "asyncio"),))] == 1.0  # ServiceThread's loop
         assert after[("pmpc_refused_connections_total", (("fleet", "unknown"),))] == 0.0
         # a peer that is not TLS is refused and counted
         with socket.create_connection(("127.0.0.1", svc.service.port), timeout=5) as s:

@@ -348,3 +348,8 @@ def test_join_traces_and_metrics_carry_robot_cpu_per_round(join_run):
     rows = [json.loads(line) for line in (out / "onboard-r2.jsonl").read_text().splitlines()]
     assert any(r.get("cpu_first_ms") for r in rows) and any(r.get("cpu_later_ms") for r in rows)
     assert "robot CPU per round" in proc.stdout + proc.stderr
+    # each robot's CPU report names its client's event loop (the default: uvloop where installed)
+    from pmpc.event_loop import resolve
+
+    assert {c["emulation"]["event_loop"] for c in m["robot_cpu"].values()} == {resolve("auto")}
+    assert f"event loop {resolve('auto')}" in proc.stdout + proc.stderr
