@@ -28,3 +28,12 @@ def test_build_requires_a_setuptools_that_reads_spdx_licenses():
     pins = [re.fullmatch(r"setuptools\s*>=\s*(\d+)(?:\.\d+)*", r.strip()) for r in reqs]
     versions = [int(m.group(1)) for m in pins if m]
     assert versions and versions[0] >= 77, reqs
+
+
+def test_uvloop_comes_with_the_coordinator_and_the_tests_never_with_the_robots_core():
+    """The robot runs on asyncio without it (pmpc.event_loop), so the core does not require it; CI's
+    test extra installs it, so both loops are tested."""
+    project = _doc()["project"]
+    assert not any(r.startswith("uvloop") for r in project["dependencies"])
+    for extra in ("coordinator", "all", "test"):
+        assert "uvloop>=0.17" in project["optional-dependencies"][extra], extra
