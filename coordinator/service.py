@@ -13,9 +13,15 @@ Transport choices (documented in the report and ``pmpc coordinator --help``):
   CN = SAN URI ``pmpc://<fleet>/robot/<name>``); the fleet must be the one
   whose context verified it. ``Join.robot`` must agree, else the peer is
   refused.
-- **The handshake runs in the connection's own task** (plain TCP accept,
-  then ``start_tls``), so a refused handshake is logged with the peer
-  address, and a peer that stalls it only costs its own task a timeout.
+- **The handshake runs in the connection's own task** (the service
+  accepts the TCP connection itself and hands the socket to the loop's TLS
+  transport, ``loop.connect_accepted_socket``), so a refused handshake is
+  logged with the peer address, and a peer that stalls it only costs its
+  own task a timeout. TLS is in place before the first byte is read: a
+  ClientHello that arrives with the connection, as a TLS-passthrough
+  router forwards it, goes to TLS. (A plain stream upgraded by
+  ``start_tls`` may have read it into its buffer first, where uvloop's
+  ``start_tls`` never looks, and the handshake stalls.)
 
 Every frame goes through :class:`pmpc.wire.messages.CoordinatorSide`; any
 protocol violation, bad ciphertext or implausible answer gets an
@@ -32,6 +38,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import signal
+import socket
 import ssl
 import sys
 from typing import Callable, Sequence
@@ -56,6 +63,8 @@ HANDSHAKE_TIMEOUT_S = 10.0
 JOIN_TIMEOUT_S = 10.0
 MAX_WRITE_BUFFER = 4 << 20   # a peer that stops reading is dropped, not buffered for
 READ_CHUNK = 1 << 16
+STREAM_LIMIT = 1 << 16       # the stream buffer's high-water mark (asyncio.start_server's default)
+LISTEN_BACKLOG = 100         # asyncio.start_server's default
 
 
 class _Refused(Exception):
@@ -64,6 +73,14 @@ class _Refused(Exception):
     def __init__(self, code: str, message: str) -> None:
         super().__init__(message)
         self.code = code
+
+
+def _listening_socket(host: str, port: int) -> socket.socket:
+    """A non-blocking TCP socket listening on ``host:port`` (the address family ``host`` resolves to)."""
+    family = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)[0][0]
+    sock = socket.create_server((host, port), family=family, backlog=LISTEN_BACKLOG)
+    sock.setblocking(False)
+    return sock
 
 
 class Connection:
@@ -139,7 +156,8 @@ class CoordinatorService:
         self._by_sni = {f.server_name: f.fleet_id for f in fleets}
         self._listen_ctx = self._contexts[ids[0]]
         self._listen_ctx.sni_callback = self._sni
-        self._server: asyncio.AbstractServer | None = None
+        self._listener: socket.socket | None = None
+        self._acceptor: asyncio.Task | None = None
         self._conns: set[Connection] = set()
         self._tasks: set[asyncio.Task] = set()
         self.refused = 0
@@ -148,8 +166,9 @@ class CoordinatorService:
     async def start(self) -> tuple[str, int]:
         """Bind and listen; returns the bound (host, port)."""
         audit.install(asyncio.get_running_loop())  # opt-in privacy audit: no-op unless PMPC_COORDINATOR_AUDIT
-        self._server = await asyncio.start_server(self._accept, self.host, self.port)
-        host, port = self._server.sockets[0].getsockname()[:2]
+        self._listener = _listening_socket(self.host, self.port)
+        self._acceptor = asyncio.get_running_loop().create_task(self._accept_loop(self._listener))
+        host, port = self._listener.getsockname()[:2]
         self.port = port
         if self.http is not None:
             self._http_server = await serve_http(self.ops, *self.http, before_scrape=self._refresh_gauges)
@@ -176,7 +195,7 @@ class CoordinatorService:
 
     async def serve(self, stop: asyncio.Event) -> None:
         """Run until ``stop`` is set, then shut down cleanly."""
-        if self._server is None:
+        if self._listener is None:
             await self.start()
         await stop.wait()
         await self.shutdown()
@@ -187,9 +206,11 @@ class CoordinatorService:
         self.ops.set_ready(False)
         if self._http_server is not None:
             self._http_server.close()
-        if self._server is not None:
-            self._server.close()
-            await self._server.wait_closed()
+        if self._acceptor is not None:
+            self._acceptor.cancel()
+            await asyncio.gather(self._acceptor, return_exceptions=True)
+        if self._listener is not None:
+            self._listener.close()
         for conn in list(self._conns):
             try:
                 if conn.side.state.name not in ("CLOSED", "ERROR"):
@@ -234,24 +255,38 @@ class CoordinatorService:
             ssl_obj.context = self._contexts[fleet]
 
     # --- one connection ------------------------------------------------------
-    async def _accept(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+    async def _accept_loop(self, listener: socket.socket) -> None:
+        """Accept TCP connections until cancelled, each into its own task."""
+        loop = asyncio.get_running_loop()
+        while True:
+            try:
+                sock, addr = await loop.sock_accept(listener)
+            except OSError as exc:  # out of descriptors, a peer gone before accept: go on accepting
+                log.warning("event=accept_failed error=%s", type(exc).__name__)
+                await asyncio.sleep(0.1)
+                continue
+            self._tasks.add(loop.create_task(self._accept(sock, addr)))
+
+    async def _accept(self, sock: socket.socket, addr) -> None:
         task = asyncio.current_task()
         if task is not None:
             self._tasks.add(task)
-        addr = writer.get_extra_info("peername")
         peer = f"{addr[0]}:{addr[1]}" if isinstance(addr, tuple) else str(addr)
-        conn = Connection(reader, writer, peer)
+        conn = None
         try:
-            await self._handshake(conn)
+            conn = Connection(*await self._handshake(sock), peer)
             runner = await self._join(conn)
         except _Refused as exc:
-            self._refuse(conn.fleet_id)
+            self._refuse(conn.fleet_id if conn is not None else "unknown")
             log.warning("event=peer_refused peer=%s code=%s reason=%r", peer, exc.code, str(exc))
-            conn.drop(exc.code, str(exc)) if exc.code != "tls" else conn.close()
+            if conn is not None:
+                conn.drop(exc.code, str(exc)) if exc.code != "tls" else conn.close()
             self._tasks.discard(task)  # type: ignore[arg-type]
             return
         except asyncio.CancelledError:  # shutdown; this is the task's top level, so end quietly
-            conn.close()
+            if conn is not None:
+                conn.close()
+            self._tasks.discard(task)  # type: ignore[arg-type]
             return
         self._conns.add(conn)
         try:
@@ -265,15 +300,24 @@ class CoordinatorService:
             self._tasks.discard(task)  # type: ignore[arg-type]
             log.info("event=disconnected peer=%s fleet=%s robot=%s", peer, runner.fleet.fleet_id, conn.name)
 
-    async def _handshake(self, conn: Connection) -> None:
+    async def _handshake(self, sock: socket.socket) -> tuple[asyncio.StreamReader, asyncio.StreamWriter]:
+        """TLS on an accepted socket (the loop owns it from here on, also when this fails)."""
+        loop = asyncio.get_running_loop()
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        reader = asyncio.StreamReader(limit=STREAM_LIMIT, loop=loop)
+        protocol = asyncio.StreamReaderProtocol(reader, loop=loop)
         try:
-            await conn.writer.start_tls(self._listen_ctx, ssl_handshake_timeout=HANDSHAKE_TIMEOUT_S)
+            transport, _ = await loop.connect_accepted_socket(lambda: protocol, sock, ssl=self._listen_ctx,
+                                                              ssl_handshake_timeout=HANDSHAKE_TIMEOUT_S)
         except (ssl.SSLError, OSError, asyncio.TimeoutError, ConnectionError) as exc:
             reason = getattr(exc, "reason", None) or type(exc).__name__
             raise _Refused("tls", f"TLS handshake failed: {reason}") from None
-        ssl_obj = conn.writer.get_extra_info("ssl_object")
+        writer = asyncio.StreamWriter(transport, protocol, reader, loop)
+        ssl_obj = writer.get_extra_info("ssl_object")
         if ssl_obj is None or ssl_obj.version() != "TLSv1.3":
+            writer.close()
             raise _Refused("tls", "not a TLS 1.3 connection")
+        return reader, writer
 
     def _identify(self, conn: Connection) -> FleetRunner:
         ssl_obj = conn.writer.get_extra_info("ssl_object")

@@ -31,6 +31,7 @@ from pmpc.control.dual import FISTA
 from pmpc.control.qp import build_qp
 from pmpc.crypto.keystore import load_robot_store
 from pmpc.crypto.tls import client_context, create_ca, issue_client_cert, write_cert, write_key
+from pmpc.event_loop import new_event_loop
 from pmpc.provision import _params, fleet_server_name, provision
 from pmpc.wire.framing import FrameDecoder, encode_frame
 from pmpc.wire.messages import (Contribution, Error, Join, StepResult, Welcome, decode_message,
@@ -43,11 +44,11 @@ FLEET2 = bundled("fleets/platoon2-robot.yaml")
 class ServiceThread:
     """A CoordinatorService on its own loop in a daemon thread."""
 
-    def __init__(self, bundles, port: int = 0, **kw) -> None:
+    def __init__(self, bundles, port: int = 0, event_loop: str = "asyncio", **kw) -> None:
         self.metrics = []
         self.service = CoordinatorService([load_fleet_bundle(b) for b in bundles], "127.0.0.1", port,
                                           on_metrics=self.metrics.append, **kw)
-        self.loop = asyncio.new_event_loop()
+        self.loop = new_event_loop(event_loop)
         self._stop = None
         ready = threading.Event()
 

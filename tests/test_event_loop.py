@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import asyncio
 import os
+import socket
+import ssl
 import subprocess
 import sys
 import urllib.request
@@ -12,10 +14,12 @@ from pathlib import Path
 import pytest
 
 from pmpc import event_loop
+from pmpc.crypto.keystore import load_robot_store
+from pmpc.crypto.tls import client_context
 from pmpc.errors import UserError
-from pmpc.provision import provision
+from pmpc.provision import fleet_server_name, provision
 from pmpc_app.cli import main
-from tests.test_coordinator_service import FLEET2
+from tests.test_coordinator_service import FLEET2, ServiceThread
 from tests.test_packed_crypto import fixed_keys
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -73,8 +77,52 @@ def test_the_cli_says_a_missing_uvloop_in_one_line_exit_2(argv, no_uvloop, tmp_p
 
 
 @pytest.fixture(scope="module")
-def bundle(tmp_path_factory) -> Path:
-    return provision(FLEET2, tmp_path_factory.mktemp("loop") / "f", keypairs=fixed_keys(1024, 2)).coordinator_dir
+def fleet(tmp_path_factory):
+    return provision(FLEET2, tmp_path_factory.mktemp("loop") / "f", keypairs=fixed_keys(1024, 2))
+
+
+@pytest.fixture(scope="module")
+def bundle(fleet) -> Path:
+    return fleet.coordinator_dir
+
+
+def _handshake_hello_first(address: tuple[str, int], ctx: ssl.SSLContext, server_name: str) -> str:
+    """A TLS handshake whose ClientHello is sent the moment TCP connects, as a TLS-passthrough
+    router forwards the one it has read; the TLS version agreed."""
+    incoming, outgoing = ssl.MemoryBIO(), ssl.MemoryBIO()
+    tls = ctx.wrap_bio(incoming, outgoing, server_hostname=server_name)
+    with pytest.raises(ssl.SSLWantReadError):
+        tls.do_handshake()
+    with socket.create_connection(address, timeout=10) as sock:
+        sock.sendall(outgoing.read())  # before the server has even accepted the connection
+        while True:
+            try:
+                tls.do_handshake()
+                break
+            except ssl.SSLWantReadError:
+                if outgoing.pending:
+                    sock.sendall(outgoing.read())
+                data = sock.recv(1 << 16)
+                assert data, "the coordinator closed the connection during the handshake"
+                incoming.write(data)
+        sock.sendall(outgoing.read())
+        return tls.version()
+
+
+@pytest.mark.parametrize("kind", ["asyncio", "uvloop"])
+def test_a_client_hello_sent_with_the_connection_is_answered(kind, fleet):
+    """The coordinator reads nothing before TLS is in place, on either loop."""
+    if kind == "uvloop":
+        pytest.importorskip("uvloop")
+    svc = ServiceThread([fleet.coordinator_dir], event_loop=kind)
+    try:
+        t = load_robot_store(next(iter(fleet.robot_dirs.values()))).tls_paths
+        ctx = client_context(t["ca"], t["cert"], t["key"])
+        name = fleet_server_name("platoon2-robot")
+        for _ in range(3):
+            assert _handshake_hello_first(("127.0.0.1", svc.service.port), ctx, name) == "TLSv1.3"
+    finally:
+        svc.stop()
 
 
 @pytest.mark.parametrize("kind", ["asyncio", "auto"])
