@@ -30,9 +30,9 @@ def freeze_start_up(what: str) -> float:
     """Collect once, then freeze every object alive now; returns the collection's ms.
 
     Call it when the process has loaded what it keeps, before its loop runs.
-    Not in the coordinator: its privacy audit lists the heap with
-    :func:`gc.get_objects`, which leaves frozen objects out, so freezing
-    there would hide the bundle's tables from the audit.
+    The coordinator calls it only while its privacy audit is off: the audit
+    lists the heap with :func:`gc.get_objects`, which leaves frozen objects
+    out, so freezing then would hide the bundle's tables from the audit.
     """
     t0 = time.perf_counter()
     gc.collect()

@@ -146,6 +146,9 @@ def test_the_coordinator_serves_on_the_loop_asked_for_and_says_which(kind, bundl
         assert proc.wait(timeout=20) == 0
     listening = [line for line in log.read_text().splitlines() if "event=listening" in line]
     assert len(listening) == 1 and listening[0].endswith(f" loop={expect}"), listening
+    # The fleets' tables were frozen out of the collector's walks before serving (audit off).
+    frozen = [line for line in log.read_text().splitlines() if "objects frozen" in line]
+    assert len(frozen) == 1 and frozen[0].split("coordinator: ")[1].split()[0].isdigit(), frozen
 
 
 def test_the_demo_summary_names_the_robots_event_loop():

@@ -17,7 +17,7 @@
    own fleet id, CA, certificates and key statements), one ``pmpc
    coordinator serve`` process serves them all (pinned to one core for the
    one-process figure; ``--workers N`` for a host), and the load generator,
-   one asyncio process of plain TLS clients, replays the recording: every
+   one process of plain TLS clients (on the default event loop), replays the recording: every
    robot of every fleet contributes at each boundary of the wall clock's
    0.1 s grid (robots are NTP-synchronised, so fleets step together: the
    hard case), answers each round with the recorded answer and waits for the
@@ -57,6 +57,7 @@ from typing import Sequence
 
 import numpy as np
 
+from pmpc import event_loop
 from pmpc_app.child_lifetime import end_with_parent
 
 __all__ = ["Recording", "record", "arithmetic_ms_per_step", "run_capacity_bench", "format_report"]
@@ -437,7 +438,7 @@ def _trial(coordinator: tuple, loads: list[_FleetLoad], rec: Recording, cores, d
         return await task, _proc_cpu_s(proc.pid)
 
     try:
-        window, cpu1 = asyncio.run(main())
+        window, cpu1 = event_loop.run(main())
     finally:
         os.sched_setaffinity(0, set(range(os.cpu_count() or 1)))
     out = _score(loads, window, rec.vehicles)
@@ -512,7 +513,13 @@ def run_capacity_bench(vehicles: Sequence[int] = (4, 10), key_bits: int = 2048, 
     report: dict = {"bench": "capacity", "key_bits": key_bits, "cpu_cores": cores,
                     "targets": {"p99_ms": P99_MAX_MS, "late_pct": LATE_MAX_PCT, "per_core_ratio": 0.6,
                                 "v4_fleets_per_core": 5},
-                    "load_avg_1m_start": os.getloadavg()[0], "cases": []}
+                    "load_avg_1m_start": os.getloadavg()[0],
+                    # Both ends on the default loop (uvloop where installed): the generator
+                    # plays every robot of every fleet in one process, and its own latency per
+                    # answer is a cost real robots, each on its own board, do not add.
+                    "event_loops": {"coordinator": event_loop.resolve("auto"),
+                                    "generator": event_loop.resolve("auto")},
+                    "cases": []}
     try:
         for V in vehicles:
             base = fleet_file(V, work)
