@@ -261,45 +261,51 @@ _EPOCH = _uint(0, MAX_KEY_EPOCH)
 # --------------------------------------------------------------------------- messages
 
 class Message:
-    """Base of wire messages: validates every field listed in ``_SPEC``."""
+    """Base of wire messages: validates every field listed in ``_SPEC`` when built."""
 
     __slots__ = ()
     TYPE: ClassVar[int]
     _SPEC: ClassVar[tuple[tuple[str, Checker], ...]]
     _NAMES: ClassVar[tuple[str, ...]]
 
-    def __post_init__(self) -> None:
-        for name, check in self._SPEC:
-            value = getattr(self, name)
-            checked = check(value, name, self)
-            if checked is not value:  # a list became a tuple, an int a float: store the checked form
-                object.__setattr__(self, name, checked)
-        self._cross_check()
+    # Each message type's __init__ is generated from its _SPEC (_checked_init): every
+    # field is checked, and stored in its checked form, before the message exists.
 
     def _cross_check(self) -> None:
         """Rules between fields; the default has none."""
 
 
-def _unrolled_post_init(spec: tuple[tuple[str, Checker], ...]) -> Callable[[Any], None]:
-    """:meth:`Message.__post_init__` for one message type with its field loop unrolled.
+def _checked_init(cls: type, spec: tuple[tuple[str, Checker], ...]) -> Callable[..., None]:
+    """The ``__init__`` of one message type: set and check each field, in ``spec`` order.
 
-    Why: every message is checked twice per hop (built by the sender, parsed by
-    the receiver), tens of times per control step and fleet; the loop's
-    per-field ``getattr`` by name was a fifth of a message's cost. Same
-    checks, same order, same errors: the source is generated from ``spec``
-    (field names are the dataclass's own identifiers).
+    Why generated: every message is built twice per hop (by the sender, and
+    by the receiver's decoder), tens of times per control step and fleet, and
+    a frozen dataclass's own ``__init__`` followed by a checking loop cost
+    about as much again as the checks. This sets each field once, after its
+    check, with the same checks in the same order and the same errors; a
+    check may read the fields before it (a ciphertext's bound reads
+    ``width``), which are set by then. Keyword-only, with the class's
+    defaults, like the dataclass's. Field names are the class's own
+    identifiers (checked here).
     """
+    names = [name for name, _ in spec]
+    if set(names) != set(cls.__annotations__) or len(set(names)) != len(names):
+        raise TypeError(f"{cls.__name__}: _SPEC must list each field once")
     env: dict[str, Any] = {"_set": object.__setattr__}
-    lines = ["def __post_init__(self):"]
+    params, body = [], []
     for i, (name, check) in enumerate(spec):
-        if not name.isidentifier():
+        if not name.isidentifier() or name == "self":
             raise ValueError(f"field name {name!r} is not an identifier")
         env[f"_check{i}"] = check
-        lines += [f"    v = self.{name}", f"    c = _check{i}(v, {name!r}, self)",
-                  f"    if c is not v: _set(self, {name!r}, c)"]
-    lines.append("    self._cross_check()")
-    exec("\n".join(lines), env)  # noqa: S102 - our own field names, checked above
-    return env["__post_init__"]
+        if name in cls.__dict__:
+            env[f"_default{i}"] = cls.__dict__[name]
+            params.append(f"{name}=_default{i}")
+        else:
+            params.append(name)
+        body.append(f"    _set(self, {name!r}, _check{i}({name}, {name!r}, self))")
+    src = f"def __init__(self, *, {', '.join(params)}):\n" + "\n".join(body) + "\n    self._cross_check()\n"
+    exec(src, env)  # noqa: S102 - generated from this module's own field lists
+    return env["__init__"]
 
 
 def _message(type_id: int, spec: tuple[tuple[str, Checker], ...]):  # type: ignore[no-untyped-def]
@@ -307,8 +313,8 @@ def _message(type_id: int, spec: tuple[tuple[str, Checker], ...]):  # type: igno
         cls.TYPE = type_id
         cls._SPEC = spec
         cls._NAMES = tuple(name for name, _ in spec)
-        cls.__post_init__ = _unrolled_post_init(spec)
-        return dataclass(frozen=True, slots=True, kw_only=True)(cls)
+        cls.__init__ = _checked_init(cls, spec)
+        return dataclass(frozen=True, slots=True, kw_only=True, init=False)(cls)
     return wrap
 
 
