@@ -16,4 +16,4 @@ demo and the benchmarks stand above them all in ``pmpc_app`` (this package
 never imports it; ``python -m pmpc`` only hands over to it).
 """
 
-__version__ = "0.7.0"
+__version__ = "0.8.0"
