@@ -292,7 +292,7 @@ def test_a_real_client_drops_a_coordinator_relaying_a_forged_key(fleet):
                                                   for lay_owner in (fb.layout.blocks[b].owner
                                                                     for b in client.rounds.contrib_blocks)]
     finally:
-        client.key.close()
+        client.close()  # its loop thread would go on reconnecting (and logging) past the test
 
 
 # --------------------------------------------------------------------------- a network attacker
