@@ -268,9 +268,7 @@ class CoordinatorService:
             self._tasks.add(loop.create_task(self._accept(sock, addr)))
 
     async def _accept(self, sock: socket.socket, addr) -> None:
-        task = asyncio.current_task()
-        if task is not None:
-            self._tasks.add(task)
+        task = asyncio.current_task()  # in self._tasks since the accept loop made it
         peer = f"{addr[0]}:{addr[1]}" if isinstance(addr, tuple) else str(addr)
         conn = None
         try:

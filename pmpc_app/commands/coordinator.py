@@ -142,7 +142,7 @@ def _serve(args: argparse.Namespace) -> int:
         except OSError as exc:
             where = args.listen + (f" or {args.http}" if args.http else "")
             raise UserError(f"cannot listen on {where}: {exc.strerror}") from None
-        _freeze_tables()
+        _freeze_tables(collect=True)
         if service.http is not None:
             print(f"http {service.http[0]}:{service.http[1]}", flush=True)
         print(f"listening {bound[0]}:{bound[1]}", flush=True)
@@ -152,21 +152,30 @@ def _serve(args: argparse.Namespace) -> int:
     return 0
 
 
-def _freeze_tables() -> None:
+def _freeze_tables(collect: bool) -> None:
     """Freeze what the coordinator keeps (its fleets' fixed-base tables) out of the collector.
 
     Why: the tables are lists holding millions of big integers, and a full
     collection walks every item of every tracked list, a pause of tens of
     milliseconds with a handful of fleets, during which no step moves. They
     live as long as the process (or until a re-key replaces them), so the
-    collector has nothing to find there. Not while the privacy audit runs:
-    it lists the heap with ``gc.get_objects``, which leaves frozen objects out.
+    collector has nothing to find there. ``collect``: one full collection
+    first, at start only; after a re-key, while steps run, the new tables
+    are frozen without that pause (the replaced ones are freed by their
+    reference counts). Not while the privacy audit runs: it lists the heap
+    with ``gc.get_objects``, which leaves frozen objects out.
     """
+    import gc
+
     from coordinator import audit
     from pmpc.gc_freeze import freeze_start_up
 
-    if not audit.enabled():
+    if audit.enabled():
+        return
+    if collect:
         freeze_start_up("coordinator")
+    else:
+        gc.freeze()
 
 
 def _reload_on_hangup(service, bundles) -> None:
@@ -181,7 +190,7 @@ def _reload_on_hangup(service, bundles) -> None:
             try:
                 names = await service.rekey(load_fleet_bundle(directory))
                 print(f"reloaded {directory}: re-keyed {', '.join(names) or 'nothing'}", flush=True)
-                _freeze_tables()
+                _freeze_tables(collect=False)
             except (UserError, ValueError) as exc:
                 print(f"reload {directory}: kept the running keys: {exc}", flush=True)
 

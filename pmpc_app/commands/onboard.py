@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 from pmpc.errors import UserError
-from pmpc.event_loop import KINDS
+from pmpc.event_loop import KINDS, resolve as resolve_event_loop
 
 NAME = "onboard"
 HELP = "run a robot's onboard stack: CORE2 link, fusion, encrypted PMPC client, supervisor"
@@ -141,9 +141,7 @@ def run(args: argparse.Namespace) -> int:
     if args.controller == "pmpc" and not args.coordinator:
         raise UserError("--coordinator HOST:PORT is required with --controller pmpc")
     if args.controller == "pmpc":
-        from pmpc.event_loop import resolve
-
-        resolve(args.event_loop)  # a missing uvloop is said before anything is loaded
+        resolve_event_loop(args.event_loop)  # a missing uvloop is said before anything is loaded
     if args.robot_cpu_factor < 1.0:
         raise UserError(f"--robot-cpu-factor must be >= 1, got {args.robot_cpu_factor}")
     if args.robot_cpu:
